@@ -1,0 +1,1 @@
+"""The covert AUV navigation gateway: offline planner and online fusion service."""

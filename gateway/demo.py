@@ -1,0 +1,218 @@
+"""``auvgw demo``: plan the quick scenario, run the three processes on real links, report.
+
+The launcher also observes the run as a Zenoh peer (truth, the gateway's
+estimate and status, every acoustic transmission) to score it afterwards:
+coverage from the true track, error of the estimate against truth, and the
+AUV's acoustic transmissions (any ``acoustic/**`` publication that is not
+from a deployed beacon).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from shapely.geometry import Polygon
+from tqdm import tqdm
+
+from gateway.evaluation.run_report import Track, coverage_fraction, plot_run, position_errors
+from gateway.launcher import System, SystemConfig, endpoint
+from gateway.links.zenoh_port import ZenohConfig, ZenohPort
+from gateway.planning.planner import make_plan
+from gateway.planning.scenario import load_scenario
+from protocols import payloads
+from protocols.acoustic import ACOUSTIC_ALL, BEACON_DEPLOYED_ALL, BeaconDeployed
+from protocols.geodesy import LocalFrame
+from protocols.telemetry import STATUS_KEY, GatewayStatus, NavEstimate, Truth, nav_key, truth_key
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    out: Path = Path("demo_out")
+    scenario: str = "quick"
+    scale: float = 40.0
+    seed: int = 3
+    beacons: bool = True
+    d_max: float | None = None
+    wall_timeout_s: float | None = None  # default: 1.5 x the planned mission, plus a minute
+    progress: bool = True
+
+
+@dataclass
+class Observation:
+    """What the observer heard during the run."""
+
+    auv_truth: list[tuple[float, float, float]] = field(default_factory=list)
+    usv_truth: list[tuple[float, float, float]] = field(default_factory=list)
+    auv_bias: list[tuple[float, float, float]] = field(default_factory=list)
+    estimate_bias: list[tuple[float, float, float]] = field(default_factory=list)
+    estimate: list[tuple[float, float, float]] = field(default_factory=list)
+    deployed: dict[int, BeaconDeployed] = field(default_factory=dict)
+    acoustic_keys: dict[str, int] = field(default_factory=dict)
+    status: GatewayStatus | None = None
+    degraded_steps: int = 0
+
+
+async def observe(port: ZenohPort, obs: Observation, vehicle_id: str, usv_id: str) -> None:
+    subs = {
+        "auv": port.subscribe(truth_key(vehicle_id)),
+        "usv": port.subscribe(truth_key(usv_id)),
+        "nav": port.subscribe(nav_key(vehicle_id)),
+        "status": port.subscribe(STATUS_KEY),
+        "acoustic": port.subscribe(ACOUSTIC_ALL, maxsize=16384),
+        "deployed": port.subscribe(BEACON_DEPLOYED_ALL),
+    }
+
+    async def pump(name: str) -> None:
+        sub = subs[name]
+        async for key, payload in sub:
+            if name in ("auv", "usv"):
+                t = payloads.decode(payload, Truth)
+                if name == "auv":
+                    obs.auv_truth.append((t.time, t.x, t.y))
+                    obs.auv_bias.append((t.time, t.compass_bias, t.theta))
+                else:
+                    obs.usv_truth.append((t.time, t.x, t.y))
+            elif name == "nav":
+                n = payloads.decode(payload, NavEstimate)
+                obs.estimate.append((n.time, n.x, n.y))
+                obs.estimate_bias.append((n.time, n.compass_bias, n.theta))
+                obs.degraded_steps += n.health != "ok"
+            elif name == "status":
+                obs.status = payloads.decode(payload, GatewayStatus)
+            elif name == "deployed":
+                d = payloads.decode(payload, BeaconDeployed)
+                obs.deployed[d.beacon_id] = d
+            else:
+                obs.acoustic_keys[key] = obs.acoustic_keys.get(key, 0) + 1
+
+    async with asyncio.TaskGroup() as tg:
+        for name in subs:
+            tg.create_task(pump(name), name=f"observe-{name}")
+
+
+def auv_transmissions(obs: Observation, auv_summary: dict[str, Any]) -> int:
+    """Acoustic publications not from a deployed beacon, plus what the AUV itself counted."""
+    beacon_keys = {f"acoustic/beacon/{b}/tx" for b in obs.deployed}
+    foreign = sum(n for key, n in obs.acoustic_keys.items() if key not in beacon_keys)
+    return foreign + int(auv_summary.get("acoustic_transmissions", 0))
+
+
+async def run_demo(opts: DemoOptions) -> dict[str, Any]:
+    wall_start = time.monotonic()
+    scenario = load_scenario(opts.scenario)
+    plan = make_plan(scenario, seed=opts.seed, d_max=opts.d_max, use_beacons=opts.beacons)
+    opts.out.mkdir(parents=True, exist_ok=True)
+    config = SystemConfig(opts.out, scenario, plan, opts.scale, opts.seed)
+    obs = Observation()
+    mission_end = plan.duration_s
+    print(f"plan: {len(plan.auv_route)} AUV waypoints, {plan.path_length_m / 1000:.1f} km, "
+          f"{len(plan.beacons)} beacons, about {mission_end / 60:.0f} min of mission time "
+          f"({mission_end / opts.scale:.0f} s at x{opts.scale:g})", flush=True)
+    completed = False
+    observer_cfg = ZenohConfig(listen=(endpoint(config.ports.zenoh_observer),),
+                               connect=(endpoint(config.ports.zenoh_gateway),))
+    async with System(config) as system, ZenohPort(observer_cfg) as port:
+        watcher = asyncio.create_task(observe(port, obs, config.vehicle_id, config.usv_id), name="observer")
+        bar = tqdm(total=round(mission_end), unit="s", desc="mission time", disable=not opts.progress,
+                   dynamic_ncols=True, mininterval=1.0 if sys.stderr.isatty() else 10.0)
+        try:
+            timeout = opts.wall_timeout_s or 1.5 * mission_end / opts.scale + 60.0
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                await asyncio.sleep(0.25)
+                status = obs.status
+                if status is None:
+                    continue
+                bar.update(max(min(round(status.time), bar.total) - bar.n, 0))
+                bar.set_postfix(waypoint=f"{status.mission.get('auv_seq', 0)}/{len(plan.auv_route) - 1}",
+                                beacons=len(obs.deployed), fixes=status.counters.get("fixes_accepted", 0),
+                                refresh=False)
+                if status.mission.get("auv_complete"):
+                    completed = True
+                    break
+                if any(p.proc.returncode is not None for p in system.processes.values()):
+                    log.error("a process exited early: %s",
+                              {n: p.proc.returncode for n, p in system.processes.items()})
+                    break
+        finally:
+            bar.close()
+            codes = await system.stop()
+            watcher.cancel()
+            await asyncio.gather(watcher, return_exceptions=True)
+        gateway_summary = system.summary("gateway")
+        auv_summary = system.summary("sim_vehicle")
+        usv_summary = system.summary("sim_usv")
+
+    truth = Track.from_samples(obs.auv_truth)
+    estimate = Track.from_samples(obs.estimate)
+    errors = position_errors(estimate, truth)
+    counters = gateway_summary.get("counters", {})
+    target = Polygon(plan.target)
+    report: dict[str, Any] = {
+        "scenario": plan.scenario,
+        "beacons_planned": len(plan.beacons),
+        "mission_completed": completed,
+        "coverage_fraction": coverage_fraction(truth, target, plan.swath_each_side_m),
+        "rmse_m": float(np.sqrt(np.mean(errors**2))) if len(errors) else math.nan,
+        "max_error_m": float(np.max(errors)) if len(errors) else math.nan,
+        "final_error_m": float(errors[-1]) if len(errors) else math.nan,
+        "fixes_accepted": int(counters.get("fixes_accepted", 0)),
+        "fixes_rejected": int(counters.get("fixes_rejected", 0)),
+        "beacons_deployed": len(obs.deployed),
+        "auv_acoustic_transmissions": auv_transmissions(obs, auv_summary),
+        "wall_time_s": time.monotonic() - wall_start,
+        "time_scale": opts.scale,
+        "mission_time_s": float(truth.t[-1] - truth.t[0]) if len(truth) else 0.0,
+        "can_frames": int(counters.get("can_frames", 0)),
+        "can_rejected": int(counters.get("can_rejected", 0)),
+        "can_lost": int(counters.get("can_lost", 0)),
+        "usbl_pings": int(counters.get("usbl_pings", 0)),
+        "usbl_rejected": int(counters.get("usbl_rejected", 0)),
+        "compass_rejected": int(counters.get("compass_rejected", 0)),
+        "mission_upload_failures": int(counters.get("mission_upload_failures", 0)),
+        "exit_codes": codes,
+        "simulator": {"auv": auv_summary, "usv": usv_summary},
+    }
+    (opts.out / "report.json").write_text(json.dumps(report, indent=1))
+    np.savez_compressed(opts.out / "tracks.npz", auv_truth=np.array(obs.auv_truth),
+                        estimate=np.array(obs.estimate), usv_truth=np.array(obs.usv_truth),
+                        truth_heading=np.array(obs.auv_bias), estimate_heading=np.array(obs.estimate_bias))
+    beacons = [(d.lat, d.lon) for d in obs.deployed.values()]
+    frame = LocalFrame(*plan.origin)
+    beacon_xy = [frame.to_local(lat, lon) for lat, lon in beacons]
+    plot_run(opts.out / "map.png", plan, truth, estimate, Track.from_samples(obs.usv_truth), beacon_xy,
+             f"{plan.scenario}: coverage {report['coverage_fraction']:.1%}, "
+             f"max error {report['max_error_m']:.1f} m, {len(beacons)} beacons")
+    return report
+
+
+SUMMARY_ROWS = [
+    ("mission completed", "mission_completed", "{}"),
+    ("area covered at least once", "coverage_fraction", "{:.1%}"),
+    ("position error RMSE", "rmse_m", "{:.2f} m"),
+    ("position error max", "max_error_m", "{:.2f} m"),
+    ("USBL fixes accepted / rejected", ("fixes_accepted", "fixes_rejected"), "{} / {}"),
+    ("beacons deployed", "beacons_deployed", "{}"),
+    ("AUV acoustic transmissions", "auv_acoustic_transmissions", "{}"),
+    ("CAN frames (rejected, lost)", ("can_frames", "can_rejected", "can_lost"), "{} ({}, {})"),
+    ("wall time", "wall_time_s", "{:.1f} s"),
+]
+
+
+def format_summary(report: dict[str, Any]) -> str:
+    lines = []
+    for label, key, fmt in SUMMARY_ROWS:
+        values = [report[k] for k in key] if isinstance(key, tuple) else [report[key]]
+        lines.append(f"  {label:<32} {fmt.format(*values)}")
+    return "\n".join(lines)

@@ -1,0 +1,249 @@
+"""Starting the three processes on real links, and stopping them cleanly.
+
+Used by ``auvgw demo`` and by the integration tests. Each process gets its
+configuration file, the shared mission epoch ``t0`` and time ``scale``; the
+launcher waits for each one's readiness line (printed once its links are
+up) and on exit sends SIGTERM, collects each summary line and the exit code,
+and kills nothing that shut down properly.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import os
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from gateway.links.zenoh_port import free_tcp_port
+from gateway.planning.plan import Plan
+from gateway.planning.scenario import Scenario
+
+log = logging.getLogger(__name__)
+
+READY_TIMEOUT_S = 30.0
+STOP_TIMEOUT_S = 15.0
+CAN_GROUP = "239.74.163.2"
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+@dataclass
+class Ports:
+    zenoh_gateway: int
+    zenoh_auv: int
+    zenoh_usv: int
+    zenoh_observer: int
+    mavlink_auv: int
+    mavlink_usv: int
+
+    @classmethod
+    def allocate(cls) -> Ports:
+        tcp: set[int] = set()
+        while len(tcp) < 4:
+            tcp.add(free_tcp_port())
+        udp: set[int] = set()
+        while len(udp) < 2:
+            udp.add(free_udp_port())
+        a, b, c, d = sorted(tcp)
+        e, f = sorted(udp)
+        return cls(a, b, c, d, e, f)
+
+
+@dataclass
+class ManagedProcess:
+    name: str
+    proc: asyncio.subprocess.Process
+    log_path: Path
+    ready: dict[str, Any] = field(default_factory=dict)
+    summary: dict[str, Any] | None = None
+    returncode: int | None = None
+    _reader: asyncio.Task[None] | None = None
+    _ready_event: asyncio.Event = field(default_factory=asyncio.Event)
+
+    async def _read_stdout(self) -> None:
+        assert self.proc.stdout is not None
+        while line := await self.proc.stdout.readline():
+            try:
+                msg = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(msg, dict) and msg.get("ready"):
+                self.ready = msg
+                self._ready_event.set()
+            elif isinstance(msg, dict) and "summary" in msg:
+                self.summary = msg["summary"]
+
+    async def wait_ready(self, timeout: float = READY_TIMEOUT_S) -> dict[str, Any]:
+        waiter = asyncio.ensure_future(self._ready_event.wait())
+        exited = asyncio.ensure_future(self.proc.wait())
+        try:
+            done, _ = await asyncio.wait({waiter, exited}, timeout=timeout,
+                                         return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            waiter.cancel()
+            if not exited.done():
+                exited.cancel()
+        if not self._ready_event.is_set():
+            tail = self.log_path.read_text()[-2000:] if self.log_path.exists() else ""
+            why = "exited" if exited in done else f"not ready after {timeout:.0f} s"
+            raise RuntimeError(f"{self.name} {why}; its log ends:\n{tail}")
+        return self.ready
+
+    async def stop(self, timeout: float = STOP_TIMEOUT_S) -> int:
+        if self.proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(signal.SIGTERM)
+            try:
+                await asyncio.wait_for(self.proc.wait(), timeout)
+            except TimeoutError:
+                log.error("%s did not stop within %.0f s; killing it", self.name, timeout)
+                self.proc.kill()
+                await self.proc.wait()
+        if self._reader is not None:
+            await self._reader
+        self.returncode = self.proc.returncode
+        return int(self.returncode or 0)
+
+
+async def spawn(name: str, args: list[str], log_dir: Path) -> ManagedProcess:
+    log_path = log_dir / f"{name}.log"
+    log_file = log_path.open("w")
+    try:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, *args, stdout=asyncio.subprocess.PIPE, stderr=log_file,
+            stdin=asyncio.subprocess.DEVNULL, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    finally:
+        log_file.close()
+    managed = ManagedProcess(name, proc, log_path)
+    managed._reader = asyncio.create_task(managed._read_stdout(), name=f"{name}-stdout")
+    return managed
+
+
+@dataclass
+class SystemConfig:
+    """What the launcher writes for one run: every process's configuration."""
+
+    out: Path
+    scenario: Scenario
+    plan: Plan
+    scale: float
+    seed: int
+    ports: Ports = field(default_factory=Ports.allocate)
+    can_interface: str = "udp_multicast"
+    can_channel: str = CAN_GROUP
+    vehicle_id: str = "auv1"
+    usv_id: str = "usv1"
+
+    def write(self) -> dict[str, Path]:
+        self.out.mkdir(parents=True, exist_ok=True)
+        plan_path = self.out / "plan.json"
+        self.plan.write(plan_path)
+        s, p = self.scenario, self.ports
+        sensors = {k: getattr(s.sensors, k) for k in s.sensors.__dataclass_fields__}
+        can = {"interface": self.can_interface, "channel": self.can_channel}
+        auv = {
+            "vehicle_id": self.vehicle_id, "system_id": 1, "mavlink_url": f"udpin:127.0.0.1:{p.mavlink_auv}",
+            "zenoh": {"listen": [endpoint(p.zenoh_auv)], "connect": [endpoint(p.zenoh_gateway)]},
+            "can": can, "origin": [s.frame.lat0, s.frame.lon0], "start": list(s.start),
+            "start_heading_deg": s.start_heading_deg, "depth_m": s.auv_depth_m,
+            "speed_mps": s.auv_speed_mps, "max_turn_rate_dps": 6.0, "lookahead_m": 25.0,
+            "sensors": sensors,
+            "usbl": {"d_max_m": self.plan.d_max_m, "sound_speed": s.usbl.sound_speed,
+                     "rel_sound_speed_error": s.usbl.rel_sound_speed_error,
+                     "timing_error_s": s.usbl.timing_error_s, "rel_phase_error": s.usbl.rel_phase_error,
+                     "random_to_constant": s.usbl.random_to_constant},
+            "seed": self.seed, "initial_position_sigma_m": s.initial_position_sigma_m,
+            "initial_heading_sigma_deg": 0.0,
+        }
+        usv = {
+            "vehicle_id": self.usv_id, "system_id": 2, "mavlink_url": f"udpin:127.0.0.1:{p.mavlink_usv}",
+            "zenoh": {"listen": [endpoint(p.zenoh_usv)], "connect": [endpoint(p.zenoh_gateway)]},
+            "origin": [s.frame.lat0, s.frame.lon0], "start": list(s.usv_start),
+            "speed_mps": s.usv_speed_mps,
+            "max_turn_rate_dps": max(math.degrees(s.usv_speed_mps / max(s.usv_turn_radius_m, 1.0)), 1.0),
+            "lookahead_m": max(2.0 * s.usv_turn_radius_m, 10.0), "water_depth_m": s.water_depth_m,
+            "beacon_slots": max(len(self.plan.beacons), 1),
+        }
+        gateway = "\n".join([
+            "version = 1", f'vehicle_id = "{self.vehicle_id}"', f'usv_id = "{self.usv_id}"',
+            'plan = "plan.json"', 'summary = "gateway_summary.json"',
+            "[can]", f'interface = "{self.can_interface}"', f'channel = "{self.can_channel}"',
+            "[zenoh]", f'listen = ["{endpoint(p.zenoh_gateway)}"]', "connect = []",
+            "[mavlink]", f'auv_url = "udpout:127.0.0.1:{p.mavlink_auv}"',
+            f'usv_url = "udpout:127.0.0.1:{p.mavlink_usv}"', "",
+        ])
+        paths = {"plan": plan_path, "auv": self.out / "sim_auv.json", "usv": self.out / "sim_usv.json",
+                 "gateway": self.out / "gateway.toml"}
+        paths["auv"].write_text(json.dumps(auv, indent=1))
+        paths["usv"].write_text(json.dumps(usv, indent=1))
+        paths["gateway"].write_text(gateway)
+        return paths
+
+
+class System:
+    """Async context manager: sim_usv, sim_vehicle and (optionally) the gateway, running."""
+
+    def __init__(self, config: SystemConfig, with_gateway: bool = True, t0: float | None = None) -> None:
+        self.config = config
+        self.with_gateway = with_gateway
+        self.t0 = time.time() if t0 is None else t0
+        self.processes: dict[str, ManagedProcess] = {}
+        self.paths: dict[str, Path] = {}
+
+    def _clock_args(self) -> list[str]:
+        return ["--t0", repr(self.t0), "--scale", repr(self.config.scale)]
+
+    async def __aenter__(self) -> System:
+        self.paths = self.config.write()
+        logs = self.config.out
+        try:
+            if self.with_gateway:
+                self.processes["gateway"] = await spawn(
+                    "gateway", ["-m", "gateway.cli", "gateway", "--config", str(self.paths["gateway"]),
+                                *self._clock_args()], logs)
+                await self.processes["gateway"].wait_ready()
+            self.processes["sim_usv"] = await spawn(
+                "sim_usv", ["-m", "sim_usv", "--config", str(self.paths["usv"]), *self._clock_args()], logs)
+            self.processes["sim_vehicle"] = await spawn(
+                "sim_vehicle", ["-m", "sim_vehicle", "--config", str(self.paths["auv"]), *self._clock_args()],
+                logs)
+            for name in ("sim_usv", "sim_vehicle"):
+                await self.processes[name].wait_ready()
+        except BaseException:
+            await self.stop()
+            raise
+        return self
+
+    async def __aexit__(self, et: type[BaseException] | None, e: BaseException | None,
+                        tb: TracebackType | None) -> None:
+        await self.stop()
+
+    async def stop(self) -> dict[str, int]:
+        """SIGTERM the gateway first (it says goodbye to the vehicles), then the simulators."""
+        codes = {}
+        for name in ("gateway", "sim_vehicle", "sim_usv"):
+            if name in self.processes:
+                codes[name] = await self.processes[name].stop()
+        return codes
+
+    def summary(self, name: str) -> dict[str, Any]:
+        proc = self.processes.get(name)
+        return {} if proc is None or proc.summary is None else proc.summary

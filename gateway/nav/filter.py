@@ -1,0 +1,176 @@
+"""The online navigation filter: filterpy's UKF behind a small typed API.
+
+filterpy owns the unscented maths; this wrapper owns what a vehicle needs
+around it: the models of ``gateway.nav.models`` injected as functions,
+input-dependent process noise, Mahalanobis gating of every update with the
+rejection counted, and a covariance kept symmetric.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from scipy.stats import chi2
+
+from gateway.nav import models
+from gateway.nav.models import STATE_DIM, FloatArray, UsblConstants
+
+
+@dataclass(frozen=True, slots=True)
+class FilterParams:
+    """Noise the filter assumes, per filter step of ``step_s`` seconds."""
+
+    step_s: float = 1.0
+    sigma_d: float = 0.05  # m per step: DVL noise integrated over a step
+    sigma_omega: float = math.radians(0.05)  # rad per step: gyro angle random walk
+    sigma_compass: float = math.radians(1.0)  # rad, white part of a compass reading
+    sigma_compass_bias: float = math.radians(1.5)  # rad, stationary sigma of the bias
+    compass_bias_tau_s: float = 1800.0  # s, correlation time of the bias
+    usbl: UsblConstants = field(default_factory=UsblConstants)
+    gate_probability: float = 0.999  # chi-square gate of every update
+    alpha: float = 0.3
+    beta: float = 2.0
+    kappa: float = 0.0
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object]) -> FilterParams:
+        values = dict(data)
+        usbl = values.pop("usbl", {})
+        assert isinstance(usbl, dict)
+        return cls(**values, usbl=UsblConstants(**usbl))  # type: ignore[arg-type]
+
+    def decay(self, dt: float) -> float:
+        """Gauss-Markov decay of the compass bias over ``dt`` seconds."""
+        return math.exp(-dt / self.compass_bias_tau_s)
+
+    @property
+    def bias_decay(self) -> float:
+        return self.decay(self.step_s)
+
+    @property
+    def bias_process_var(self) -> float:
+        return self.sigma_compass_bias**2 * (1.0 - self.bias_decay**2)
+
+
+@dataclass(frozen=True, slots=True)
+class NavState:
+    time: float
+    x: float
+    y: float
+    theta: float
+    compass_bias: float
+    covariance: FloatArray  # 4x4 over (x, y, theta, b)
+
+    @property
+    def horizontal_sigma(self) -> float:
+        """Square root of the largest eigenvalue of the position covariance (m)."""
+        return float(math.sqrt(max(np.linalg.eigvalsh(self.covariance[:2, :2])[-1], 0.0)))
+
+
+@dataclass(frozen=True, slots=True)
+class UpdateResult:
+    accepted: bool
+    mahalanobis2: float
+    innovation: FloatArray
+
+
+_COMPASS_RESIDUAL = models.angle_aware_residual((0,))
+_COMPASS_MEAN = models.angle_aware_mean((0,))
+_USBL_RESIDUAL = models.angle_aware_residual((1,))
+_USBL_MEAN = models.angle_aware_mean((1,))
+
+
+class NavFilter:
+    def __init__(self, x0: FloatArray, p0: FloatArray, params: FilterParams, time: float = 0.0) -> None:
+        self.params = params
+        self.time = time
+        points = MerweScaledSigmaPoints(
+            STATE_DIM, alpha=params.alpha, beta=params.beta, kappa=params.kappa,
+            subtract=models.residual_state,
+        )
+        self._ukf = UnscentedKalmanFilter(
+            dim_x=STATE_DIM, dim_z=1, dt=params.step_s, hx=models.compass_h, fx=self._fx,
+            points=points, x_mean_fn=models.mean_state, residual_x=models.residual_state,
+        )
+        self._ukf.x = np.asarray(x0, dtype=np.float64).copy()
+        self._ukf.P = np.asarray(p0, dtype=np.float64).copy()
+        self._gate = {dim: float(chi2.ppf(params.gate_probability, dim)) for dim in (1, 2)}
+
+    @staticmethod
+    def _fx(s: FloatArray, dt: float, u: FloatArray, decay: float) -> FloatArray:
+        return models.motion(s, u, decay)
+
+    def process_noise(self, u: FloatArray, dt: float, input_scale: float = 1.0) -> FloatArray:
+        """Input noise over ``dt`` mapped through the motion Jacobian, plus the bias's drive."""
+        p = self.params
+        frac = dt / p.step_s
+        decay = p.decay(dt)
+        _, g = models.motion_jacobians(self._ukf.x, u, decay)
+        q_u = np.diag([(p.sigma_d * input_scale) ** 2 * frac, p.sigma_omega**2 * frac])
+        q = g @ q_u @ g.T
+        q[models.BIAS, models.BIAS] += p.sigma_compass_bias**2 * (1.0 - decay**2)
+        return q
+
+    def predict(self, u: FloatArray, time: float, input_scale: float = 1.0) -> None:
+        """Propagate to ``time`` with input ``u = [d, omega]`` run since the last step.
+
+        ``input_scale`` inflates the DVL noise (dead reckoning on a held velocity).
+        """
+        u = np.asarray(u, dtype=np.float64)
+        dt = time - self.time
+        if dt <= 0.0:
+            return
+        self._ukf.Q = self.process_noise(u, dt, input_scale)
+        self._ukf.predict(dt=dt, u=u, decay=self.params.decay(dt))
+        self._symmetrise()
+        self.time = time
+
+    def update_compass(self, heading: float) -> UpdateResult:
+        r = np.array([[self.params.sigma_compass**2]])
+        return self._update(np.array([heading]), r, models.compass_h, _COMPASS_RESIDUAL, _COMPASS_MEAN, {})
+
+    def update_usbl(self, slant: float, azimuth: float, beacon_xy: FloatArray, dz: float) -> UpdateResult:
+        z = np.array([slant, azimuth])
+        r = models.usbl_noise(np.asarray(slant), np.asarray(azimuth), dz, self.params.usbl)
+        return self._update(z, r, models.usbl_h, _USBL_RESIDUAL, _USBL_MEAN,
+                            {"beacon_xy": np.asarray(beacon_xy, dtype=np.float64), "dz": dz})
+
+    def _update(  # type: ignore[no-untyped-def]
+        self, z: FloatArray, r: FloatArray, hx, residual, mean, hx_args: dict[str, object]
+    ) -> UpdateResult:
+        ukf = self._ukf
+        # filterpy's update reuses the sigma points of the last predict; redraw
+        # them from the current estimate so sequential updates stay correct.
+        ukf.sigmas_f = ukf.points_fn.sigma_points(ukf.x, ukf.P)
+        sigmas_h = hx(ukf.sigmas_f, **hx_args)
+        z_pred = mean(sigmas_h, ukf.Wm)
+        dz_sig = residual(sigmas_h, z_pred)
+        s = np.einsum("i,ij,ik->jk", ukf.Wc, dz_sig, dz_sig) + r
+        innovation = residual(z, z_pred)
+        d2 = float(innovation @ np.linalg.solve(s, innovation))
+        if not d2 <= self._gate[len(z)]:
+            return UpdateResult(False, d2, innovation)
+        ukf.residual_z, ukf.z_mean = residual, mean
+        ukf.update(z, R=r, hx=hx, **hx_args)
+        ukf.x[models.THETA] = float(models.wrap_angle(ukf.x[models.THETA]))
+        self._symmetrise()
+        return UpdateResult(True, d2, innovation)
+
+    def _symmetrise(self) -> None:
+        p = self._ukf.P
+        self._ukf.P = 0.5 * (p + p.T)
+
+    def snapshot(self) -> tuple[float, FloatArray, FloatArray]:
+        return self.time, self._ukf.x.copy(), self._ukf.P.copy()
+
+    def restore(self, snap: tuple[float, FloatArray, FloatArray]) -> None:
+        self.time = snap[0]
+        self._ukf.x = snap[1].copy()
+        self._ukf.P = snap[2].copy()
+
+    def state(self) -> NavState:
+        x = self._ukf.x
+        return NavState(self.time, float(x[0]), float(x[1]), float(x[2]), float(x[3]), self._ukf.P.copy())

@@ -1,0 +1,191 @@
+"""Motion and measurement models: pure numpy, broadcasting over leading batch axes.
+
+One set of maths for the online filter (filterpy), the planner's predicted
+error and the batched Monte Carlo filter.
+
+Conventions
+-----------
+* Local frame NED: x north, y east (metres). Heading ``theta`` is yaw,
+  clockwise from north, radians, wrapped to (-pi, pi].
+* State ``s = [x, y, theta, b]``: the paper's ``[x, y, theta]`` (eq. 5) plus
+  ``b``, the compass's slowly varying bias (first-order Gauss-Markov). The
+  bias is the dominant error of a DVL + magnetic compass dead reckoner; a
+  filter that ignores it believes its heading to the compass's white noise,
+  grows far too little position uncertainty and then gates out the first
+  USBL fix. Carrying it keeps the filter consistent, and a USBL azimuth
+  (measured relative to the bow) makes it observable.
+* Input ``u = [d, omega]`` per filter step: distance run along the heading
+  and heading change (integrated DVL forward velocity and gyro yaw rate).
+* Order of turn and step (paper eq. 3): **turn first, then step**:
+  ``theta' = theta + omega``, ``x' = x + d cos(theta')``,
+  ``y' = y + d sin(theta')``.
+* Compass: ``z = theta + b + noise``.
+* USBL (passive, one-way travel time) from a beacon at local ``(bx, by)``,
+  ``dz = beacon depth - AUV depth``: ``z = [slant range, azimuth]`` where
+  azimuth is the bearing of the beacon clockwise from the bow,
+  ``atan2(by - y, bx - x) - theta``, wrapped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+STATE_DIM = 4
+X, Y, THETA, BIAS = 0, 1, 2, 3
+
+
+def wrap_angle(a: FloatArray | float) -> FloatArray:
+    """Wrap to (-pi, pi]."""
+    a = np.asarray(a, dtype=np.float64)
+    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    return np.where(w == -np.pi, np.pi, w)
+
+
+def motion(s: FloatArray, u: FloatArray, bias_decay: float = 1.0) -> FloatArray:
+    """Propagate states ``s[..., 4]`` by inputs ``u[..., 2]`` (turn, then step)."""
+    theta = s[..., THETA] + u[..., 1]
+    out = np.empty(np.broadcast_shapes(s.shape, u.shape[:-1] + (STATE_DIM,)))
+    out[..., X] = s[..., X] + u[..., 0] * np.cos(theta)
+    out[..., Y] = s[..., Y] + u[..., 0] * np.sin(theta)
+    out[..., THETA] = wrap_angle(theta)
+    out[..., BIAS] = s[..., BIAS] * bias_decay
+    return out
+
+
+def motion_jacobians(s: FloatArray, u: FloatArray, bias_decay: float = 1.0) -> tuple[FloatArray, FloatArray]:
+    """d motion / d state (4x4) and d motion / d input (4x2), broadcasting."""
+    theta = s[..., THETA] + u[..., 1]
+    c, sn, d = np.cos(theta), np.sin(theta), u[..., 0]
+    shape = np.broadcast_shapes(s.shape[:-1], u.shape[:-1])
+    f = np.zeros(shape + (STATE_DIM, STATE_DIM))
+    f[..., X, X] = 1.0
+    f[..., Y, Y] = 1.0
+    f[..., THETA, THETA] = 1.0
+    f[..., BIAS, BIAS] = bias_decay
+    f[..., X, THETA] = -d * sn
+    f[..., Y, THETA] = d * c
+    g = np.zeros(shape + (STATE_DIM, 2))
+    g[..., X, 0] = c
+    g[..., Y, 0] = sn
+    g[..., X, 1] = -d * sn
+    g[..., Y, 1] = d * c
+    g[..., THETA, 1] = 1.0
+    return f, g
+
+
+def compass_h(s: FloatArray) -> FloatArray:
+    """Predicted compass reading ``[theta + b]`` (wrapped), shape ``(..., 1)``."""
+    return np.asarray(wrap_angle(s[..., THETA] + s[..., BIAS]))[..., None]
+
+
+def usbl_h(s: FloatArray, beacon_xy: FloatArray, dz: float) -> FloatArray:
+    """Predicted ``[slant range, azimuth from the bow]``, shape ``(..., 2)``."""
+    dx = beacon_xy[..., 0] - s[..., X]
+    dy = beacon_xy[..., 1] - s[..., Y]
+    out = np.empty(s.shape[:-1] + (2,))
+    out[..., 0] = np.sqrt(dx * dx + dy * dy + dz * dz)
+    out[..., 1] = wrap_angle(np.arctan2(dy, dx) - s[..., THETA])
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class UsblConstants:
+    """Paper eq. 9 and section 5.1: error budget of a USBL fix."""
+
+    sound_speed: float = 1500.0
+    rel_sound_speed_error: float = 0.001  # dc / c
+    timing_error_s: float = 5e-4  # dT
+    rel_phase_error: float = 0.01  # dphi / phi
+    random_to_constant: float = 1.0  # random part equal to the constant part
+
+
+def usbl_axis_sigma(slant: FloatArray, direction_cos: FloatArray, k: UsblConstants) -> FloatArray:
+    """Eq. 9: ``sigma = r |cos a| sqrt((2 dc/c)^2 + (dT/T)^2 + (dphi/phi)^2)`` of one part.
+
+    ``direction_cos`` is the cosine of the angle between the line of sight and
+    the array axis. Returns the sigma of the constant part; the random part
+    has ``random_to_constant`` times that.
+    """
+    travel_time = slant / k.sound_speed
+    rel = np.sqrt(
+        (2.0 * k.rel_sound_speed_error) ** 2
+        + (k.timing_error_s / travel_time) ** 2
+        + k.rel_phase_error**2
+    )
+    return np.asarray(slant * np.abs(direction_cos) * rel)
+
+
+def usbl_noise(slant: FloatArray, azimuth: FloatArray, dz: float, k: UsblConstants) -> FloatArray:
+    """Measurement covariance of ``[slant range, azimuth]`` implied by eq. 9, ``(..., 2, 2)``.
+
+    The array-frame position error has independent axis sigmas from eq. 9
+    (constant and random parts added in variance, since the filter sees a
+    single fix as one draw of both). Range error is the projection on the
+    line of sight, azimuth error the horizontal cross-line-of-sight part
+    divided by the horizontal range.
+    """
+    slant = np.asarray(slant, dtype=np.float64)
+    horiz = np.sqrt(np.maximum(slant**2 - dz**2, 1e-6))
+    ca = horiz * np.cos(azimuth) / slant  # cosine to the array x axis (bow)
+    cb = horiz * np.sin(azimuth) / slant  # cosine to the array y axis (starboard)
+    cg = dz / slant
+    scale = 1.0 + k.random_to_constant**2
+    vx = scale * usbl_axis_sigma(slant, ca, k) ** 2
+    vy = scale * usbl_axis_sigma(slant, cb, k) ** 2
+    vz = scale * usbl_axis_sigma(slant, np.asarray(cg), k) ** 2
+    # line-of-sight unit vector and horizontal perpendicular, array frame
+    los = np.stack([ca, cb, np.broadcast_to(cg, ca.shape)], axis=-1)
+    perp = np.stack([-np.sin(azimuth), np.cos(azimuth), np.zeros_like(ca)], axis=-1)
+    var = np.stack([vx, vy, vz], axis=-1)
+    r = np.zeros(slant.shape + (2, 2))
+    r[..., 0, 0] = np.sum(var * los**2, axis=-1)
+    r[..., 1, 1] = np.sum(var * perp**2, axis=-1) / horiz**2
+    r[..., 0, 1] = r[..., 1, 0] = np.sum(var * los * perp, axis=-1) / horiz
+    return r
+
+
+def residual_state(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``a - b`` with the heading wrapped (filterpy ``residual_x``)."""
+    y = np.subtract(a, b)
+    y[..., THETA] = wrap_angle(y[..., THETA])
+    return y
+
+
+def mean_state(sigmas: FloatArray, weights: FloatArray) -> FloatArray:
+    """Weighted mean of sigma points ``(..., n_sigma, 4)``; heading by circular mean."""
+    x = np.einsum("...i,...ij->...j", weights, sigmas)
+    sin = np.einsum("...i,...i->...", weights, np.sin(sigmas[..., THETA]))
+    cos = np.einsum("...i,...i->...", weights, np.cos(sigmas[..., THETA]))
+    x[..., THETA] = np.arctan2(sin, cos)
+    return x
+
+
+def angle_aware_residual(angle_index: tuple[int, ...]):  # type: ignore[no-untyped-def]
+    """Residual ``a - b`` of measurement vectors with the given components wrapped."""
+
+    def residual(a: FloatArray, b: FloatArray) -> FloatArray:
+        y = np.subtract(a, b)
+        for i in angle_index:
+            y[..., i] = wrap_angle(y[..., i])
+        return y
+
+    return residual
+
+
+def angle_aware_mean(angle_index: tuple[int, ...]):  # type: ignore[no-untyped-def]
+    """Weighted mean of measurement sigma points with circular means for angles."""
+
+    def mean(sigmas: FloatArray, weights: FloatArray) -> FloatArray:
+        z = np.einsum("...i,...ij->...j", weights, sigmas)
+        for i in angle_index:
+            s = np.einsum("...i,...i->...", weights, np.sin(sigmas[..., i]))
+            c = np.einsum("...i,...i->...", weights, np.cos(sigmas[..., i]))
+            z[..., i] = np.arctan2(s, c)
+        return z
+
+    return mean

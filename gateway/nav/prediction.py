@@ -1,0 +1,152 @@
+"""Predicted navigation error along a planned path (paper eq. 4 and its covariance).
+
+The planner knows the path and the sensor grades, not the noise draws, so it
+propagates the filter's own linearised error covariance along the nominal
+path (the Riccati recursion of the filter with compass updates, or without),
+and adds the dead-reckoning bias of eq. 4 that a heading random walk causes:
+``E[cos(theta_i + e_i)] = cos(theta_i) exp(-i sigma_w^2 / 2)``, so
+``mu_x(n) = sum_i d_i cos(theta_i) (exp(-i sigma_w^2/2) - 1)``, ``mu_y`` with sin
+(x north, y east). With compass updates the heading error no longer grows as
+a random walk and the bias term stays negligible; it is then computed with the
+steady heading variance instead of ``i sigma_w^2``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gateway.nav import models
+from gateway.nav.filter import FilterParams
+from gateway.nav.models import FloatArray
+
+# Radius containing 95 % of a 2-D Gaussian, in units of its largest sigma
+# (sqrt of the chi-square 95 % quantile with 2 degrees of freedom).
+CONFIDENCE_95_2D = math.sqrt(5.991464547107979)
+
+
+@dataclass(frozen=True, slots=True)
+class NominalPath:
+    """The planned path resampled at the filter step: states and inputs per step."""
+
+    xy: FloatArray  # (n+1, 2) positions at step boundaries, xy[0] the start
+    theta: FloatArray  # (n+1,) heading after each step (theta[0] initial)
+    u: FloatArray  # (n, 2) inputs [d, omega] taking step k to k+1
+    time: FloatArray  # (n+1,) seconds from the path start
+
+
+def sample_path(points: FloatArray, speed: float, step_s: float) -> NominalPath:
+    """Resample a polyline at ``speed * step_s`` metres per step (turn, then step)."""
+    pts = np.asarray(points, dtype=np.float64)
+    seg = np.diff(pts, axis=0)
+    seg_len = np.hypot(seg[:, 0], seg[:, 1])
+    keep = seg_len > 1e-9
+    pts = np.vstack([pts[:1], pts[1:][keep]])
+    cum = np.concatenate([[0.0], np.cumsum(seg_len[keep])])
+    step = speed * step_s
+    n = max(int(math.ceil(cum[-1] / step)), 1)
+    s = np.minimum(np.arange(n + 1) * step, cum[-1])
+    xy = np.column_stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])])
+    dxy = np.diff(xy, axis=0)
+    d = np.hypot(dxy[:, 0], dxy[:, 1])
+    heading = np.arctan2(dxy[:, 1], dxy[:, 0])
+    theta = np.concatenate([heading[:1], heading])
+    omega = models.wrap_angle(np.diff(theta))
+    u = np.column_stack([d, omega])
+    return NominalPath(xy=xy, theta=theta, u=u, time=np.arange(n + 1) * step_s)
+
+
+def fix_covariance(params: FilterParams, slant: float, dz: float) -> FloatArray:
+    """Position covariance a USBL fix at ``slant`` range leaves (eq. 9, worst axis both ways)."""
+    r = models.usbl_noise(np.asarray(slant), np.asarray(0.0), dz, params.usbl)
+    horiz = math.sqrt(max(slant**2 - dz**2, 1.0))
+    var = max(r[0, 0], r[1, 1] * horiz**2)
+    return np.diag([var, var])
+
+
+@dataclass(frozen=True, slots=True)
+class PredictedError:
+    bias: FloatArray  # (n+1, 2) expected dead-reckoning error, eq. 4
+    covariance: FloatArray  # (n+1, 4, 4)
+    radius: FloatArray  # (n+1,) |bias| + CONFIDENCE_95_2D * largest position sigma
+
+
+class ErrorPropagator:
+    """Steps the predicted error along a nominal path; resettable by a USBL fix."""
+
+    def __init__(self, params: FilterParams, p0: FloatArray, use_compass: bool = True) -> None:
+        self.params = params
+        self.use_compass = use_compass
+        self.p = np.asarray(p0, dtype=np.float64).copy()
+        self.bias = np.zeros(2)
+        self.steps_since_fix = 0
+        self._q_u = np.diag([params.sigma_d**2, params.sigma_omega**2])
+
+    def step(self, theta_before: float, u: FloatArray) -> float:
+        """Advance one step; return the error radius after it."""
+        p = self.params
+        s = np.array([0.0, 0.0, theta_before, 0.0])
+        f, g = models.motion_jacobians(s, u, p.bias_decay)
+        q = g @ self._q_u @ g.T
+        q[models.BIAS, models.BIAS] += p.bias_process_var
+        self.p = f @ self.p @ f.T + q
+        if self.use_compass:
+            h = np.array([0.0, 0.0, 1.0, 1.0])
+            ph = self.p @ h
+            self.p = self.p - np.outer(ph, ph) / (h @ ph + p.sigma_compass**2)
+        self.steps_since_fix += 1
+        heading_var = self.p[models.THETA, models.THETA] if self.use_compass else (
+            self.steps_since_fix * p.sigma_omega**2)
+        theta = theta_before + u[1]
+        self.bias += u[0] * np.array([math.cos(theta), math.sin(theta)]) * (
+            math.exp(-heading_var / 2.0) - 1.0)
+        return self.radius()
+
+    def radius(self) -> float:
+        lam = float(np.linalg.eigvalsh(self.p[:2, :2])[-1])
+        return float(np.hypot(*self.bias)) + CONFIDENCE_95_2D * math.sqrt(max(lam, 0.0))
+
+    def reset(self, fix_cov: FloatArray, heading_var: float) -> None:
+        """What a beacon pass leaves: the position to the fix and the heading to
+        what the fixes along the pass resolve, as one Kalman update (so the
+        compass's hold on heading + bias is kept)."""
+        h = np.zeros((3, 4))
+        h[0, 0] = h[1, 1] = h[2, 2] = 1.0
+        r = np.zeros((3, 3))
+        r[:2, :2] = fix_cov
+        r[2, 2] = heading_var
+        ph = self.p @ h.T
+        self.p = self.p - ph @ np.linalg.solve(h @ ph + r, ph.T)
+        self.p = 0.5 * (self.p + self.p.T)
+        self.bias[:] = 0.0
+        self.steps_since_fix = 0
+
+
+def pass_heading_variance(fix_cov: FloatArray, d_max: float, dz: float) -> float:
+    """Heading variance left by the fixes of one pass by a beacon.
+
+    The AUV hears the beacon over a chord of ``2 sqrt(d_max^2 - dz^2)`` metres;
+    two independent fixes that far apart fix the track direction to
+    ``sqrt(2) sigma_fix / chord`` (a conservative reading of many fixes).
+    """
+    chord = 2.0 * math.sqrt(max(d_max**2 - dz**2, 1.0))
+    return 2.0 * float(np.max(np.diag(fix_cov))) / chord**2
+
+
+def predict_error(path: NominalPath, params: FilterParams, p0: FloatArray,
+                  use_compass: bool = True) -> PredictedError:
+    """Predicted bias, covariance and error radius at every step, without fixes."""
+    prop = ErrorPropagator(params, p0, use_compass)
+    n = len(path.u)
+    bias = np.zeros((n + 1, 2))
+    cov = np.zeros((n + 1, 4, 4))
+    radius = np.zeros(n + 1)
+    cov[0] = prop.p
+    radius[0] = prop.radius()
+    for k in range(n):
+        radius[k + 1] = prop.step(float(path.theta[k]), path.u[k])
+        bias[k + 1] = prop.bias
+        cov[k + 1] = prop.p
+    return PredictedError(bias=bias, covariance=cov, radius=radius)

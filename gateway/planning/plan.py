@@ -1,0 +1,123 @@
+"""The plan: everything the gateway and the exports need, as one JSON document.
+
+``plan.json`` is the contract between the offline planner and the online
+gateway: the AUV route (lanes and transits, local metres and WGS84), the
+obstacles, the beacons with their planned time and deadline, the USV route
+with its drop points, the predicted error along the path and the timing
+(how long the USV leads the AUV).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+PLAN_SCHEMA = "auvgw.plan/1"
+
+Point2 = tuple[float, float]
+
+
+class PlanError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    x: float
+    y: float
+    lat: float
+    lon: float
+    kind: str  # "transit" | "lane_start" | "lane_end"
+
+
+@dataclass(frozen=True)
+class PlannedBeacon:
+    beacon_id: int  # also the USV's release slot
+    x: float
+    y: float
+    lat: float
+    lon: float
+    depth: float
+    planned_time_s: float  # AUV expected at the calibration point, s from the AUV's start
+    deadline_s: float  # latest drop, s from the USV's start
+    usv_arrival_s: float  # planned drop, s from the USV's start
+
+
+@dataclass(frozen=True)
+class UsvWaypoint:
+    x: float
+    y: float
+    lat: float
+    lon: float
+    release_beacon: int | None  # release this beacon on arrival
+
+
+@dataclass(frozen=True)
+class Plan:
+    scenario: str
+    origin: tuple[float, float]
+    seed: int
+    d_max_m: float
+    eta: float
+    auv_speed_mps: float
+    auv_depth_m: float
+    auv_start_heading_deg: float
+    usv_speed_mps: float
+    auv_start_delay_s: float  # AUV starts this long after the USV
+    sweep_direction_deg: float
+    lane_spacing_m: float
+    swath_each_side_m: float
+    target: tuple[Point2, ...]
+    obstacles: tuple[tuple[Point2, ...], ...]
+    auv_route: tuple[Waypoint, ...]
+    beacons: tuple[PlannedBeacon, ...]
+    usv_route: tuple[UsvWaypoint, ...]
+    predicted_time_s: tuple[float, ...]
+    predicted_radius_m: tuple[float, ...]
+    predicted_radius_no_fix_m: tuple[float, ...]
+    filter_params: dict[str, Any] = field(default_factory=dict)
+    initial_position_sigma_m: float = 2.0
+    initial_heading_sigma_deg: float = 10.0
+
+    @property
+    def path_length_m(self) -> float:
+        pts = [(w.x, w.y) for w in self.auv_route]
+        return sum(((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2) ** 0.5 for a, b in zip(pts, pts[1:], strict=False))
+
+    @property
+    def duration_s(self) -> float:
+        return self.auv_start_delay_s + self.path_length_m / self.auv_speed_mps
+
+    def to_json(self) -> str:
+        return json.dumps({"schema": PLAN_SCHEMA, **asdict(self)}, indent=1)
+
+    def write(self, path: Path) -> None:
+        path.write_text(self.to_json())
+
+    @classmethod
+    def read(cls, path: Path) -> Plan:
+        try:
+            data = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise PlanError(f"cannot read plan {path}: {exc}") from None
+        if data.pop("schema", None) != PLAN_SCHEMA:
+            raise PlanError(f"{path}: not a {PLAN_SCHEMA} document")
+        try:
+            return cls(
+                **{k: v for k, v in data.items() if k not in {
+                    "target", "obstacles", "auv_route", "beacons", "usv_route", "origin",
+                    "predicted_time_s", "predicted_radius_m", "predicted_radius_no_fix_m"}},
+                origin=tuple(data["origin"]),
+                target=tuple(tuple(p) for p in data["target"]),
+                obstacles=tuple(tuple(tuple(p) for p in o) for o in data["obstacles"]),
+                auv_route=tuple(Waypoint(**w) for w in data["auv_route"]),
+                beacons=tuple(PlannedBeacon(**b) for b in data["beacons"]),
+                usv_route=tuple(UsvWaypoint(**w) for w in data["usv_route"]),
+                predicted_time_s=tuple(data["predicted_time_s"]),
+                predicted_radius_m=tuple(data["predicted_radius_m"]),
+                predicted_radius_no_fix_m=tuple(data["predicted_radius_no_fix_m"]),
+            )
+        except (KeyError, TypeError) as exc:
+            raise PlanError(f"{path}: malformed plan ({exc})") from None

@@ -1,0 +1,301 @@
+"""Scenario files: TOML in, a validated typed model out, errors that name the field.
+
+Geometry is in local NED metres about ``[origin]`` (x north, y east):
+polygons are lists of ``[x, y]`` points. Two scenarios ship in
+``gateway/planning/scenarios/``; ``load_scenario`` accepts their name or a path.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from shapely.geometry import Point, Polygon
+
+from gateway.nav.filter import FilterParams
+from gateway.nav.models import FloatArray, UsblConstants
+from protocols.geodesy import LocalFrame
+
+SCHEMA_VERSION = 1
+KNOT = 1852.0 / 3600.0
+
+
+class ScenarioError(ValueError):
+    """A scenario file with a missing or invalid field; the message names it."""
+
+
+@dataclass(frozen=True)
+class SensorGrades:
+    """Error terms of the AUV's sensors, shared by the planner's prediction and the simulator."""
+
+    dvl_sigma_mps: float = 0.02
+    dvl_scale_factor_sigma: float = 0.001
+    dvl_rate_hz: float = 5.0
+    dvl_dropout_per_hour: float = 0.0
+    gyro_arw_deg_rt_s: float = 0.05
+    gyro_bias_deg_s: float = 0.0005
+    imu_rate_hz: float = 10.0
+    compass_sigma_deg: float = 1.0
+    compass_bias_sigma_deg: float = 1.5
+    compass_bias_tau_s: float = 1800.0
+    depth_sigma_m: float = 0.05
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    frame: LocalFrame
+    target: Polygon
+    obstacles: tuple[Polygon, ...]
+    start: tuple[float, float]
+    end: tuple[float, float]
+    start_heading_deg: float
+    initial_position_sigma_m: float
+    initial_heading_sigma_deg: float
+    auv_speed_mps: float
+    auv_depth_m: float
+    water_depth_m: float
+    swath_each_side_m: float
+    lane_overlap: float
+    d_max_m: float
+    eta: float
+    usbl: UsblConstants
+    sensors: SensorGrades
+    filter_step_s: float
+    usv_speed_mps: float
+    usv_turn_radius_m: float
+    usv_start: tuple[float, float]
+    deadline_margin_s: float
+    obstacle_margin_m: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def lane_spacing_m(self) -> float:
+        return 2.0 * self.swath_each_side_m * (1.0 - self.lane_overlap)
+
+    @property
+    def beacon_depth_m(self) -> float:
+        """Beacons are moored on the seabed."""
+        return self.water_depth_m
+
+    def initial_covariance(self) -> FloatArray:
+        """What the AUV knows as it dives, over (x, y, theta, compass bias)."""
+        return np.diag([self.initial_position_sigma_m**2, self.initial_position_sigma_m**2,
+                        math.radians(self.initial_heading_sigma_deg) ** 2,
+                        math.radians(self.sensors.compass_bias_sigma_deg) ** 2])
+
+    def filter_params(self) -> FilterParams:
+        """The noise model the gateway's filter and the planner assume for these sensors."""
+        s = self.sensors
+        step = self.filter_step_s
+        return FilterParams(
+            step_s=step,
+            sigma_d=math.hypot(s.dvl_sigma_mps * step / math.sqrt(max(s.dvl_rate_hz * step, 1.0)),
+                               s.dvl_scale_factor_sigma * self.auv_speed_mps * step),
+            sigma_omega=math.radians(s.gyro_arw_deg_rt_s) * math.sqrt(step),
+            sigma_compass=math.radians(s.compass_sigma_deg) / math.sqrt(max(s.imu_rate_hz * step, 1.0)),
+            sigma_compass_bias=math.radians(s.compass_bias_sigma_deg),
+            compass_bias_tau_s=s.compass_bias_tau_s,
+            usbl=self.usbl,
+        )
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a shipped scenario by name (``quick``, ``paper``) or a TOML file by path."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml" and not path.exists():
+        shipped = resources.files("gateway.planning") / "scenarios" / f"{name_or_path}.toml"
+        if not shipped.is_file():
+            names = sorted(p.name[:-5] for p in (resources.files("gateway.planning") / "scenarios").iterdir()
+                           if p.name.endswith(".toml"))
+            raise ScenarioError(f"no scenario file or shipped scenario named {name_or_path!r} "
+                                f"(shipped: {', '.join(names)})")
+        text = shipped.read_text()
+        source = f"shipped scenario {name_or_path!r}"
+    else:
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ScenarioError(f"cannot read scenario {path}: {exc.strerror}") from None
+        source = str(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    return parse_scenario(data, source)
+
+
+class _Reader:
+    """Typed access to a TOML table that names the dotted field in every error."""
+
+    def __init__(self, data: dict[str, Any], where: str, source: str) -> None:
+        self.data, self.where, self.source = data, where, source
+        self.used: set[str] = set()
+
+    def _path(self, key: str) -> str:
+        return f"{self.where}.{key}" if self.where else key
+
+    def fail(self, key: str, problem: str) -> ScenarioError:
+        return ScenarioError(f"{self.source}: field '{self._path(key)}' {problem}")
+
+    def table(self, key: str, required: bool = True) -> _Reader:
+        self.used.add(key)
+        value = self.data.get(key)
+        if value is None and not required:
+            return _Reader({}, self._path(key), self.source)
+        if not isinstance(value, dict):
+            raise self.fail(key, "is missing" if value is None else "must be a table")
+        return _Reader(value, self._path(key), self.source)
+
+    def number(self, key: str, default: float | None = None, lo: float = -math.inf,
+               hi: float = math.inf, lo_open: bool = False) -> float:
+        self.used.add(key)
+        value = self.data.get(key, default)
+        if value is None:
+            raise self.fail(key, "is missing")
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise self.fail(key, f"must be a finite number, got {value!r}")
+        if value < lo or value > hi or (lo_open and value == lo):
+            bound = f"({lo}, {hi}]" if lo_open else f"[{lo}, {hi}]"
+            raise self.fail(key, f"is {value}, must be in {bound}")
+        return float(value)
+
+    def text(self, key: str, default: str | None = None) -> str:
+        self.used.add(key)
+        value = self.data.get(key, default)
+        if not isinstance(value, str):
+            raise self.fail(key, "is missing" if value is None else "must be a string")
+        return value
+
+    def point(self, key: str, default: tuple[float, float] | None = None) -> tuple[float, float]:
+        self.used.add(key)
+        value = self.data.get(key, default)
+        if value is None:
+            raise self.fail(key, "is missing")
+        return _point(value, lambda p: self.fail(key, p))
+
+    def polygon(self, key: str) -> Polygon:
+        self.used.add(key)
+        return _polygon(self.data.get(key), lambda p: self.fail(key, p))
+
+    def check_unknown(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            raise ScenarioError(f"{self.source}: unknown field(s) "
+                                f"{', '.join(self._path(k) for k in unknown)}")
+
+
+def _point(value: Any, fail: Any) -> tuple[float, float]:
+    if (not isinstance(value, list) or len(value) != 2
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
+        raise fail(f"must be a point [x, y] in metres, got {value!r}")
+    return float(value[0]), float(value[1])
+
+
+def _polygon(value: Any, fail: Any) -> Polygon:
+    if not isinstance(value, list) or len(value) < 3:
+        raise fail("must be a list of at least 3 points [x, y]")
+    points = [_point(v, lambda p, i=i: fail(f"point {i} {p}")) for i, v in enumerate(value)]
+    poly = Polygon(points)
+    if not poly.is_valid or poly.area <= 0.0:
+        raise fail("is not a valid simple polygon (self-intersecting or zero area)")
+    return poly
+
+
+def parse_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
+    root = _Reader(data, "", source)
+    version = root.number("version", lo=1)
+    if int(version) != SCHEMA_VERSION:
+        raise root.fail("version", f"is {int(version)}, this planner reads version {SCHEMA_VERSION}")
+    name = root.text("name")
+    origin = root.table("origin")
+    try:
+        frame = LocalFrame(origin.number("lat", lo=-89.9, hi=89.9), origin.number("lon", lo=-180, hi=180))
+    except ValueError as exc:
+        raise origin.fail("lat", str(exc)) from None
+    origin.check_unknown()
+
+    area = root.table("area")
+    target = area.polygon("target")
+    obstacles: list[Polygon] = []
+    raw_obstacles = area.data.get("obstacles", [])
+    area.used.add("obstacles")
+    if not isinstance(raw_obstacles, list):
+        raise area.fail("obstacles", "must be a list of polygons")
+    for i, raw in enumerate(raw_obstacles):
+        obstacles.append(_polygon(raw, lambda p, i=i: area.fail(f"obstacles[{i}]", p)))
+    area.check_unknown()
+
+    auv = root.table("auv")
+    start = auv.point("start")
+    end = auv.point("end", start)
+    speed = auv.number("speed_kn", 5.0, lo=0.0, hi=20.0, lo_open=True) * KNOT
+    depth = auv.number("depth_m", lo=0.0, hi=6000.0)
+    heading = auv.number("start_heading_deg", 0.0, lo=-360, hi=360)
+    # A GNSS fix before the dive; the heading only from the (biased) compass itself.
+    init_pos = auv.number("initial_position_sigma_m", 2.0, lo=0.0, lo_open=True)
+    init_heading = auv.number("initial_heading_sigma_deg", 10.0, lo=0.0, hi=180.0, lo_open=True)
+    auv.check_unknown()
+
+    env = root.table("environment")
+    water_depth = env.number("water_depth_m", lo=0.0, hi=11000.0, lo_open=True)
+    if water_depth <= depth:
+        raise env.fail("water_depth_m", f"is {water_depth} m, must exceed auv.depth_m ({depth} m)")
+    env.check_unknown()
+
+    sonar = root.table("sonar")
+    swath = sonar.number("swath_each_side_m", 75.0, lo=0.0, hi=1000.0, lo_open=True)
+    overlap = sonar.number("lane_overlap", 0.1, lo=0.0, hi=0.9)
+    sonar.check_unknown()
+
+    usbl_t = root.table("usbl")
+    d_max = usbl_t.number("d_max_m", lo=0.0, hi=20000.0, lo_open=True)
+    eta = usbl_t.number("eta", 0.9, lo=0.0, hi=1.0, lo_open=True)
+    usbl = UsblConstants(
+        sound_speed=usbl_t.number("sound_speed_mps", 1500.0, lo=1300.0, hi=1700.0),
+        rel_sound_speed_error=usbl_t.number("rel_sound_speed_error", 0.001, lo=0.0, hi=0.1),
+        timing_error_s=usbl_t.number("timing_error_s", 5e-4, lo=0.0, hi=0.1),
+        rel_phase_error=usbl_t.number("rel_phase_error", 0.01, lo=0.0, hi=0.5),
+        random_to_constant=usbl_t.number("random_to_constant", 1.0, lo=0.0, hi=10.0),
+    )
+    usbl_t.check_unknown()
+
+    sens = root.table("sensors", required=False)
+    defaults = SensorGrades()
+    grades = SensorGrades(**{
+        f: sens.number(f, getattr(defaults, f), lo=0.0,
+                       lo_open=f.endswith(("rate_hz", "tau_s")))
+        for f in SensorGrades.__dataclass_fields__
+    })
+    sens.check_unknown()
+
+    plan_t = root.table("planner", required=False)
+    step = plan_t.number("filter_step_s", 1.0, lo=0.05, hi=10.0)
+    margin_s = plan_t.number("deadline_margin_s", 120.0, lo=0.0)
+    obstacle_margin = plan_t.number("obstacle_margin_m", 50.0, lo=0.0)
+    plan_t.check_unknown()
+
+    usv = root.table("usv")
+    usv_speed = usv.number("speed_kn", 8.0, lo=0.0, hi=40.0, lo_open=True) * KNOT
+    turn_radius = usv.number("turn_radius_m", 20.0, lo=0.0)
+    usv_start = usv.point("start", start)
+    usv.check_unknown()
+    root.check_unknown()
+
+    for label, point in (("auv.start", start), ("auv.end", end), ("usv.start", usv_start)):
+        if any(o.buffer(obstacle_margin).contains(Point(point)) for o in obstacles):
+            raise ScenarioError(f"{source}: field '{label}' {point} lies inside an obstacle's margin")
+
+    return Scenario(
+        name=name, frame=frame, target=target, obstacles=tuple(obstacles), start=start, end=end,
+        start_heading_deg=heading, initial_position_sigma_m=init_pos,
+        initial_heading_sigma_deg=init_heading, auv_speed_mps=speed, auv_depth_m=depth, water_depth_m=water_depth,
+        swath_each_side_m=swath, lane_overlap=overlap, d_max_m=d_max, eta=eta, usbl=usbl,
+        sensors=grades, filter_step_s=step, usv_speed_mps=usv_speed, usv_turn_radius_m=turn_radius,
+        usv_start=usv_start, deadline_margin_s=margin_s, obstacle_margin_m=obstacle_margin,
+    )

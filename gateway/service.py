@@ -1,0 +1,291 @@
+"""The gateway: one TaskGroup, links -> fusion -> missions.
+
+On start it opens the CAN port, the Zenoh session and one MAVLink link per
+vehicle; waits for both autopilots' heartbeats; uploads both missions (and
+downloads them back to check they landed intact); starts the USV ahead of
+the AUV by the plan's lead; and from the first sensor frame on fuses
+DVL/IMU/compass frames and USBL pings, publishes the estimate on Zenoh and
+feeds it to the AUV autopilot as GPS_INPUT. Bad input is rejected, counted
+and logged; nothing of it stops the service. SIGINT/SIGTERM stop it cleanly
+with its summary written.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+from collections import Counter
+from typing import Any
+
+from gateway.config import GatewayConfig
+from gateway.links.can_port import CanPort
+from gateway.links.clock import MissionClock
+from gateway.links.mavlink_link import MavlinkLink
+from gateway.links.process import ready_line, run_until_signalled
+from gateway.links.vehicle_client import CommandError, VehicleClient, heartbeat_message
+from gateway.links.zenoh_port import Subscription, ZenohPort
+from gateway.nav.filter import FilterParams, NavState
+from gateway.nav.fusion import Beacon, Fusion
+from gateway.planning.missions import auv_mission, usv_mission
+from gateway.planning.plan import Plan
+from protocols import can_frames, payloads
+from protocols.acoustic import UsblPing, usbl_ping_key
+from protocols.geodesy import LocalFrame
+from protocols.mavlink_codec import MavlinkCodec, mavlink
+from protocols.mission import MissionError, MissionItem
+from protocols.telemetry import STATUS_KEY, GatewayStatus, NavEstimate, nav_key
+
+log = logging.getLogger("gateway")
+
+ARDUSUB_AUTO = 3
+ROVER_AUTO = 10
+MISSION_STATE_COMPLETE = 5
+GPS_INPUT_IGNORE = (mavlink.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ | mavlink.GPS_INPUT_IGNORE_FLAG_VEL_VERT
+                    | mavlink.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY | mavlink.GPS_INPUT_IGNORE_FLAG_VDOP
+                    | mavlink.GPS_INPUT_IGNORE_FLAG_VERTICAL_ACCURACY)
+UPLOAD_RETRY_S = 2.0
+
+
+class RejectLog:
+    """Logs the first rejections of a kind in full, then one in every hundred."""
+
+    def __init__(self, counters: Counter[str]) -> None:
+        self.counters = counters
+
+    def __call__(self, kind: str, reason: object) -> None:
+        self.counters[kind] += 1
+        n = self.counters[kind]
+        if n <= 5 or n % 100 == 0:
+            log.error("%s #%d: %s", kind, n, reason)
+
+
+class Gateway:
+    def __init__(self, config: GatewayConfig, plan: Plan, clock: MissionClock) -> None:
+        self.config = config
+        self.plan = plan
+        self.clock = clock
+        self.frame = LocalFrame(*plan.origin)
+        self.params = FilterParams.from_dict(plan.filter_params)
+        self.counters: Counter[str] = Counter()
+        self.reject = RejectLog(self.counters)
+        self.sequences = can_frames.SequenceTracker()
+        self.fusion: Fusion | None = None
+        self.last_state: NavState | None = None
+        self.mission: dict[str, Any] = {
+            "auv_uploaded": False, "usv_uploaded": False, "usv_started": False, "auv_started": False,
+            "auv_seq": 0, "auv_total": 0, "auv_state": 0, "auv_complete": False,
+            "usv_seq": 0, "usv_total": 0, "usv_state": 0, "usv_complete": False,
+        }
+        self._can: CanPort | None = None
+        self._zenoh: ZenohPort | None = None
+        self._auv_link: MavlinkLink | None = None
+        self._usv_link: MavlinkLink | None = None
+
+    # -- lifecycle ------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event) -> dict[str, Any]:
+        c = self.config
+        async with (CanPort(c.can) as can_port, ZenohPort(c.zenoh) as zenoh_port,
+                    MavlinkLink(c.mavlink.auv_url, MavlinkCodec(c.mavlink.system_id, c.mavlink.component_id)) as auv,
+                    MavlinkLink(c.mavlink.usv_url, MavlinkCodec(c.mavlink.system_id, c.mavlink.component_id)) as usv):
+            self._can, self._zenoh, self._auv_link, self._usv_link = can_port, zenoh_port, auv, usv
+            usbl_sub = zenoh_port.subscribe(usbl_ping_key(c.vehicle_id))
+            auv_client = VehicleClient(auv, c.mavlink.auv_system, 1, "AUV")
+            usv_client = VehicleClient(usv, c.mavlink.usv_system, 1, "USV")
+            ready_line(zenoh=list(c.zenoh.listen))
+            log.info("gateway up: CAN %s/%s, Zenoh listen %s, AUV %s, USV %s", c.can.interface,
+                     c.can.channel, list(c.zenoh.listen), c.mavlink.auv_url, c.mavlink.usv_url)
+            async with asyncio.TaskGroup() as tg:
+                tasks = [
+                    tg.create_task(self._heartbeats(), name="heartbeats"),
+                    tg.create_task(self._can_loop(can_port), name="can"),
+                    tg.create_task(self._usbl_loop(usbl_sub), name="usbl"),
+                    tg.create_task(self._status_loop(zenoh_port), name="status"),
+                    tg.create_task(self._progress(auv, "auv"), name="auv-progress"),
+                    tg.create_task(self._progress(usv, "usv"), name="usv-progress"),
+                    tg.create_task(self._supervise(auv_client, usv_client), name="supervisor"),
+                ]
+                await stop.wait()
+                log.info("stopping")
+                for task in tasks:
+                    task.cancel()
+            self._publish_status()
+        summary = self.summary()
+        if c.summary is not None:
+            c.summary.write_text(json.dumps(summary, indent=1))
+        return summary
+
+    def summary(self) -> dict[str, Any]:
+        counters = dict(self.counters)
+        if self.fusion is not None:
+            counters.update(self.fusion.counters)
+        state = self.last_state
+        return {
+            "counters": counters,
+            "mission": dict(self.mission),
+            "links": self._links(),
+            "final_estimate": None if state is None else {
+                "time": state.time, "x": state.x, "y": state.y, "theta": state.theta,
+                "horizontal_sigma_m": state.horizontal_sigma},
+        }
+
+    # -- vehicles -----------------------------------------------------------------------
+    async def _heartbeats(self) -> None:
+        hb = heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID)
+        while True:
+            for link in (self._auv_link, self._usv_link):
+                assert link is not None
+                link.send(hb)
+            await asyncio.sleep(1.0)
+
+    async def _supervise(self, auv: VehicleClient, usv: VehicleClient) -> None:
+        timeout = self.config.heartbeat_timeout_s
+        await asyncio.gather(auv.wait_heartbeat(timeout), usv.wait_heartbeat(timeout))
+        log.info("both autopilots heard")
+        usv_items = usv_mission(self.plan)
+        usv_ok = await self._upload(usv, usv_items, "usv")
+        auv_ok = await self._upload(auv, auv_mission(self.plan), "auv")
+        if not (usv_ok and auv_ok and self.config.start_vehicles):
+            return
+        try:
+            t_usv = self.clock.now()
+            if len(usv_items) > 1:  # item 0 is home: a route of only home has nothing to fly
+                await self._start(usv, ROVER_AUTO)
+                self.mission["usv_started"] = True
+                log.info("USV started at t=%.1f; AUV follows after %.0f s", t_usv, self.plan.auv_start_delay_s)
+            await self.clock.sleep_until(t_usv + self.plan.auv_start_delay_s)
+            await self._start(auv, ARDUSUB_AUTO)
+            self.mission["auv_started"] = True
+            log.info("AUV started at t=%.1f", self.clock.now())
+        except CommandError as exc:
+            self.reject("vehicle_command_failures", exc)
+
+    async def _start(self, vehicle: VehicleClient, auto_mode: int) -> None:
+        await vehicle.arm()
+        await vehicle.set_mode(auto_mode)
+        await vehicle.start_mission()
+
+    async def _upload(self, vehicle: VehicleClient, items: list[MissionItem], name: str) -> bool:
+        """Upload, then download back and compare; retried, failures counted and logged."""
+        for attempt in range(1, self.config.upload_attempts + 1):
+            try:
+                await vehicle.upload(items)
+                back = await vehicle.download()
+                if back != items:
+                    raise MissionError(f"{vehicle.name}: downloaded mission differs from the upload")
+            except MissionError as exc:
+                self.reject("mission_upload_failures", f"{exc} (attempt {attempt})")
+                await asyncio.sleep(UPLOAD_RETRY_S)
+                continue
+            self.mission[f"{name}_uploaded"] = True
+            log.info("%s mission uploaded and verified (%d items)", vehicle.name, len(items))
+            return True
+        log.error("%s mission upload abandoned after %d attempts", vehicle.name, self.config.upload_attempts)
+        return False
+
+    async def _progress(self, link: MavlinkLink, name: str) -> None:
+        listener = link.listen("MISSION_CURRENT", "MISSION_ITEM_REACHED")
+        while True:
+            msg = await listener.get()
+            if msg.get_type() == "MISSION_CURRENT":
+                self.mission[f"{name}_seq"] = msg.seq
+                self.mission[f"{name}_total"] = msg.total
+                self.mission[f"{name}_state"] = msg.mission_state
+                if msg.mission_state == MISSION_STATE_COMPLETE and self.mission[f"{name}_started"]:
+                    if not self.mission[f"{name}_complete"]:
+                        log.info("%s mission complete", name.upper())
+                    self.mission[f"{name}_complete"] = True
+            else:
+                self.counters[f"{name}_items_reached"] += 1
+
+    # -- fusion -----------------------------------------------------------------------
+    async def _can_loop(self, port: CanPort) -> None:
+        latency = self.config.sensor_latency_s
+        while True:
+            msg = await port.receive()
+            self.counters["can_frames"] += 1
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                self.reject("can_rejected", f"not a sensor frame: {msg}")
+                continue
+            try:
+                frame = can_frames.decode(msg.arbitration_id, bytes(msg.data))
+            except can_frames.FrameDecodeError as exc:
+                self.reject("can_rejected", exc)
+                continue
+            self.counters["can_lost"] += self.sequences.observe(msg.arbitration_id, frame.seq)
+            name = can_frames.FRAME_NAMES[msg.arbitration_id]
+            t = self.clock.from_wall(msg.timestamp) - latency.get(name, 0.0)
+            if self.fusion is None:
+                self.fusion = self._start_fusion(t)
+            for state in self.fusion.on_frame(frame, t):
+                self._publish_nav(state)
+
+    def _start_fusion(self, t: float) -> Fusion:
+        start = self.plan.auv_route[0]
+        log.info("fusion starts at t=%.2f from the launch fix (%.1f, %.1f)", t, start.x, start.y)
+        return Fusion(start.x, start.y, math.radians(self.plan.auv_start_heading_deg), self.params, t,
+                      sigma_xy0=self.plan.initial_position_sigma_m,
+                      sigma_theta0=math.radians(self.plan.initial_heading_sigma_deg))
+
+    async def _usbl_loop(self, sub: Subscription) -> None:
+        while True:
+            _, payload = await sub.get()
+            self.counters["usbl_pings"] += 1
+            try:
+                ping = payloads.decode(payload, UsblPing)
+            except payloads.PayloadError as exc:
+                self.reject("usbl_rejected", exc)
+                continue
+            if self.fusion is None:
+                self.counters["usbl_before_fusion"] += 1
+                continue
+            bx, by = self.frame.to_local(ping.beacon_lat, ping.beacon_lon)
+            for state in self.fusion.on_usbl(ping, Beacon(ping.beacon_id, bx, by, ping.beacon_depth)):
+                self._publish_nav(state)
+
+    def _publish_nav(self, state: NavState) -> None:
+        assert self._zenoh is not None and self._auv_link is not None and self.fusion is not None
+        self.last_state = state
+        lat, lon = self.frame.to_geo(state.x, state.y)
+        cov = state.covariance[:3, :3]
+        self._zenoh.put(nav_key(self.config.vehicle_id), payloads.encode(NavEstimate(
+            state.time, state.x, state.y, state.theta, tuple(float(v) for v in cov.ravel()),
+            lat, lon, self.fusion.depth, state.compass_bias, self.fusion.health())))
+        self.counters["nav_published"] += 1
+        if self.config.mavlink.nav_feed:
+            yaw_cdeg = round(math.degrees(state.theta) % 360.0 * 100.0) or 36000
+            self._auv_link.send(mavlink.MAVLink_gps_input_message(
+                int(state.time * 1e6), 0, GPS_INPUT_IGNORE, 0, 0, 3, round(lat * 1e7), round(lon * 1e7),
+                -self.fusion.depth, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, state.horizontal_sigma, 0.0, 0, yaw_cdeg))
+
+    # -- status -----------------------------------------------------------------------
+    def _links(self) -> dict[str, int | float | str | bool]:
+        links: dict[str, int | float | str | bool] = {}
+        if self._can is not None:
+            links.update(can_sent=self._can.sent, can_queue_overflow=self._can.overflow)
+        if self._zenoh is not None:
+            links["zenoh_peers"] = self._zenoh.peers()
+        for name, link in (("auv", self._auv_link), ("usv", self._usv_link)):
+            if link is not None:
+                links.update({f"{name}_rx": link.rx, f"{name}_tx": link.tx, f"{name}_bad_data": link.bad_data})
+        return links
+
+    def _publish_status(self) -> None:
+        assert self._zenoh is not None
+        counters = dict(self.counters)
+        if self.fusion is not None:
+            counters.update(self.fusion.counters)
+            counters["health"] = self.fusion.health()
+        self._zenoh.put(STATUS_KEY, payloads.encode(GatewayStatus(
+            self.clock.now(), counters, self._links(), dict(self.mission))))
+
+    async def _status_loop(self, zenoh_port: ZenohPort) -> None:
+        # Status is for people and launchers watching: wall-time paced.
+        while True:
+            self._publish_status()
+            await asyncio.sleep(self.config.status_period_s)
+
+
+def run_gateway(config: GatewayConfig, clock: MissionClock) -> int:
+    return run_until_signalled(Gateway(config, Plan.read(config.plan), clock).run)

@@ -1,0 +1,1 @@
+"""Wire formats of the gateway: pure codecs, no sockets, no asyncio, no clock."""

@@ -1,0 +1,152 @@
+"""``python -m sim_usv --config sim_usv.json --t0 T0 --scale S``: the simulated USV.
+
+Follows its uploaded route on its own GNSS (truth), and at every
+MAV_CMD_DO_GRIPPER release (param1 = beacon slot, param2 = 0) deploys a
+beacon on the seabed below it, which from then on transmits once a second
+on ``acoustic/beacon/{id}/tx``. Readiness and summary lines as sim_vehicle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from gateway.links.clock import MissionClock
+from gateway.links.mavlink_link import MavlinkLink
+from gateway.links.process import ready_line, run_until_signalled
+from gateway.links.zenoh_port import ZenohConfig, ZenohPort
+from protocols import payloads
+from protocols.acoustic import BeaconDeployed, BeaconTx, beacon_deployed_key, beacon_tx_key
+from protocols.geodesy import LocalFrame
+from protocols.mavlink_codec import MavlinkCodec, mavlink
+from protocols.mission import MissionItem
+from protocols.telemetry import Truth, truth_key
+from sim_vehicle.autopilot import MavlinkVehicle
+from sim_vehicle.dynamics import Body, line_of_sight_heading
+
+log = logging.getLogger("sim_usv")
+
+PHYSICS_HZ = 10.0
+PING_PERIOD_S = 1.0
+GRIPPER_RELEASE = 0
+
+
+@dataclass(frozen=True)
+class UsvSimConfig:
+    vehicle_id: str
+    system_id: int
+    mavlink_url: str
+    zenoh: ZenohConfig
+    origin: tuple[float, float]
+    start: tuple[float, float]
+    speed_mps: float
+    max_turn_rate_dps: float
+    lookahead_m: float
+    water_depth_m: float
+    beacon_slots: int
+
+    @classmethod
+    def read(cls, path: Path) -> UsvSimConfig:
+        d = json.loads(Path(path).read_text())
+        return cls(
+            vehicle_id=d["vehicle_id"], system_id=int(d["system_id"]), mavlink_url=d["mavlink_url"],
+            zenoh=ZenohConfig.from_dict(d["zenoh"]), origin=tuple(d["origin"]), start=tuple(d["start"]),
+            speed_mps=d["speed_mps"], max_turn_rate_dps=d["max_turn_rate_dps"],
+            lookahead_m=d["lookahead_m"], water_depth_m=d["water_depth_m"],
+            beacon_slots=int(d["beacon_slots"]),
+        )
+
+
+class UsvSim:
+    def __init__(self, config: UsvSimConfig, clock: MissionClock) -> None:
+        self.c = config
+        self.clock = clock
+        self.frame = LocalFrame(*config.origin)
+        self.body = Body(config.start[0], config.start[1], 0.0)
+        self.deployed: dict[int, BeaconDeployed] = {}
+        self.pings = 0
+        self.rejected_releases = 0
+        self._zenoh: ZenohPort | None = None
+        self._tg: asyncio.TaskGroup | None = None
+        self._beacon_tasks: list[asyncio.Task[None]] = []
+
+    def on_action(self, item: MissionItem) -> None:
+        if item.command != mavlink.MAV_CMD_DO_GRIPPER:
+            return
+        slot = int(item.param1)
+        if int(item.param2) != GRIPPER_RELEASE or not 1 <= slot <= self.c.beacon_slots or slot in self.deployed:
+            self.rejected_releases += 1
+            log.warning("ignoring gripper command slot=%s action=%s", item.param1, item.param2)
+            return
+        lat, lon = self.frame.to_geo(self.body.x, self.body.y)
+        event = BeaconDeployed(slot, lat, lon, self.c.water_depth_m, self.clock.now())
+        self.deployed[slot] = event
+        assert self._zenoh is not None and self._tg is not None
+        self._zenoh.put(beacon_deployed_key(self.c.vehicle_id), payloads.encode(event))
+        self._beacon_tasks.append(self._tg.create_task(self._beacon(event), name=f"beacon-{slot}"))
+        log.info("beacon %d deployed at (%.1f, %.1f)", slot, self.body.x, self.body.y)
+
+    async def _beacon(self, b: BeaconDeployed) -> None:
+        assert self._zenoh is not None
+        key = beacon_tx_key(b.beacon_id)
+        seq = 0
+        async for t in self.clock.ticks(PING_PERIOD_S, start=math.ceil(b.time)):
+            self._zenoh.put(key, payloads.encode(BeaconTx(b.beacon_id, b.lat, b.lon, b.depth, t, seq)))
+            seq = (seq + 1) % 65536
+            self.pings += 1
+
+    async def run(self, stop: asyncio.Event) -> dict[str, Any]:
+        codec = MavlinkCodec(self.c.system_id, 1)
+        async with MavlinkLink(self.c.mavlink_url, codec) as link, ZenohPort(self.c.zenoh) as zenoh_port:
+            self._zenoh = zenoh_port
+            vehicle = MavlinkVehicle(link, mavlink.MAV_TYPE_SURFACE_BOAT, self.frame, on_action=self.on_action)
+            ready_line(mavlink_port=link.local_port)
+            async with asyncio.TaskGroup() as tg:
+                self._tg = tg
+                main = [tg.create_task(vehicle.run(), name="mavlink-vehicle"),
+                        tg.create_task(self._physics(vehicle, zenoh_port), name="physics")]
+                await stop.wait()
+                for task in main + self._beacon_tasks:
+                    task.cancel()
+            return {"beacons_deployed": len(self.deployed), "beacon_transmissions": self.pings,
+                    "mission_completed": vehicle.completed, "rejected_releases": self.rejected_releases}
+
+    async def _physics(self, vehicle: MavlinkVehicle, zenoh_port: ZenohPort) -> None:
+        dt = 1.0 / PHYSICS_HZ
+        t = self.clock.now()
+        next_truth = t
+        while True:
+            await self.clock.sleep_until(t)
+            pos = (self.body.x, self.body.y)  # GNSS: the USV knows where it is
+            vehicle.advance(pos)
+            target = vehicle.target()
+            heading = None if target is None else line_of_sight_heading(
+                pos, vehicle.previous_xy(), (target.x, target.y), self.c.lookahead_m)
+            self.body.step(dt, heading, self.c.speed_mps, math.radians(self.c.max_turn_rate_dps))
+            if t >= next_truth:
+                zenoh_port.put(truth_key(self.c.vehicle_id), payloads.encode(
+                    Truth(t, self.body.x, self.body.y, 0.0, self.body.theta, self.body.speed, 0.0)))
+                next_truth = t + 1.0
+            t += dt
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="sim_usv", description=__doc__)
+    parser.add_argument("--config", type=Path, required=True)
+    parser.add_argument("--t0", type=float, required=True)
+    parser.add_argument("--scale", type=float, default=1.0)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s sim_usv %(levelname)s %(message)s")
+    return run_until_signalled(UsvSim(UsvSimConfig.read(args.config), MissionClock(args.t0, args.scale)).run)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

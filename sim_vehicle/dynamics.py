@@ -1,0 +1,62 @@
+"""Truth kinematics of a vehicle in the horizontal plane, and its guidance.
+
+A unicycle at constant speed with a turn-rate limit, steered by
+line-of-sight guidance along the leg between the previous and the next
+waypoint. Guidance sees only the autopilot's position estimate, so a wrong
+estimate becomes a real track error.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass
+class Body:
+    x: float
+    y: float
+    theta: float
+    speed: float = 0.0
+    yaw_rate: float = 0.0
+
+    def step(self, dt: float, commanded_heading: float | None, cruise_speed: float,
+             max_turn_rate: float, heading_gain: float = 0.5) -> None:
+        """Turn toward ``commanded_heading`` (rate-limited) at cruise speed, or stop."""
+        if commanded_heading is None:
+            self.speed = 0.0
+            self.yaw_rate = 0.0
+            return
+        self.speed = cruise_speed
+        err = wrap(commanded_heading - self.theta)
+        self.yaw_rate = max(-max_turn_rate, min(max_turn_rate, heading_gain * err))
+        # turn, then step (the convention of every model here)
+        self.theta = wrap(self.theta + self.yaw_rate * dt)
+        self.x += self.speed * dt * math.cos(self.theta)
+        self.y += self.speed * dt * math.sin(self.theta)
+
+
+def line_of_sight_heading(position: tuple[float, float], previous: tuple[float, float] | None,
+                          target: tuple[float, float], lookahead: float) -> float:
+    """Heading toward a point ``lookahead`` metres ahead on the leg previous -> target."""
+    px, py = position
+    tx, ty = target
+    if previous is None:
+        return math.atan2(ty - py, tx - px)
+    ax, ay = previous
+    lx, ly = tx - ax, ty - ay
+    length = math.hypot(lx, ly)
+    if length < 1e-6:
+        return math.atan2(ty - py, tx - px)
+    ux, uy = lx / length, ly / length
+    along = (px - ax) * ux + (py - ay) * uy
+    cross = -(px - ax) * uy + (py - ay) * ux
+    aim = min(along + lookahead, length)
+    aim_x, aim_y = ax + aim * ux, ay + aim * uy
+    if abs(cross) > lookahead:  # far off the leg: head straight back to it
+        aim_x, aim_y = ax + max(along, 0.0) * ux, ay + max(along, 0.0) * uy
+    return math.atan2(aim_y - py, aim_x - px)
