@@ -151,6 +151,7 @@ class SystemConfig:
     can_channel: str = CAN_GROUP
     vehicle_id: str = "auv1"
     usv_id: str = "usv1"
+    start_vehicles: bool = True
 
     def write(self) -> dict[str, Path]:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -185,6 +186,7 @@ class SystemConfig:
         gateway = "\n".join([
             "version = 1", f'vehicle_id = "{self.vehicle_id}"', f'usv_id = "{self.usv_id}"',
             'plan = "plan.json"', 'summary = "gateway_summary.json"',
+            f"start_vehicles = {'true' if self.start_vehicles else 'false'}",
             "[can]", f'interface = "{self.can_interface}"', f'channel = "{self.can_channel}"',
             "[zenoh]", f'listen = ["{endpoint(p.zenoh_gateway)}"]', "connect = []",
             "[mavlink]", f'auv_url = "udpout:127.0.0.1:{p.mavlink_auv}"',

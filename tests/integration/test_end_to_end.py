@@ -1,0 +1,84 @@
+"""The three processes on real links, end to end."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from gateway.launcher import System, SystemConfig, endpoint
+from gateway.links.mavlink_link import MavlinkLink
+from gateway.links.vehicle_client import VehicleClient, heartbeat_message
+from gateway.links.zenoh_port import ZenohConfig, ZenohPort
+from gateway.planning.missions import auv_mission, usv_mission
+from gateway.planning.planner import make_plan
+from gateway.planning.scenario import load_scenario
+from protocols import payloads
+from protocols.mavlink_codec import MavlinkCodec, mavlink
+from protocols.telemetry import STATUS_KEY, GatewayStatus
+
+pytestmark = pytest.mark.integration
+
+GCS_SYSTEM, GCS_COMPONENT = 245, 190  # a second client, as a ground station would be
+
+
+@pytest.mark.asyncio
+async def test_gateway_upload_lands_on_both_simulators_and_downloads_back_identical(
+        tmp_path: Path, isolated_netns: None) -> None:
+    scenario = load_scenario("quick")
+    plan = make_plan(scenario)
+    config = SystemConfig(tmp_path, scenario, plan, scale=1.0, seed=1, start_vehicles=False,
+                          can_channel="239.74.163.12")
+    async with System(config) as system:
+        observer = ZenohConfig(listen=(endpoint(config.ports.zenoh_observer),),
+                               connect=(endpoint(config.ports.zenoh_gateway),))
+        async with ZenohPort(observer) as port:
+            status = port.subscribe(STATUS_KEY)
+            async with asyncio.timeout(60):
+                while True:
+                    s = payloads.decode((await status.get())[1], GatewayStatus)
+                    if s.mission["auv_uploaded"] and s.mission["usv_uploaded"]:
+                        break
+        for port_no, system_id, expected in ((config.ports.mavlink_auv, 1, auv_mission(plan)),
+                                             (config.ports.mavlink_usv, 2, usv_mission(plan))):
+            codec = MavlinkCodec(GCS_SYSTEM, GCS_COMPONENT)
+            async with MavlinkLink(f"udpout:127.0.0.1:{port_no}", codec) as link:
+                client = VehicleClient(link, system_id, 1)
+                link.send(heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID))
+                await client.wait_heartbeat(10)
+                assert await client.download() == expected
+        codes = await system.stop()
+    assert codes == {"gateway": 0, "sim_vehicle": 0, "sim_usv": 0}
+
+
+def _demo(out: Path, *extra: str) -> dict[str, Any]:
+    result = subprocess.run([sys.executable, "-m", "gateway.cli", "demo", "--out", str(out), "--no-progress",
+                             *extra], capture_output=True, text=True, timeout=400)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "AUV acoustic transmissions" in result.stdout
+    report: dict[str, Any] = json.loads((out / "report.json").read_text())
+    assert (out / "map.png").stat().st_size > 10_000
+    return report
+
+
+def test_demo_with_beacons_bounds_the_error_that_dead_reckoning_lets_grow(
+        tmp_path: Path, isolated_netns: None) -> None:
+    with_beacons = _demo(tmp_path / "beacons")
+    without = _demo(tmp_path / "none", "--no-beacons")
+    for report in (with_beacons, without):
+        assert report["mission_completed"] is True
+        assert report["auv_acoustic_transmissions"] == 0
+        assert report["can_rejected"] == 0
+        assert set(report["exit_codes"].values()) == {0}
+    assert with_beacons["coverage_fraction"] >= 0.9
+    assert with_beacons["beacons_deployed"] == with_beacons["beacons_planned"] >= 1
+    assert with_beacons["fixes_accepted"] >= 20
+    assert without["beacons_deployed"] == 0 and without["fixes_accepted"] == 0
+    # Same seed, same sensor errors: only the beacons differ.
+    assert with_beacons["rmse_m"] < 0.5 * without["rmse_m"]
+    assert with_beacons["max_error_m"] < 0.75 * without["max_error_m"]
