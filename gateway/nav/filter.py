@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+import scipy.linalg
 from scipy.stats import chi2
 
 from gateway.nav import models
@@ -55,6 +56,13 @@ class FilterParams:
         return self.sigma_compass_bias**2 * (1.0 - self.bias_decay**2)
 
 
+def nearest_positive_definite(a: FloatArray, floor: float = 1e-12) -> FloatArray:
+    """Symmetrise and clip the eigenvalues to a small positive floor (broadcasting)."""
+    w, v = np.linalg.eigh(0.5 * (a + np.swapaxes(a, -1, -2)))
+    w = np.maximum(w, floor * np.maximum(w.max(axis=-1, keepdims=True), floor))
+    return np.asarray(np.einsum("...ij,...j,...kj->...ik", v, w, v))
+
+
 @dataclass(frozen=True, slots=True)
 class NavState:
     time: float
@@ -87,9 +95,10 @@ class NavFilter:
     def __init__(self, x0: FloatArray, p0: FloatArray, params: FilterParams, time: float = 0.0) -> None:
         self.params = params
         self.time = time
+        self.cholesky_recoveries = 0
         points = MerweScaledSigmaPoints(
             STATE_DIM, alpha=params.alpha, beta=params.beta, kappa=params.kappa,
-            subtract=models.residual_state,
+            sqrt_method=self._sqrt, subtract=models.residual_state,
         )
         self._ukf = UnscentedKalmanFilter(
             dim_x=STATE_DIM, dim_z=1, dt=params.step_s, hx=models.compass_h, fx=self._fx,
@@ -98,6 +107,15 @@ class NavFilter:
         self._ukf.x = np.asarray(x0, dtype=np.float64).copy()
         self._ukf.P = np.asarray(p0, dtype=np.float64).copy()
         self._gate = {dim: float(chi2.ppf(params.gate_probability, dim)) for dim in (1, 2)}
+
+    def _sqrt(self, a: FloatArray) -> FloatArray:
+        """Upper Cholesky factor (filterpy's convention), repairing a covariance that lost
+        positive definiteness to round-off instead of letting the filter die."""
+        try:
+            return scipy.linalg.cholesky(a)
+        except np.linalg.LinAlgError:
+            self.cholesky_recoveries += 1
+            return scipy.linalg.cholesky(nearest_positive_definite(a))
 
     @staticmethod
     def _fx(s: FloatArray, dt: float, u: FloatArray, decay: float) -> FloatArray:

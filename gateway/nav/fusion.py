@@ -172,6 +172,7 @@ class Fusion:
         while self._history and self._history[0].t_end < t - HISTORY_S:
             self._history.popleft()
         self.counters["filter_steps"] += 1
+        self.counters["cholesky_recoveries"] = self.filter.cholesky_recoveries
         self._d = self._omega = 0.0
         self._held = False
         self._compass.clear()

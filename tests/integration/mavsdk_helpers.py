@@ -7,7 +7,8 @@
   float32, every NaN the same), compared field by field.
 * :func:`mavsdk_client`: MAVSDK as a ground station (``mission_raw``) talking to
   a vehicle listening on 127.0.0.1.
-* :class:`MavsdkAutopilot` and the :func:`mavsdk_autopilots` fixture: MAVSDK as
+* :class:`MavsdkAutopilot` and the ``mavsdk_autopilots`` fixture (import
+  :func:`mavsdk_autopilots_fixture` into a test module to use it): MAVSDK as
   a vehicle (``mission_raw_server``) listening on ``udpin://127.0.0.1:PORT``,
   handing incoming missions to the event loop.
 * :func:`mavsdk_native_threads`: the native threads MAVSDK starts, to check
@@ -194,6 +195,7 @@ class MavsdkAutopilot:
     received: list[IncomingMission] = field(default_factory=list)
     mission: asyncio.Future[IncomingMission] = field(init=False)
     _mavsdk: Mavsdk | None = field(default=None, init=False)
+    _server: MissionRawServer | None = field(default=None, init=False)
 
     async def start(self) -> MavsdkAutopilot:
         loop = asyncio.get_running_loop()
@@ -204,7 +206,9 @@ class MavsdkAutopilot:
         await self._mavsdk.add_any_connection(f"udpin://{LOOPBACK}:{self.port}")
         # The sync plugin's callback subscription is in place at once (the asyncio
         # wrapper's generator would only subscribe when first iterated).
-        server = MissionRawServer(await self._mavsdk.server_component())
+        # Keep the plugin referenced: MAVSDK tracks plugins weakly, and a collected
+        # plugin takes its subscription with it (the callback would silently stop).
+        self._server = server = MissionRawServer(await self._mavsdk.server_component())
 
         def on_incoming(result: MissionRawServerResult, plan: Any, _user_data: Any) -> None:
             # MAVSDK's callback thread: copy the plan now, then hop into the loop.
@@ -234,12 +238,13 @@ class MavsdkAutopilot:
     def destroy(self) -> None:
         if self._mavsdk is not None:
             self._mavsdk.destroy()  # idempotent; releases server component, plugin, subscription
+        self._server = None
         if not self.mission.done():
             self.mission.cancel()
 
 
-@pytest_asyncio.fixture
-async def mavsdk_autopilots() -> AsyncIterator[Callable[[int, int], Awaitable[MavsdkAutopilot]]]:
+@pytest_asyncio.fixture(name="mavsdk_autopilots")
+async def mavsdk_autopilots_fixture() -> AsyncIterator[Callable[[int, int], Awaitable[MavsdkAutopilot]]]:
     """Factory ``await start(port, system_id)``; every autopilot is destroyed at teardown."""
     started: list[MavsdkAutopilot] = []
 

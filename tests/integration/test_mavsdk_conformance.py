@@ -31,7 +31,7 @@ from mavsdk.vehicle import Vehicle
 from mavsdk_helpers import (
     MavsdkAutopilot,
     assert_same_items,
-    mavsdk_autopilots,  # noqa: F401  (fixture)
+    mavsdk_autopilots_fixture,  # noqa: F401  (the mavsdk_autopilots fixture)
     mavsdk_client,
     mavsdk_native_threads,
     route_mavsdk_logs,
@@ -44,8 +44,8 @@ from gateway.links.mavlink_link import MavlinkLink
 from gateway.links.vehicle_client import VehicleClient, heartbeat_message
 from gateway.links.zenoh_port import ZenohConfig, ZenohPort
 from gateway.planning.missions import auv_mission, usv_mission
-from gateway.planning.planner import make_plan
 from gateway.planning.plan import Plan
+from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
 from protocols import payloads
 from protocols.mavlink_codec import MavlinkCodec, mavlink
