@@ -170,7 +170,8 @@ class SystemConfig:
             "usbl": {"d_max_m": self.plan.d_max_m, "sound_speed": s.usbl.sound_speed,
                      "rel_sound_speed_error": s.usbl.rel_sound_speed_error,
                      "timing_error_s": s.usbl.timing_error_s, "rel_phase_error": s.usbl.rel_phase_error,
-                     "random_to_constant": s.usbl.random_to_constant},
+                     "random_to_constant": s.usbl.random_to_constant,
+                     "angle_floor_rad": s.usbl.angle_floor_rad},
             "seed": self.seed, "initial_position_sigma_m": s.initial_position_sigma_m,
             "initial_heading_sigma_deg": 0.0,
         }

@@ -20,6 +20,10 @@ from dataclasses import asdict, fields, is_dataclass
 from typing import Any, ClassVar, Protocol, TypeVar
 
 
+# Ours are a few hundred bytes; anything this large is not one of them.
+MAX_PAYLOAD_BYTES = 65536
+
+
 class PayloadError(ValueError):
     """A payload that is not valid JSON of the expected schema."""
 
@@ -40,10 +44,13 @@ def encode(message: Schema) -> bytes:
 
 def decode(payload: bytes, cls: type[T]) -> T:
     """Parse and validate ``payload`` as ``cls``; raise ``PayloadError`` otherwise."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise PayloadError(f"{cls.SCHEMA}: payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
     try:
         body = json.loads(payload)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise PayloadError(f"{cls.SCHEMA}: not JSON ({exc})") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        # ValueError covers JSONDecodeError and integers past Python's digit limit
+        raise PayloadError(f"{cls.SCHEMA}: not JSON ({type(exc).__name__}: {str(exc)[:120]})") from None
     if not isinstance(body, dict):
         raise PayloadError(f"{cls.SCHEMA}: expected a JSON object, got {type(body).__name__}")
     schema = body.pop("schema", None)
@@ -67,10 +74,14 @@ def _coerce(schema: str, name: str, value: Any, hint: Any) -> Any:
     where = f"{schema}: field '{name}'"
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise PayloadError(f"{where} must be a number, got {value!r}")
-        if not math.isfinite(value):
+            raise PayloadError(f"{where} must be a number, got {_short(value)}")
+        try:
+            number = float(value)
+        except OverflowError:
+            raise PayloadError(f"{where} is out of range, got {_short(value)}") from None
+        if not math.isfinite(number):
             raise PayloadError(f"{where} must be finite, got {value!r}")
-        return float(value)
+        return number
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise PayloadError(f"{where} must be an integer, got {value!r}")
@@ -87,13 +98,22 @@ def _coerce(schema: str, name: str, value: Any, hint: Any) -> Any:
     if origin is dict:
         if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
             raise PayloadError(f"{where} must be an object, got {value!r}")
+        out: dict[str, Any] = {}
         for key, item in value.items():
+            if isinstance(item, float) and not math.isfinite(item):
+                raise PayloadError(f"{where} entry '{key}' must be finite, got {item!r}")
             if not isinstance(item, int | float | str | bool):
-                raise PayloadError(f"{where}['{key}'] must be a scalar, got {item!r}")
-        return dict(value)
+                raise PayloadError(f"{where} entry '{key}' must be a scalar, got {_short(item)}")
+            out[key] = item
+        return out
     if origin is types.UnionType:  # pragma: no cover - not used by our schemas yet
         raise TypeError(f"unsupported field type {hint}")
     raise TypeError(f"unsupported field type {hint} for {where}")
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def require(condition: bool, message: str) -> None:

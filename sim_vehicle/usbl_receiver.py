@@ -27,6 +27,7 @@ class UsblConfig:
     timing_error_s: float = 5e-4
     rel_phase_error: float = 0.01
     random_to_constant: float = 1.0
+    angle_floor_rad: float = 0.0017453292519943296  # no axis resolves angles better than 0.1 deg
     latency_s: float = 0.2  # driver latency after reception
 
 
@@ -40,12 +41,12 @@ class UsblReceiver:
         self.transmissions = 0  # passive: stays zero, reported for the record
 
     def _sigma(self, slant: float, cosines: np.ndarray) -> np.ndarray:
-        """Eq. 9 per array axis."""
+        """Eq. 9 per array axis, with the angular floor in quadrature."""
         c = self.c
         travel = slant / c.sound_speed
         rel = math.sqrt((2 * c.rel_sound_speed_error) ** 2 + (c.timing_error_s / travel) ** 2
                         + c.rel_phase_error**2)
-        return np.asarray(slant * np.abs(cosines) * rel)
+        return np.asarray(slant * np.sqrt((cosines * rel) ** 2 + c.angle_floor_rad**2))
 
     def hear(self, tx: BeaconTx, beacon_ned: tuple[float, float, float],
              auv: tuple[float, float, float, float]) -> UsblPing | None:

@@ -102,14 +102,19 @@ class UsblConstants:
     timing_error_s: float = 5e-4  # dT
     rel_phase_error: float = 0.01  # dphi / phi
     random_to_constant: float = 1.0  # random part equal to the constant part
+    # Eq. 9 makes an axis's error proportional to |cos| of its angle, so a beacon
+    # dead ahead would have an exact bearing (a singular covariance). Real arrays
+    # resolve angles no better than about a tenth of a degree: a floor, in
+    # quadrature, per axis.
+    angle_floor_rad: float = 0.0017453292519943296  # 0.1 deg
 
 
 def usbl_axis_sigma(slant: FloatArray, direction_cos: FloatArray, k: UsblConstants) -> FloatArray:
-    """Eq. 9: ``sigma = r |cos a| sqrt((2 dc/c)^2 + (dT/T)^2 + (dphi/phi)^2)`` of one part.
+    """Eq. 9: ``sigma = r sqrt(cos^2 a ((2 dc/c)^2 + (dT/T)^2 + (dphi/phi)^2) + floor^2)``.
 
     ``direction_cos`` is the cosine of the angle between the line of sight and
-    the array axis. Returns the sigma of the constant part; the random part
-    has ``random_to_constant`` times that.
+    the array axis; ``floor`` is ``angle_floor_rad``. Returns the sigma of the
+    constant part; the random part has ``random_to_constant`` times that.
     """
     travel_time = slant / k.sound_speed
     rel = np.sqrt(
@@ -117,7 +122,7 @@ def usbl_axis_sigma(slant: FloatArray, direction_cos: FloatArray, k: UsblConstan
         + (k.timing_error_s / travel_time) ** 2
         + k.rel_phase_error**2
     )
-    return np.asarray(slant * np.abs(direction_cos) * rel)
+    return np.asarray(slant * np.sqrt((direction_cos * rel) ** 2 + k.angle_floor_rad**2))
 
 
 def usbl_noise(slant: FloatArray, azimuth: FloatArray, dz: float, k: UsblConstants) -> FloatArray:

@@ -20,6 +20,7 @@ from shapely.geometry.base import BaseGeometry
 from shapely.ops import unary_union
 
 from gateway.nav.models import FloatArray
+from gateway.planning.transit import circumscribed_keep_out
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,7 +36,7 @@ class Lane:
 def free_area(target: Polygon, obstacles: tuple[Polygon, ...], margin: float) -> BaseGeometry:
     if not obstacles:
         return target
-    return target.difference(unary_union([o.buffer(margin) for o in obstacles]))
+    return target.difference(unary_union([circumscribed_keep_out(o, margin) for o in obstacles]))
 
 
 def candidate_directions(area: Polygon) -> list[float]:

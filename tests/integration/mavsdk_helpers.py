@@ -26,6 +26,7 @@ import math
 import os
 import struct
 import threading
+import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -88,7 +89,12 @@ def _float32(value: float) -> float | str:
 
 
 def wire_fields(item: Any) -> tuple[int | float | str, ...]:
-    """Any mission item (ours, MAVSDK's client or server one) as MISSION_ITEM_INT field values."""
+    """Any mission item (ours, MAVSDK's client or server one) as MISSION_ITEM_INT field values.
+
+    A tuple is taken to be such values already (as :class:`IncomingMission` holds them).
+    """
+    if isinstance(item, tuple):
+        return item
     return tuple(_float32(getattr(item, f)) if f in _FLOATS else int(getattr(item, f)) for f in FIELDS)
 
 
@@ -139,6 +145,22 @@ def mavsdk_native_threads() -> set[int]:
         if int(tid) not in python and name == process_name:
             found.add(int(tid))
     return found
+
+
+def new_native_threads(before: set[int], settle_s: float = 2.0) -> set[int]:
+    """Threads of :func:`mavsdk_native_threads` not in ``before`` that do not go away.
+
+    A joined thread (``pthread_join`` returned, or Python's ``Thread.join``)
+    can still be listed in ``/proc/self/task`` for a few milliseconds while
+    the kernel finishes its exit, so give such threads ``settle_s`` to vanish;
+    a thread that is really left running stays and is reported.
+    """
+    deadline = time.monotonic() + settle_s
+    left = mavsdk_native_threads() - before
+    while left and time.monotonic() < deadline:
+        time.sleep(0.01)
+        left &= mavsdk_native_threads()
+    return left
 
 
 # --------------------------------------------------------------------------

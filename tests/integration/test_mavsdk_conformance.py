@@ -34,6 +34,7 @@ from mavsdk_helpers import (
     mavsdk_autopilots_fixture,  # noqa: F401  (the mavsdk_autopilots fixture)
     mavsdk_client,
     mavsdk_native_threads,
+    new_native_threads,
     route_mavsdk_logs,
     to_mavsdk,
     wire_fields,
@@ -73,7 +74,7 @@ def mavsdk_logs() -> Iterator[None]:
 def no_mavsdk_threads_left() -> Iterator[None]:
     before = mavsdk_native_threads()
     yield
-    left = mavsdk_native_threads() - before
+    left = new_native_threads(before)
     assert not left, f"MAVSDK left native threads behind: {sorted(left)}"
 
 

@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pyproj import Geod
 
 from gateway.nav import models
-from gateway.nav.models import BIAS, THETA, X, Y, UsblConstants
+from gateway.nav.models import BIAS, THETA, UsblConstants, X, Y
 from protocols.geodesy import LocalFrame
 
 WGS84 = Geod(ellps="WGS84")
@@ -223,53 +223,78 @@ def test_usbl_h_broadcasts() -> None:
 
 
 K = UsblConstants()
+K_EQ9 = UsblConstants(angle_floor_rad=0.0)  # the paper's eq. 9 alone, without the angular floor
 
 
 def test_eq9_hand_computed_at_100_m() -> None:
     dt_over_t = 5e-4 * 1500.0 / 100.0  # dT / T with T = r / c
     expected = 100.0 * math.sqrt((2 * 0.001) ** 2 + dt_over_t**2 + 0.01**2)
     assert expected == pytest.approx(1.26590, abs=1e-5)
-    assert float(models.usbl_axis_sigma(np.asarray(100.0), np.asarray(1.0), K)) == pytest.approx(expected,
+    assert float(models.usbl_axis_sigma(np.asarray(100.0), np.asarray(1.0), K_EQ9)) == pytest.approx(expected,
                                                                                                rel=1e-12)
 
 
 def test_eq9_scales_with_abs_cos() -> None:
-    full = float(models.usbl_axis_sigma(np.asarray(300.0), np.asarray(1.0), K))
+    full = float(models.usbl_axis_sigma(np.asarray(300.0), np.asarray(1.0), K_EQ9))
     for c in (-1.0, -0.5, 0.0, 0.25, 0.8):
-        sigma = float(models.usbl_axis_sigma(np.asarray(300.0), np.asarray(c), K))
+        sigma = float(models.usbl_axis_sigma(np.asarray(300.0), np.asarray(c), K_EQ9))
         assert sigma == pytest.approx(abs(c) * full, abs=1e-12)
 
 
 def test_eq9_grows_with_range() -> None:
     r = np.array([10.0, 50.0, 100.0, 300.0, 1000.0, 2000.0])
-    sigma = models.usbl_axis_sigma(r, np.ones_like(r), K)
+    sigma = models.usbl_axis_sigma(r, np.ones_like(r), K_EQ9)
     assert np.all(np.diff(sigma) > 0)
     # far away the relative terms dominate: sigma ~ r * sqrt((2 dc/c)^2 + (dphi/phi)^2)
     rel = math.sqrt(0.002**2 + 0.01**2)
     assert sigma[-1] / r[-1] == pytest.approx(rel, rel=1e-3)
     # and the timing term keeps it at c * dT near the array
-    assert float(models.usbl_axis_sigma(np.asarray(1e-3), np.asarray(1.0), K)) == pytest.approx(
+    assert float(models.usbl_axis_sigma(np.asarray(1e-3), np.asarray(1.0), K_EQ9)) == pytest.approx(
         1500.0 * 5e-4, rel=1e-3)
     # doubling the range less than doubles sigma (the timing term is constant in metres)
     assert 1.0 < sigma[2] / sigma[1] < 2.0
 
 
+def test_angle_floor_keeps_an_on_axis_bearing_uncertain() -> None:
+    sigma = float(models.usbl_axis_sigma(np.asarray(100.0), np.asarray(0.0), K))
+    assert sigma == pytest.approx(100.0 * K.angle_floor_rad)
+    full = float(models.usbl_axis_sigma(np.asarray(100.0), np.asarray(1.0), K))
+    assert full == pytest.approx(math.hypot(1.26590, 100.0 * K.angle_floor_rad), abs=1e-5)
+
+
 def test_eq9_constants_are_used() -> None:
     k = UsblConstants(sound_speed=1480.0, rel_sound_speed_error=0.002, timing_error_s=1e-3,
-                      rel_phase_error=0.02)
+                      rel_phase_error=0.02, angle_floor_rad=0.0)
     expected = 200.0 * 0.6 * math.sqrt(0.004**2 + (1e-3 * 1480.0 / 200.0) ** 2 + 0.02**2)
     assert float(models.usbl_axis_sigma(np.asarray(200.0), np.asarray(0.6), k)) == pytest.approx(expected)
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.floats(1.0, 5000.0), st.floats(-math.pi, math.pi), st.floats(0.0, 0.95))
-def test_usbl_noise_is_symmetric_positive_definite(slant: float, azimuth: float, dz_frac: float) -> None:
-    dz = dz_frac * slant
+def _assert_spd(slant: float, azimuth: float, dz: float) -> None:
     r = models.usbl_noise(np.asarray(slant), np.asarray(azimuth), dz, K)
     assert r.shape == (2, 2)
     assert np.all(np.isfinite(r))
     assert r[0, 1] == r[1, 0]
-    assert np.all(np.linalg.eigvalsh(r) > 0)
+    assert np.all(np.linalg.eigvalsh(r) > 0), f"R not positive definite: {r.tolist()}"
+
+
+@settings(max_examples=300, deadline=None)
+@example(slant=100.0, azimuth=0.0, dz_frac=0.0)
+@example(slant=100.0, azimuth=0.0, dz_frac=0.3)
+@example(slant=500.0, azimuth=math.pi / 2, dz_frac=0.1)
+@given(slant=st.floats(1.0, 5000.0), azimuth=st.floats(-math.pi, math.pi), dz_frac=st.floats(0.0, 0.95))
+def test_usbl_noise_is_symmetric_positive_definite(slant: float, azimuth: float, dz_frac: float) -> None:
+    _assert_spd(slant, azimuth, dz_frac * slant)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(1.0, 5000.0), st.floats(-math.pi, math.pi), st.floats(0.0, 0.95))
+def test_usbl_noise_is_symmetric_positive_definite_off_the_array_axes(
+        slant: float, azimuth: float, dz_frac: float) -> None:
+    """The part of the property that holds today: away from the axes (see the xfail above)."""
+    off_axis = abs(math.remainder(azimuth, math.pi / 2))
+    if off_axis < 0.01:
+        azimuth += 0.02
+    _assert_spd(slant, azimuth, dz_frac * slant)
 
 
 def test_usbl_noise_batch_and_range_growth() -> None:

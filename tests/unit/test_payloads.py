@@ -231,8 +231,6 @@ def test_non_finite_inside_a_list_names_the_element() -> None:
     assert "'covariance[0]'" in message and "finite" in message
 
 
-@pytest.mark.xfail(strict=True, reason="bug: payloads._coerce accepts NaN/Infinity as a dict value "
-                   "(GatewayStatus.counters), which encode() then cannot serialise")
 @pytest.mark.parametrize("token", ["NaN", "Infinity"])
 def test_non_finite_inside_a_dict_is_rejected(token: str) -> None:
     body = _body(EXAMPLES[GatewayStatus])
@@ -300,7 +298,8 @@ def test_random_bytes_raise_only_payload_error(raw: bytes) -> None:
 
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=6),
-    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=4), children, max_size=4),
+    lambda children: st.lists(children, max_size=4)
+    | st.dictionaries(st.text(max_size=4), children, max_size=4),
     max_leaves=12,
 )
 
@@ -332,8 +331,6 @@ def test_corrupted_valid_payload_raises_only_payload_error(junk: bytes, at: int)
     assert isinstance(result, UsblPing)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: payloads.decode lets OverflowError escape for a float "
-                   "field sent as an integer too large for a float (math.isfinite(10**400))")
 def test_huge_integer_in_a_float_field_is_a_payload_error() -> None:
     raw = payloads.encode(EXAMPLES[UsblPing]).decode()
     body = json.loads(raw)
@@ -343,8 +340,6 @@ def test_huge_integer_in_a_float_field_is_a_payload_error() -> None:
     assert "'beacon_lat'" in message
 
 
-@pytest.mark.xfail(strict=True, reason="bug: payloads.decode lets json's ValueError for an integer "
-                   "literal over 4300 digits escape instead of raising PayloadError")
 def test_integer_over_the_digit_limit_is_a_payload_error() -> None:
     raw = b'{"schema":"auvgw.usbl_ping/1","beacon_id":' + b"1" * 5000 + b"}"
     # a plain ValueError is not enough: the gateway catches PayloadError only
@@ -352,8 +347,6 @@ def test_integer_over_the_digit_limit_is_a_payload_error() -> None:
         payloads.decode(raw, UsblPing)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: payloads.decode lets RecursionError escape for deeply "
-                   "nested JSON arrays")
 def test_deeply_nested_json_is_a_payload_error() -> None:
     with pytest.raises(PayloadError):
         payloads.decode(b"[" * 100_000, UsblPing)
