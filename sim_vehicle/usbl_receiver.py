@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocols.acoustic import BeaconTx, UsblPing
+from sim_vehicle.batch import usbl_axis_sigma
 
 
 @dataclass(frozen=True)
@@ -41,12 +42,9 @@ class UsblReceiver:
         self.transmissions = 0  # passive: stays zero, reported for the record
 
     def _sigma(self, slant: float, cosines: np.ndarray) -> np.ndarray:
-        """Eq. 9 per array axis, with the angular floor in quadrature."""
         c = self.c
-        travel = slant / c.sound_speed
-        rel = math.sqrt((2 * c.rel_sound_speed_error) ** 2 + (c.timing_error_s / travel) ** 2
-                        + c.rel_phase_error**2)
-        return np.asarray(slant * np.sqrt((cosines * rel) ** 2 + c.angle_floor_rad**2))
+        return usbl_axis_sigma(np.asarray(slant), cosines, c.sound_speed, c.rel_sound_speed_error,
+                               c.timing_error_s, c.rel_phase_error, c.angle_floor_rad)
 
     def hear(self, tx: BeaconTx, beacon_ned: tuple[float, float, float],
              auv: tuple[float, float, float, float]) -> UsblPing | None:

@@ -150,3 +150,71 @@ def predict_error(path: NominalPath, params: FilterParams, p0: FloatArray,
         bias[k + 1] = prop.bias
         cov[k + 1] = prop.p
     return PredictedError(bias=bias, covariance=cov, radius=radius)
+
+
+@dataclass(frozen=True, slots=True)
+class DeadReckoningMoments:
+    bias: FloatArray  # (n+1, 2) E[error]
+    covariance: FloatArray  # (n+1, 2, 2) Cov[error]
+
+
+def dead_reckoning_moments(path: NominalPath, sigma_d: float, sigma_omega: float,
+                           sigma_theta0: float = 0.0, block: int = 512) -> DeadReckoningMoments:
+    """Exact mean and covariance of pure dead reckoning (no compass) along ``path``.
+
+    The paper's model: ``d_i + N(0, sigma_d^2)``, ``omega_i + N(0, sigma_omega^2)``,
+    so the heading error before step i's move is ``e_i ~ N(0, v_i)`` with
+    ``v_i = sigma_theta0^2 + i sigma_omega^2`` (turn first, then step). With
+    ``A_i = theta_i + e_i``: ``E cos A_i = cos theta_i exp(-v_i/2)`` (eq. 4), and
+    for the second moments ``A_i - A_j ~ N(theta_i - theta_j, |i-j| s^2)``,
+    ``A_i + A_j ~ N(theta_i + theta_j, 4 v_min + |i-j| s^2)``, which give
+    ``E[cos A_i cos A_j]`` and the others in closed form. The double sums are
+    accumulated over steps in blocks, O(n^2) work in O(block * n) memory.
+    """
+    d = path.u[:, 0]
+    theta = path.theta[1:]  # heading used by each step's move
+    n = len(d)
+    i = np.arange(1, n + 1, dtype=np.float64)
+    v = sigma_theta0**2 + i * sigma_omega**2
+    c, s = np.cos(theta), np.sin(theta)
+    damp = np.exp(-v / 2.0)
+    mean_x = np.concatenate([[0.0], np.cumsum(d * c * (damp - 1.0))])
+    mean_y = np.concatenate([[0.0], np.cumsum(d * s * (damp - 1.0))])
+    ex = d * c * damp  # E of each step's x move
+    ey = d * s * damp
+    # Row sums R[i] = sum_{j<=i} M_ij for the three second-moment kernels; then
+    # S(n) = sum_{i,j<=n} M_ij = S(n-1) + 2 R[n] - M_nn.
+    rows = np.zeros((n, 3))
+    diag = np.zeros((n, 3))
+    for start in range(0, n, block):
+        idx = np.arange(start, min(start + block, n))
+        jj = np.arange(n)
+        lag = np.abs(idx[:, None] - jj[None, :]) * sigma_omega**2
+        vmin = np.minimum(v[idx][:, None], v[None, :])
+        e_minus = np.exp(-lag / 2.0)
+        e_plus = np.exp(-(4.0 * vmin + lag) / 2.0)
+        dm = theta[idx][:, None] - theta[None, :]
+        dp = theta[idx][:, None] + theta[None, :]
+        aa = d[idx][:, None] * d[None, :] + np.where(idx[:, None] == jj[None, :], sigma_d**2, 0.0)
+        cc = 0.5 * aa * (np.cos(dm) * e_minus + np.cos(dp) * e_plus)
+        ss = 0.5 * aa * (np.cos(dm) * e_minus - np.cos(dp) * e_plus)
+        cs = 0.5 * aa * (np.sin(dp) * e_plus - np.sin(dm) * e_minus)  # E[cos A_i sin A_j]
+        sc = 0.5 * aa * (np.sin(dp) * e_plus + np.sin(dm) * e_minus)  # E[sin A_i cos A_j]
+        lower = jj[None, :] <= idx[:, None]
+        rows[idx, 0] = np.sum(np.where(lower, cc, 0.0), axis=1)
+        rows[idx, 1] = np.sum(np.where(lower, ss, 0.0), axis=1)
+        rows[idx, 2] = np.sum(np.where(lower, cs + sc, 0.0), axis=1)  # both orders of the pair
+        local = idx - start
+        diag[idx, 0] = cc[local, idx]
+        diag[idx, 1] = ss[local, idx]
+        diag[idx, 2] = cs[local, idx] + sc[local, idx]
+    second = np.cumsum(2.0 * rows - diag, axis=0)
+    exx = second[:, 0]
+    eyy = second[:, 1]
+    exy = 0.5 * second[:, 2]
+    mx, my = np.cumsum(ex), np.cumsum(ey)
+    cov = np.zeros((n + 1, 2, 2))
+    cov[1:, 0, 0] = exx - mx * mx
+    cov[1:, 1, 1] = eyy - my * my
+    cov[1:, 0, 1] = cov[1:, 1, 0] = exy - mx * my
+    return DeadReckoningMoments(np.column_stack([mean_x, mean_y]), cov)

@@ -631,9 +631,8 @@ def test_silent_uploader_vehicle_gives_up_and_keeps_the_old_mission() -> None:
     net.run()
 
     requests = net.sent("vehicle", "MISSION_REQUEST_INT")
-    assert [(s.time, s.msg.seq) for s in requests[1:]] == pytest.approx(
-        [(0.25 * k, 1) for k in range(6)]
-    )
+    assert [s.time for s in requests[1:]] == pytest.approx([0.25 * k for k in range(6)])
+    assert [s.msg.seq for s in requests[1:]] == [1] * 6
     (cancel,) = net.sent("vehicle", "MISSION_ACK")
     assert cancel.msg.type == CANCELLED and cancel.time == pytest.approx(1.5)
     assert receiver.take_events() == [

@@ -1,0 +1,81 @@
+"""The simulated sensors, vectorised over Monte Carlo runs at the filter's step.
+
+The same error terms as ``sim_vehicle.sensors`` (gyro angle random walk and
+bias, compass white noise and Gauss-Markov bias, DVL white noise and scale
+factor), aggregated to what the gateway integrates per filter step: the
+distance run, the heading change and the step's mean compass reading. Used
+by the consistency tests and the Monte Carlo evaluation; like the rest of
+the simulator it does not import the gateway's estimator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from sim_vehicle.sensors import SensorConfig
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class StepMeasurements:
+    truth: FloatArray  # (R, n + 1, 3) true x, y, theta at each step boundary
+    d: FloatArray  # (R, n) measured distance per step
+    omega: FloatArray  # (R, n) measured heading change per step
+    compass: FloatArray  # (R, n) mean compass reading over each step, at the step's end
+    compass_bias: FloatArray  # (R, n + 1) true compass bias at each step boundary
+    gyro_bias: FloatArray  # (R,) rad/s
+    dvl_scale: FloatArray  # (R,) 1 + scale factor error
+
+
+def wrap(a: FloatArray) -> FloatArray:
+    return np.asarray(np.mod(a + np.pi, 2.0 * np.pi) - np.pi)
+
+
+def simulate_steps(d_true: FloatArray, omega_true: FloatArray, start: FloatArray,
+                   config: SensorConfig, step_s: float, rng: np.random.Generator) -> StepMeasurements:
+    """Truth and measurements of vehicles that all run the inputs ``d_true``, ``omega_true``.
+
+    ``start`` (R, 3) is each run's true initial x, y, theta; the motion is the
+    turn-then-step of every model here.
+    """
+    n = len(d_true)
+    runs = len(start)
+    c = config
+    theta = start[:, 2:3] + np.concatenate([np.zeros((runs, 1)), np.cumsum(
+        np.broadcast_to(omega_true, (runs, n)), axis=1)], axis=1)
+    truth = np.empty((runs, n + 1, 3))
+    truth[:, :, 2] = wrap(theta)
+    truth[:, 0, :2] = start[:, :2]
+    truth[:, 1:, 0] = start[:, :1] + np.cumsum(d_true * np.cos(theta[:, 1:]), axis=1)
+    truth[:, 1:, 1] = start[:, 1:2] + np.cumsum(d_true * np.sin(theta[:, 1:]), axis=1)
+    gyro_bias = math.radians(c.gyro_bias_deg_s) * rng.standard_normal(runs)
+    dvl_scale = 1.0 + c.dvl_scale_factor_sigma * rng.standard_normal(runs)
+    samples_dvl = max(c.dvl_rate_hz * step_s, 1.0)
+    samples_compass = max(c.imu_rate_hz * step_s, 1.0)
+    d = dvl_scale[:, None] * d_true[None, :] + (
+        c.dvl_sigma_mps * step_s / math.sqrt(samples_dvl)) * rng.standard_normal((runs, n))
+    omega = omega_true[None, :] + gyro_bias[:, None] * step_s + (
+        math.radians(c.gyro_arw_deg_rt_s) * math.sqrt(step_s)) * rng.standard_normal((runs, n))
+    sigma_b = math.radians(c.compass_bias_sigma_deg)
+    phi = math.exp(-step_s / c.compass_bias_tau_s)
+    drive = sigma_b * math.sqrt(1.0 - phi * phi) * rng.standard_normal((runs, n))
+    bias = np.empty((runs, n + 1))
+    bias[:, 0] = sigma_b * rng.standard_normal(runs)
+    for k in range(n):
+        bias[:, k + 1] = phi * bias[:, k] + drive[:, k]
+    compass = wrap(theta[:, 1:] + bias[:, 1:] + (
+        math.radians(c.compass_sigma_deg) / math.sqrt(samples_compass)) * rng.standard_normal((runs, n)))
+    return StepMeasurements(truth, d, omega, compass, bias, gyro_bias, dvl_scale)
+
+
+def usbl_axis_sigma(slant: FloatArray, cosines: FloatArray, sound_speed: float, rel_sound_speed_error: float,
+                    timing_error_s: float, rel_phase_error: float, angle_floor_rad: float) -> FloatArray:
+    """Eq. 9 per array axis with the angular floor (the simulator's own copy)."""
+    travel = slant / sound_speed
+    rel = np.sqrt((2 * rel_sound_speed_error) ** 2 + (timing_error_s / travel) ** 2 + rel_phase_error**2)
+    return np.asarray(slant[..., None] * np.sqrt((cosines * rel[..., None]) ** 2 + angle_floor_rad**2))
