@@ -140,8 +140,7 @@ class Gateway:
             await asyncio.sleep(1.0)
 
     async def _supervise(self, auv: VehicleClient, usv: VehicleClient) -> None:
-        timeout = self.config.heartbeat_timeout_s
-        await asyncio.gather(auv.wait_heartbeat(timeout), usv.wait_heartbeat(timeout))
+        await asyncio.gather(self._wait_for(auv), self._wait_for(usv))
         log.info("both autopilots heard")
         usv_items = usv_mission(self.plan)
         usv_ok = await self._upload(usv, usv_items, "usv")
@@ -160,6 +159,15 @@ class Gateway:
             log.info("AUV started at t=%.1f", self.clock.now())
         except CommandError as exc:
             self.reject("vehicle_command_failures", exc)
+
+    async def _wait_for(self, vehicle: VehicleClient) -> None:
+        """Wait for a vehicle's heartbeat for as long as it takes, saying so now and then."""
+        while True:
+            try:
+                await vehicle.wait_heartbeat(self.config.heartbeat_timeout_s)
+                return
+            except CommandError as exc:
+                self.reject("heartbeat_timeouts", f"{exc}; still waiting")
 
     async def _start(self, vehicle: VehicleClient, auto_mode: int) -> None:
         await vehicle.arm()

@@ -1,0 +1,78 @@
+"""Predicted error along a path against a Monte Carlo of the same noise model (paper eq. 3, 4)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gateway.nav.prediction import NominalPath, dead_reckoning_moments, sample_path
+
+SIGMA_D = 0.1  # m per 1 s step: table 1's sigma_v = 0.1 m/s
+SIGMA_W = math.radians(0.5)  # rad per step: table 1's sigma_theta = 0.5 deg
+
+
+def lawnmower_10km() -> NominalPath:
+    lane, spacing, lanes = 1900.0, 150.0, 5
+    pts = []
+    for k in range(lanes):
+        a, b = (0.0, lane) if k % 2 == 0 else (lane, 0.0)
+        pts += [(a, k * spacing), (b, k * spacing)]
+    path = sample_path(np.array(pts), 2.572, 1.0)
+    assert 9900 < path.u[:, 0].sum() < 10100
+    return path
+
+
+def monte_carlo(path: NominalPath, steps: np.ndarray, runs: int, rng: np.random.Generator,
+                chunk: int = 2000) -> np.ndarray:
+    """Dead reckoning of noisy steps, turn first, then step (eq. 3): errors (runs, len(steps), 2)."""
+    n = len(path.u)
+    out = []
+    for start in range(0, runs, chunk):
+        r = min(chunk, runs - start)
+        d = path.u[:, 0] + SIGMA_D * rng.standard_normal((r, n))
+        theta = path.theta[0] + np.cumsum(path.u[:, 1] + SIGMA_W * rng.standard_normal((r, n)), axis=1)
+        x = np.cumsum(d * np.cos(theta), axis=1) - (path.xy[1:, 0] - path.xy[0, 0])
+        y = np.cumsum(d * np.sin(theta), axis=1) - (path.xy[1:, 1] - path.xy[0, 1])
+        out.append(np.stack([x[:, steps], y[:, steps]], axis=-1))
+    return np.concatenate(out)
+
+
+# With 2000 runs the sampling error of a standard deviation is itself 2 to 6 % here
+# (the heading wanders 30 degrees, the errors are heavy-tailed), so the 5 % check is run
+# on ten times as many runs, where that error is about 1 %; 2000-run figures are in the
+# benchmark (benchmarks/nav.py).
+RUNS = 20_000
+
+
+def test_dead_reckoning_bias_and_spread_match_monte_carlo_within_5_percent() -> None:
+    path = lawnmower_10km()
+    predicted = dead_reckoning_moments(path, SIGMA_D, SIGMA_W)
+    steps = np.linspace(len(path.u) // 10, len(path.u) - 1, 8).astype(int)
+    errors = monte_carlo(path, steps, RUNS, np.random.default_rng(20261213))
+    for col, k in enumerate(steps):
+        sample = errors[:, col]
+        std_mc = sample.std(axis=0)
+        std_pred = np.sqrt(np.diag(predicted.covariance[k + 1]))
+        assert std_mc == pytest.approx(std_pred, rel=0.05), (k, std_mc, std_pred)
+        # The bias is small against the spread on a lawnmower (lanes cancel): hold it to
+        # 5 % where it stands out of the Monte Carlo's own sampling error, else to that error.
+        bias_mc = sample.mean(axis=0)
+        bias_pred = predicted.bias[k + 1]
+        tolerance = np.maximum(0.05 * np.abs(bias_pred), 3.0 * std_mc / math.sqrt(RUNS))
+        assert np.all(np.abs(bias_mc - bias_pred) <= tolerance), (k, bias_mc, bias_pred, tolerance)
+        corr_mc = np.corrcoef(sample.T)[0, 1]
+        cov = predicted.covariance[k + 1]
+        assert corr_mc == pytest.approx(cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1]), abs=0.03)
+
+
+def test_eq4_bias_on_a_straight_run() -> None:
+    """Straight north: mu_x = sum d (exp(-i s^2 / 2) - 1), mu_y = 0 (x north, y east)."""
+    path = sample_path(np.array([(0.0, 0.0), (5000.0, 0.0)]), 2.5, 1.0)
+    m = dead_reckoning_moments(path, SIGMA_D, SIGMA_W)
+    i = np.arange(1, len(path.u) + 1)
+    expected = np.sum(path.u[:, 0] * (np.exp(-i * SIGMA_W**2 / 2) - 1.0))
+    assert m.bias[-1, 0] == pytest.approx(expected, rel=1e-9)
+    assert abs(m.bias[-1, 1]) < 1e-9
+    assert m.bias[-1, 0] < -100.0  # heading random walk shortens the dead-reckoned run
