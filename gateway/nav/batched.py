@@ -42,8 +42,7 @@ class BatchedNavFilter:
 
     def sigma_points(self, x: FloatArray, p: FloatArray) -> FloatArray:
         """Merwe scaled sigma points, (R, 2n+1, n), as filterpy builds them."""
-        lower = self._cholesky(self._scale * p)
-        offsets = np.swapaxes(lower, -1, -2)  # rows of the upper factor = scipy's U[k]
+        offsets = self._upper_cholesky(self._scale * p)  # row k is filterpy's U[k]
         n = STATE_DIM
         sig = np.empty(x.shape[:-1] + (2 * n + 1, n))
         sig[..., 0, :] = x
@@ -55,29 +54,57 @@ class BatchedNavFilter:
         sig[..., n + 1:, :] = minus
         return sig
 
-    def _cholesky(self, a: FloatArray) -> FloatArray:
-        try:
-            return np.linalg.cholesky(a)
-        except np.linalg.LinAlgError:
+    def _upper_cholesky(self, a: FloatArray) -> FloatArray:
+        """Upper Cholesky factors (scipy's convention) of 4x4 covariances, unrolled.
+
+        LAPACK's batched call costs more in dispatch than in arithmetic at this
+        size; the unrolled form gives the same factor to round-off. A matrix that
+        is not positive definite is repaired (and counted) instead.
+        """
+        a00, a11, a22, a33 = a[..., 0, 0], a[..., 1, 1], a[..., 2, 2], a[..., 3, 3]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            l00 = np.sqrt(a00)
+            l10, l20, l30 = a[..., 1, 0] / l00, a[..., 2, 0] / l00, a[..., 3, 0] / l00
+            l11 = np.sqrt(a11 - l10 * l10)
+            l21 = (a[..., 2, 1] - l20 * l10) / l11
+            l31 = (a[..., 3, 1] - l30 * l10) / l11
+            l22 = np.sqrt(a22 - l20 * l20 - l21 * l21)
+            l32 = (a[..., 3, 2] - l30 * l20 - l31 * l21) / l22
+            l33 = np.sqrt(a33 - l30 * l30 - l31 * l31 - l32 * l32)
+        if not np.all(np.isfinite(l33) & (l00 > 0) & (l11 > 0) & (l22 > 0) & (l33 > 0)):
             self.cholesky_recoveries += 1
-            return np.linalg.cholesky(nearest_positive_definite(a))
+            return np.swapaxes(np.linalg.cholesky(nearest_positive_definite(a)), -1, -2)
+        u = np.zeros(a.shape)
+        u[..., 0, 0], u[..., 0, 1], u[..., 0, 2], u[..., 0, 3] = l00, l10, l20, l30
+        u[..., 1, 1], u[..., 1, 2], u[..., 1, 3] = l11, l21, l31
+        u[..., 2, 2], u[..., 2, 3] = l22, l32
+        u[..., 3, 3] = l33
+        return u
 
     def _transform(self, sigmas: FloatArray, mean_fn, residual_fn, noise: FloatArray):  # type: ignore[no-untyped-def]
         mean = mean_fn(sigmas, self.wm)
         y = residual_fn(sigmas, mean[..., None, :])
-        cov = np.einsum("k,...ki,...kj->...ij", self.wc, y, y) + noise
+        cov = np.swapaxes(y, -1, -2) @ (self.wc[:, None] * y) + noise
         return mean, cov, y
 
     def process_noise(self, u: FloatArray, dt: float, input_scale: FloatArray | float = 1.0) -> FloatArray:
+        """``G Q_u G^T`` plus the bias drive, as ``NavFilter.process_noise``, written out."""
         p = self.params
         frac = dt / p.step_s
         decay = p.decay(dt)
-        _, g = models.motion_jacobians(self.x, u, decay)
+        theta = self.x[..., THETA] + u[..., 1]
+        c, s, d = np.cos(theta), np.sin(theta), u[..., 0]
         var_d = (p.sigma_d * np.asarray(input_scale)) ** 2 * frac
         var_w = p.sigma_omega**2 * frac
-        q = (g[..., :, 0, None] * g[..., None, :, 0]) * np.asarray(var_d)[..., None, None]
-        q = q + (g[..., :, 1, None] * g[..., None, :, 1]) * var_w
-        q[..., models.BIAS, models.BIAS] += p.sigma_compass_bias**2 * (1.0 - decay**2)
+        dw = var_w * d
+        q = np.zeros(self.x.shape[:-1] + (STATE_DIM, STATE_DIM))
+        q[..., 0, 0] = var_d * c * c + dw * d * s * s
+        q[..., 1, 1] = var_d * s * s + dw * d * c * c
+        q[..., 0, 1] = q[..., 1, 0] = (var_d - dw * d) * c * s
+        q[..., 0, 2] = q[..., 2, 0] = -dw * s
+        q[..., 1, 2] = q[..., 2, 1] = dw * c
+        q[..., 2, 2] = var_w
+        q[..., 3, 3] = p.sigma_compass_bias**2 * (1.0 - decay**2)
         return q
 
     def predict(self, u: FloatArray, dt: float, input_scale: FloatArray | float = 1.0) -> None:
@@ -86,8 +113,20 @@ class BatchedNavFilter:
         q = self.process_noise(u, dt, input_scale)
         decay = self.params.decay(dt)
         sig = self.sigma_points(self.x, self.p)
-        sig_f = models.motion(sig, u[..., None, :], decay)
-        x, p, _ = self._transform(sig_f, models.mean_state, models.residual_state, q)
+        # models.motion and models.mean_state fused: the turned headings' sines and
+        # cosines serve both the step and the circular mean (wrapping changes neither).
+        theta = sig[..., THETA] + u[..., 1, None]
+        cos, sin = np.cos(theta), np.sin(theta)
+        d = u[..., 0, None]
+        sig_f = np.empty_like(sig)
+        sig_f[..., models.X] = sig[..., models.X] + d * cos
+        sig_f[..., models.Y] = sig[..., models.Y] + d * sin
+        sig_f[..., THETA] = models.wrap_angle(theta)
+        sig_f[..., models.BIAS] = sig[..., models.BIAS] * decay
+        x = np.asarray(self.wm @ sig_f)
+        x[..., THETA] = np.arctan2(sin @ self.wm, cos @ self.wm)
+        y = models.residual_state(sig_f, x[..., None, :])
+        p = np.swapaxes(y, -1, -2) @ (self.wc[:, None] * y) + q
         self.x = x
         self.p = 0.5 * (p + np.swapaxes(p, -1, -2))
 
@@ -97,12 +136,12 @@ class BatchedNavFilter:
         zp, s, dz = self._transform(sig_h, mean, residual, r)
         innovation = residual(z, zp)
         s_inv = np.linalg.inv(s)
-        d2 = np.einsum("...i,...ij,...j->...", innovation, s_inv, innovation)
+        d2 = np.sum((s_inv @ innovation[..., None])[..., 0] * innovation, axis=-1)
         accepted = mask & (d2 <= self._gate[z.shape[-1]])
         dx = models.residual_state(sig, self.x[..., None, :])
-        pxz = np.einsum("k,...ki,...kj->...ij", self.wc, dx, dz)
+        pxz = np.swapaxes(dx, -1, -2) @ (self.wc[:, None] * dz)
         k = pxz @ s_inv
-        x_new = self.x + np.einsum("...ij,...j->...i", k, innovation)
+        x_new = self.x + (k @ innovation[..., None])[..., 0]
         x_new[..., THETA] = models.wrap_angle(x_new[..., THETA])
         p_new = self.p - k @ s @ np.swapaxes(k, -1, -2)
         p_new = 0.5 * (p_new + np.swapaxes(p_new, -1, -2))
@@ -111,11 +150,28 @@ class BatchedNavFilter:
         return accepted, d2
 
     def update_compass(self, heading: FloatArray, mask: BoolArray | None = None) -> tuple[BoolArray, FloatArray]:
-        z = np.asarray(heading, dtype=np.float64)[..., None]
+        """The compass update in closed form.
+
+        The compass is linear in the state (``theta + b``) and the sigma points are
+        symmetric about the mean, so the unscented update equals the Kalman update
+        exactly (to round-off; the equality test holds it to 1e-9), at a third of
+        the cost: no factorisation, no sigma points.
+        """
         mask = np.ones(self.runs, bool) if mask is None else mask
-        r = np.broadcast_to(np.array([[self.params.sigma_compass**2]]), (self.runs, 1, 1))
-        return self._update(z, r, models.compass_h, models.angle_aware_residual((0,)),
-                            models.angle_aware_mean((0,)), mask)
+        p = self.p
+        ph = p[..., :, models.THETA] + p[..., :, models.BIAS]  # P h^T, h = [0, 0, 1, 1]
+        s = ph[..., models.THETA] + ph[..., models.BIAS] + self.params.sigma_compass**2
+        innovation = models.wrap_angle(np.asarray(heading) - self.x[..., models.THETA] - self.x[..., models.BIAS])
+        d2 = innovation * innovation / s
+        accepted = mask & (d2 <= self._gate[1])
+        k = ph / s[..., None]
+        x_new = self.x + k * innovation[..., None]
+        x_new[..., THETA] = models.wrap_angle(x_new[..., THETA])
+        p_new = p - k[..., :, None] * ph[..., None, :]
+        p_new = 0.5 * (p_new + np.swapaxes(p_new, -1, -2))
+        self.x = np.where(accepted[..., None], x_new, self.x)
+        self.p = np.where(accepted[..., None, None], p_new, self.p)
+        return accepted, d2
 
     def update_usbl(self, slant: FloatArray, azimuth: FloatArray, beacon_xy: FloatArray, dz: FloatArray,
                     mask: BoolArray) -> tuple[BoolArray, FloatArray]:

@@ -36,14 +36,14 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 
 STATE_DIM = 4
+TWO_PI = 2.0 * np.pi
 X, Y, THETA, BIAS = 0, 1, 2, 3
 
 
 def wrap_angle(a: FloatArray | float) -> FloatArray:
-    """Wrap to (-pi, pi]."""
+    """Wrap to (-pi, pi] (``ceil`` puts -pi on +pi; one pass, it sits on every hot path)."""
     a = np.asarray(a, dtype=np.float64)
-    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
-    return np.where(w == -np.pi, np.pi, w)
+    return np.asarray(a - TWO_PI * np.ceil((a - np.pi) / TWO_PI))
 
 
 def motion(s: FloatArray, u: FloatArray, bias_decay: float = 1.0) -> FloatArray:
@@ -163,11 +163,10 @@ def residual_state(a: FloatArray, b: FloatArray) -> FloatArray:
 
 def mean_state(sigmas: FloatArray, weights: FloatArray) -> FloatArray:
     """Weighted mean of sigma points ``(..., n_sigma, 4)``; heading by circular mean."""
-    x = np.einsum("...i,...ij->...j", weights, sigmas)
-    sin = np.einsum("...i,...i->...", weights, np.sin(sigmas[..., THETA]))
-    cos = np.einsum("...i,...i->...", weights, np.cos(sigmas[..., THETA]))
-    x[..., THETA] = np.arctan2(sin, cos)
-    return x
+    x = weights @ sigmas
+    theta = sigmas[..., THETA]
+    x[..., THETA] = np.arctan2(np.sin(theta) @ weights, np.cos(theta) @ weights)
+    return np.asarray(x)
 
 
 def angle_aware_residual(angle_index: tuple[int, ...]):  # type: ignore[no-untyped-def]
@@ -186,11 +185,9 @@ def angle_aware_mean(angle_index: tuple[int, ...]):  # type: ignore[no-untyped-d
     """Weighted mean of measurement sigma points with circular means for angles."""
 
     def mean(sigmas: FloatArray, weights: FloatArray) -> FloatArray:
-        z = np.einsum("...i,...ij->...j", weights, sigmas)
+        z = weights @ sigmas
         for i in angle_index:
-            s = np.einsum("...i,...i->...", weights, np.sin(sigmas[..., i]))
-            c = np.einsum("...i,...i->...", weights, np.cos(sigmas[..., i]))
-            z[..., i] = np.arctan2(s, c)
-        return z
+            z[..., i] = np.arctan2(np.sin(sigmas[..., i]) @ weights, np.cos(sigmas[..., i]) @ weights)
+        return np.asarray(z)
 
     return mean
