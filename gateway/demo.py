@@ -197,7 +197,7 @@ async def run_demo(opts: DemoOptions) -> dict[str, Any]:
     return report
 
 
-SUMMARY_ROWS = [
+SUMMARY_ROWS: list[tuple[str, str | tuple[str, ...], str]] = [
     ("mission completed", "mission_completed", "{}"),
     ("area covered at least once", "coverage_fraction", "{:.1%}"),
     ("position error RMSE", "rmse_m", "{:.2f} m"),

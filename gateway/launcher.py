@@ -241,7 +241,7 @@ class System:
 
     async def stop(self) -> dict[str, int]:
         """SIGTERM the gateway first (it says goodbye to the vehicles), then the simulators."""
-        codes = {}
+        codes: dict[str, int] = {}
         for name in ("gateway", "sim_vehicle", "sim_usv"):
             if name in self.processes:
                 codes[name] = await self.processes[name].stop()

@@ -281,7 +281,7 @@ class Gateway:
 
     def _publish_status(self) -> None:
         assert self._zenoh is not None
-        counters = dict(self.counters)
+        counters: dict[str, int | float | str | bool] = dict(self.counters)
         if self.fusion is not None:
             counters.update(self.fusion.counters)
             counters["health"] = self.fusion.health()

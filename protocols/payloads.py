@@ -19,7 +19,6 @@ import typing
 from dataclasses import asdict, fields, is_dataclass
 from typing import Any, ClassVar, Protocol, TypeVar
 
-
 # Ours are a few hundred bytes; anything this large is not one of them.
 MAX_PAYLOAD_BYTES = 65536
 

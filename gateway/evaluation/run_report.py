@@ -58,6 +58,7 @@ def plot_run(path: Path, plan: Plan, truth: Track, estimate: Track, usv: Track,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
 
     fig, ax = plt.subplots(figsize=(8, 7))
     tx, ty = zip(*plan.target, strict=True)
@@ -76,7 +77,7 @@ def plot_run(path: Path, plan: Plan, truth: Track, estimate: Track, usv: Track,
         ax.plot(estimate.y, estimate.x, color="#d62728", lw=1, alpha=0.8, label="gateway estimate")
     for i, (bx, by) in enumerate(beacons):
         ax.plot(by, bx, "k^", ms=9, label="beacon" if i == 0 else None)
-        ax.add_patch(plt.Circle((by, bx), plan.d_max_m, fill=False, ls=":", color="k"))
+        ax.add_patch(Circle((by, bx), plan.d_max_m, fill=False, ls=":", color="k"))
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_aspect("equal")

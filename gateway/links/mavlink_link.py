@@ -114,7 +114,7 @@ class MavlinkLink(asyncio.DatagramProtocol):
     def unlisten(self, listener: Listener) -> None:
         self._listeners.remove(listener)
 
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:  # type: ignore[override]
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.url.mode == "udpin":
             self._peers[addr] = time.monotonic()
         for msg in self.codec.decode(data):

@@ -127,4 +127,5 @@ class ZenohPort:
         pub = self._pubs.get(key_expr)
         if pub is None:
             pub = self._pubs[key_expr] = self.session.declare_publisher(key_expr)
-        return bool(pub.matching_status.matching)
+        status: Any = pub.matching_status
+        return bool(status.matching)

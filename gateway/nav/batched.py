@@ -44,7 +44,7 @@ class BatchedNavFilter:
         """Merwe scaled sigma points, (R, 2n+1, n), as filterpy builds them."""
         offsets = self._upper_cholesky(self._scale * p)  # row k is filterpy's U[k]
         n = STATE_DIM
-        sig = np.empty(x.shape[:-1] + (2 * n + 1, n))
+        sig = np.empty((*x.shape[:-1], 2 * n + 1, n))
         sig[..., 0, :] = x
         plus = x[..., None, :] + offsets
         minus = x[..., None, :] - offsets
@@ -97,7 +97,7 @@ class BatchedNavFilter:
         var_d = (p.sigma_d * np.asarray(input_scale)) ** 2 * frac
         var_w = p.sigma_omega**2 * frac
         dw = var_w * d
-        q = np.zeros(self.x.shape[:-1] + (STATE_DIM, STATE_DIM))
+        q = np.zeros((*self.x.shape[:-1], STATE_DIM, STATE_DIM))
         q[..., 0, 0] = var_d * c * c + dw * d * s * s
         q[..., 1, 1] = var_d * s * s + dw * d * c * c
         q[..., 0, 1] = q[..., 1, 0] = (var_d - dw * d) * c * s
@@ -183,4 +183,5 @@ class BatchedNavFilter:
         def hx(sig: FloatArray) -> FloatArray:
             return models.usbl_h(sig, bxy, dzb[..., None] if dzb.ndim else dzb)
 
-        return self._update(z, r, hx, models.angle_aware_residual((1,)), models.angle_aware_mean((1,)), mask)
+        accepted, d2 = self._update(z, r, hx, models.angle_aware_residual((1,)), models.angle_aware_mean((1,)), mask)
+        return accepted, d2

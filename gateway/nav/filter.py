@@ -12,8 +12,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 import scipy.linalg
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from scipy.stats import chi2
 
 from gateway.nav import models
@@ -112,10 +112,10 @@ class NavFilter:
         """Upper Cholesky factor (filterpy's convention), repairing a covariance that lost
         positive definiteness to round-off instead of letting the filter die."""
         try:
-            return scipy.linalg.cholesky(a)
+            return np.asarray(scipy.linalg.cholesky(a))
         except np.linalg.LinAlgError:
             self.cholesky_recoveries += 1
-            return scipy.linalg.cholesky(nearest_positive_definite(a))
+            return np.asarray(scipy.linalg.cholesky(nearest_positive_definite(a)))
 
     @staticmethod
     def _fx(s: FloatArray, dt: float, u: FloatArray, decay: float) -> FloatArray:

@@ -122,12 +122,11 @@ class Fusion:
         if fix.time > self.filter.time:
             self._pending.append(fix)
             return []
-        for k, record in enumerate(self._history):
-            if record.before[0] < fix.time <= record.t_end:
-                break
-        else:
+        k = next((i for i, r in enumerate(self._history) if r.before[0] < fix.time <= r.t_end), None)
+        if k is None:
             self.counters["fixes_stale"] += 1
             return []
+        record = self._history[k]
         record.fixes.append(fix)
         record.fixes.sort(key=lambda f: f.time)
         self.counters["fixes_replayed"] += 1

@@ -49,7 +49,7 @@ def wrap_angle(a: FloatArray | float) -> FloatArray:
 def motion(s: FloatArray, u: FloatArray, bias_decay: float = 1.0) -> FloatArray:
     """Propagate states ``s[..., 4]`` by inputs ``u[..., 2]`` (turn, then step)."""
     theta = s[..., THETA] + u[..., 1]
-    out = np.empty(np.broadcast_shapes(s.shape, u.shape[:-1] + (STATE_DIM,)))
+    out = np.empty(np.broadcast_shapes(s.shape, (*u.shape[:-1], STATE_DIM)))
     out[..., X] = s[..., X] + u[..., 0] * np.cos(theta)
     out[..., Y] = s[..., Y] + u[..., 0] * np.sin(theta)
     out[..., THETA] = wrap_angle(theta)
@@ -62,14 +62,14 @@ def motion_jacobians(s: FloatArray, u: FloatArray, bias_decay: float = 1.0) -> t
     theta = s[..., THETA] + u[..., 1]
     c, sn, d = np.cos(theta), np.sin(theta), u[..., 0]
     shape = np.broadcast_shapes(s.shape[:-1], u.shape[:-1])
-    f = np.zeros(shape + (STATE_DIM, STATE_DIM))
+    f = np.zeros((*shape, STATE_DIM, STATE_DIM))
     f[..., X, X] = 1.0
     f[..., Y, Y] = 1.0
     f[..., THETA, THETA] = 1.0
     f[..., BIAS, BIAS] = bias_decay
     f[..., X, THETA] = -d * sn
     f[..., Y, THETA] = d * c
-    g = np.zeros(shape + (STATE_DIM, 2))
+    g = np.zeros((*shape, STATE_DIM, 2))
     g[..., X, 0] = c
     g[..., Y, 0] = sn
     g[..., X, 1] = -d * sn
@@ -83,11 +83,11 @@ def compass_h(s: FloatArray) -> FloatArray:
     return np.asarray(wrap_angle(s[..., THETA] + s[..., BIAS]))[..., None]
 
 
-def usbl_h(s: FloatArray, beacon_xy: FloatArray, dz: float) -> FloatArray:
+def usbl_h(s: FloatArray, beacon_xy: FloatArray, dz: float | FloatArray) -> FloatArray:
     """Predicted ``[slant range, azimuth from the bow]``, shape ``(..., 2)``."""
     dx = beacon_xy[..., 0] - s[..., X]
     dy = beacon_xy[..., 1] - s[..., Y]
-    out = np.empty(s.shape[:-1] + (2,))
+    out = np.empty((*s.shape[:-1], 2))
     out[..., 0] = np.sqrt(dx * dx + dy * dy + dz * dz)
     out[..., 1] = wrap_angle(np.arctan2(dy, dx) - s[..., THETA])
     return out
@@ -125,7 +125,7 @@ def usbl_axis_sigma(slant: FloatArray, direction_cos: FloatArray, k: UsblConstan
     return np.asarray(slant * np.sqrt((direction_cos * rel) ** 2 + k.angle_floor_rad**2))
 
 
-def usbl_noise(slant: FloatArray, azimuth: FloatArray, dz: float, k: UsblConstants) -> FloatArray:
+def usbl_noise(slant: FloatArray, azimuth: FloatArray, dz: float | FloatArray, k: UsblConstants) -> FloatArray:
     """Measurement covariance of ``[slant range, azimuth]`` implied by eq. 9, ``(..., 2, 2)``.
 
     The array-frame position error has independent axis sigmas from eq. 9
@@ -147,7 +147,7 @@ def usbl_noise(slant: FloatArray, azimuth: FloatArray, dz: float, k: UsblConstan
     los = np.stack([ca, cb, np.broadcast_to(cg, ca.shape)], axis=-1)
     perp = np.stack([-np.sin(azimuth), np.cos(azimuth), np.zeros_like(ca)], axis=-1)
     var = np.stack([vx, vy, vz], axis=-1)
-    r = np.zeros(slant.shape + (2, 2))
+    r = np.zeros((*slant.shape, 2, 2))
     r[..., 0, 0] = np.sum(var * los**2, axis=-1)
     r[..., 1, 1] = np.sum(var * perp**2, axis=-1) / horiz**2
     r[..., 0, 1] = r[..., 1, 0] = np.sum(var * los * perp, axis=-1) / horiz

@@ -46,7 +46,7 @@ def sample_path(points: FloatArray, speed: float, step_s: float) -> NominalPath:
     pts = np.vstack([pts[:1], pts[1:][keep]])
     cum = np.concatenate([[0.0], np.cumsum(seg_len[keep])])
     step = speed * step_s
-    n = max(int(math.ceil(cum[-1] / step)), 1)
+    n = max(math.ceil(cum[-1] / step), 1)
     s = np.minimum(np.arange(n + 1) * step, cum[-1])
     xy = np.column_stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])])
     dxy = np.diff(xy, axis=0)

@@ -54,7 +54,7 @@ def lanes_at(area: BaseGeometry, direction: float, spacing: float) -> list[Lane]
     rotated = affinity.rotate(area, -deg, origin=(0.0, 0.0), use_radians=False)
     minx, miny, maxx, maxy = rotated.bounds
     width = maxy - miny
-    n = max(int(math.ceil(width / spacing - 1e-9)), 1)
+    n = max(math.ceil(width / spacing - 1e-9), 1)
     offsets = miny + (np.arange(n) + 0.5) * (width / n)  # centred, never wider than spacing
     lanes: list[Lane] = []
     for k, y in enumerate(offsets):
@@ -98,7 +98,7 @@ def plan_lanes(target: Polygon, obstacles: tuple[Polygon, ...], spacing: float,
     best: tuple[int, float, float, list[Lane]] | None = None
     for d in directions:
         lanes = lanes_at(area, d, spacing)
-        key = (len(lanes), sum(l.length for l in lanes))
+        key = (len(lanes), sum(lane.length for lane in lanes))
         if best is None or key < best[:2]:
             best = (key[0], key[1], d, lanes)
     assert best is not None

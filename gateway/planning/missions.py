@@ -9,6 +9,8 @@ frame). USV items are waypoints along its route, with MAV_CMD_DO_GRIPPER
 
 from __future__ import annotations
 
+import dataclasses
+
 from gateway.planning.plan import Plan
 from protocols.mavlink_codec import mavlink
 from protocols.mission import MissionItem
@@ -25,12 +27,7 @@ def _nav(seq: int, lat: float, lon: float, alt: float, acceptance: float, frame:
 
 
 def _home(lat: float, lon: float) -> MissionItem:
-    item = _nav(0, lat, lon, 0.0, 0.0, mavlink.MAV_FRAME_GLOBAL)
-    return MissionItem(**{**_fields(item), "current": 1})
-
-
-def _fields(item: MissionItem) -> dict[str, object]:
-    return {f: getattr(item, f) for f in item.__dataclass_fields__}
+    return dataclasses.replace(_nav(0, lat, lon, 0.0, 0.0, mavlink.MAV_FRAME_GLOBAL), current=1)
 
 
 def auv_mission(plan: Plan) -> list[MissionItem]:

@@ -9,7 +9,9 @@ with its drop points, the predicted error along the path and the timing
 
 from __future__ import annotations
 
+import itertools
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -84,7 +86,7 @@ class Plan:
     @property
     def path_length_m(self) -> float:
         pts = [(w.x, w.y) for w in self.auv_route]
-        return sum(((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2) ** 0.5 for a, b in zip(pts, pts[1:], strict=False))
+        return float(sum(math.dist(a, b) for a, b in itertools.pairwise(pts)))
 
     @property
     def duration_s(self) -> float:

@@ -65,7 +65,7 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     usv_wps = tuple(UsvWaypoint(x, y, *frame.to_geo(x, y), release_at.get(i))
                     for i, (x, y) in enumerate(usv.points))
 
-    keep = max(int(round(PREDICTION_STORE_EVERY_S / scenario.filter_step_s)), 1)
+    keep = max(round(PREDICTION_STORE_EVERY_S / scenario.filter_step_s), 1)
     radius = walk.radius if use_beacons else walk.radius_no_fix
     return Plan(
         scenario=scenario.name, origin=(frame.lat0, frame.lon0), seed=seed, d_max_m=d_max,

@@ -7,6 +7,7 @@ every deadline (AUV arrival minus a margin) is met at the USV's speed.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -32,7 +33,7 @@ def plan_usv_route(start: Point2, drops: list[Point2], deadlines_s: list[float],
     t = 0.0
     for k in order:
         leg = shortest_path(points[-1], drops[k], obstacles, margin)
-        t += sum(math.dist(a, b) for a, b in zip(leg, leg[1:], strict=False)) / speed
+        t += sum(math.dist(a, b) for a, b in itertools.pairwise(leg)) / speed
         points.extend(leg[1:])
         drop_after[k] = len(points) - 1
         arrival[k] = t

@@ -11,14 +11,14 @@ import json
 from pathlib import Path
 
 import pytest
+from gateway_harness import running_gateway
 
 from gateway.planning.missions import auv_mission
-from protocols import can_frames, payloads
+from protocols import can_frames
 from protocols.acoustic import usbl_ping_key
 from protocols.can_frames import Depth, DvlVelocity, ImuAttitude, ImuRate
 from protocols.mavlink_codec import MavMessage
 from sim_vehicle.autopilot import MavlinkVehicle
-from gateway_harness import running_gateway
 
 pytestmark = [pytest.mark.asyncio, pytest.mark.integration]
 
