@@ -14,6 +14,7 @@ from gateway.links import netns
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
+    from gateway.planning.export import write_plan_outputs
     from gateway.planning.planner import make_plan
     from gateway.planning.scenario import ScenarioError, load_scenario
 
@@ -23,10 +24,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         print(f"auvgw plan: {exc}", file=sys.stderr)
         return 2
     plan = make_plan(scenario, seed=args.seed, d_max=args.d_max, use_beacons=not args.no_beacons)
-    args.out.mkdir(parents=True, exist_ok=True)
-    plan.write(args.out / "plan.json")
+    paths = write_plan_outputs(plan, args.out)
     print(f"{scenario.name}: {plan.path_length_m / 1000:.2f} km, {len(plan.beacons)} beacons, "
-          f"AUV starts {plan.auv_start_delay_s:.0f} s after the USV; wrote {args.out / 'plan.json'}")
+          f"AUV starts {plan.auv_start_delay_s:.0f} s after the USV")
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
 
 

@@ -125,6 +125,11 @@ def usbl_axis_sigma(slant: FloatArray, direction_cos: FloatArray, k: UsblConstan
     return np.asarray(slant * np.sqrt((direction_cos * rel) ** 2 + k.angle_floor_rad**2))
 
 
+def horizontal_range(slant: FloatArray | float, dz: FloatArray | float) -> FloatArray:
+    """Horizontal range from slant range and depth difference (a millimetre at least)."""
+    return np.asarray(np.sqrt(np.maximum(np.square(slant) - np.square(dz), 1e-6)))
+
+
 def usbl_noise(slant: FloatArray, azimuth: FloatArray, dz: float | FloatArray, k: UsblConstants) -> FloatArray:
     """Measurement covariance of ``[slant range, azimuth]`` implied by eq. 9, ``(..., 2, 2)``.
 
@@ -135,7 +140,7 @@ def usbl_noise(slant: FloatArray, azimuth: FloatArray, dz: float | FloatArray, k
     divided by the horizontal range.
     """
     slant = np.asarray(slant, dtype=np.float64)
-    horiz = np.sqrt(np.maximum(slant**2 - dz**2, 1e-6))
+    horiz = horizontal_range(slant, dz)
     ca = horiz * np.cos(azimuth) / slant  # cosine to the array x axis (bow)
     cb = horiz * np.sin(azimuth) / slant  # cosine to the array y axis (starboard)
     cg = dz / slant

@@ -61,7 +61,7 @@ def sample_path(points: FloatArray, speed: float, step_s: float) -> NominalPath:
 def fix_covariance(params: FilterParams, slant: float, dz: float) -> FloatArray:
     """Position covariance a USBL fix at ``slant`` range leaves (eq. 9, worst axis both ways)."""
     r = models.usbl_noise(np.asarray(slant), np.asarray(0.0), dz, params.usbl)
-    horiz = math.sqrt(max(slant**2 - dz**2, 1.0))
+    horiz = models.horizontal_range(slant, dz)  # the same as usbl_noise's, or the bearing term is off
     var = max(r[0, 0], r[1, 1] * horiz**2)
     return np.diag([var, var])
 
