@@ -35,7 +35,7 @@ def inputs(steps: int, runs: int, seed: int) -> tuple[np.ndarray, np.ndarray, np
 def time_filterpy(steps: int) -> float:
     params = FilterParams()
     u, heading, slant, azimuth = inputs(steps, 1, 1)
-    f = NavFilter(np.zeros(4), np.diag([4.0, 4.0, 1e-3, 1e-3]), params)
+    f = NavFilter(np.zeros(5), np.diag([4.0, 4.0, 1e-3, 1e-3, 1e-5]), params)
     start = time.perf_counter()
     for k in range(steps):
         f.predict(u[k, 0], f.time + 1.0)
@@ -48,8 +48,8 @@ def time_filterpy(steps: int) -> float:
 def time_batched(steps: int, runs: int) -> float:
     params = FilterParams()
     u, heading, slant, azimuth = inputs(steps, runs, 2)
-    f = BatchedNavFilter(np.zeros((runs, 4)), np.broadcast_to(np.diag([4.0, 4.0, 1e-3, 1e-3]), (runs, 4, 4)),
-                         params)
+    f = BatchedNavFilter(np.zeros((runs, 5)),
+                         np.broadcast_to(np.diag([4.0, 4.0, 1e-3, 1e-3, 1e-5]), (runs, 5, 5)), params)
     everyone = np.ones(runs, bool)
     beacons = np.broadcast_to(BEACON, (runs, 2))
     dz = np.full(runs, DZ)

@@ -26,7 +26,8 @@ class LocalFrame:
     def __post_init__(self) -> None:
         if not (-90.0 < self.lat0 < 90.0 and -180.0 <= self.lon0 <= 180.0):
             raise ValueError(f"origin ({self.lat0}, {self.lon0}) is not a valid lat/lon")
-        # fixed-point: PROJ strings do not take exponents such as 1e-09
+        # fixed point (PROJ strings take no exponent such as 1e-09); PROJ reads the
+        # origin to about 1e-8 deg, a millimetre
         aeqd = CRS.from_proj4(f"+proj=aeqd +lat_0={self.lat0:.12f} +lon_0={self.lon0:.12f} +datum=WGS84 +units=m")
         wgs84 = CRS.from_epsg(4326)
         object.__setattr__(self, "_to_local", Transformer.from_crs(wgs84, aeqd, always_xy=True))

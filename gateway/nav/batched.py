@@ -22,8 +22,8 @@ BoolArray = np.ndarray
 class BatchedNavFilter:
     def __init__(self, x0: FloatArray, p0: FloatArray, params: FilterParams) -> None:
         self.params = params
-        self.x = np.array(x0, dtype=np.float64)  # (R, 4)
-        self.p = np.array(p0, dtype=np.float64)  # (R, 4, 4)
+        self.x = np.array(x0, dtype=np.float64)  # (R, 5)
+        self.p = np.array(p0, dtype=np.float64)  # (R, 5, 5)
         n = STATE_DIM
         lam = params.alpha**2 * (n + params.kappa) - n
         self._scale = lam + n
@@ -55,30 +55,26 @@ class BatchedNavFilter:
         return sig
 
     def _upper_cholesky(self, a: FloatArray) -> FloatArray:
-        """Upper Cholesky factors (scipy's convention) of 4x4 covariances, unrolled.
+        """Upper Cholesky factors (scipy's convention) of small covariances, column by column.
 
         LAPACK's batched call costs more in dispatch than in arithmetic at this
-        size; the unrolled form gives the same factor to round-off. A matrix that
-        is not positive definite is repaired (and counted) instead.
+        size; the same recurrence on whole-batch vectors gives the same factor to
+        round-off. A matrix that is not positive definite is repaired (and
+        counted) instead.
         """
-        a00, a11, a22, a33 = a[..., 0, 0], a[..., 1, 1], a[..., 2, 2], a[..., 3, 3]
+        n = a.shape[-1]
+        u = np.zeros(a.shape)
+        ok = np.ones(a.shape[:-2], bool)
         with np.errstate(invalid="ignore", divide="ignore"):
-            l00 = np.sqrt(a00)
-            l10, l20, l30 = a[..., 1, 0] / l00, a[..., 2, 0] / l00, a[..., 3, 0] / l00
-            l11 = np.sqrt(a11 - l10 * l10)
-            l21 = (a[..., 2, 1] - l20 * l10) / l11
-            l31 = (a[..., 3, 1] - l30 * l10) / l11
-            l22 = np.sqrt(a22 - l20 * l20 - l21 * l21)
-            l32 = (a[..., 3, 2] - l30 * l20 - l31 * l21) / l22
-            l33 = np.sqrt(a33 - l30 * l30 - l31 * l31 - l32 * l32)
-        if not np.all(np.isfinite(l33) & (l00 > 0) & (l11 > 0) & (l22 > 0) & (l33 > 0)):
+            for j in range(n):
+                diag = a[..., j, j] - np.sum(u[..., :j, j] ** 2, axis=-1)
+                ok &= diag > 0.0
+                u[..., j, j] = np.sqrt(diag)
+                for i in range(j + 1, n):
+                    u[..., j, i] = (a[..., j, i] - np.sum(u[..., :j, j] * u[..., :j, i], axis=-1)) / u[..., j, j]
+        if not np.all(ok):
             self.cholesky_recoveries += 1
             return np.swapaxes(np.linalg.cholesky(nearest_positive_definite(a)), -1, -2)
-        u = np.zeros(a.shape)
-        u[..., 0, 0], u[..., 0, 1], u[..., 0, 2], u[..., 0, 3] = l00, l10, l20, l30
-        u[..., 1, 1], u[..., 1, 2], u[..., 1, 3] = l11, l21, l31
-        u[..., 2, 2], u[..., 2, 3] = l22, l32
-        u[..., 3, 3] = l33
         return u
 
     def _transform(self, sigmas: FloatArray, mean_fn, residual_fn, noise: FloatArray):  # type: ignore[no-untyped-def]
@@ -93,8 +89,10 @@ class BatchedNavFilter:
         frac = dt / p.step_s
         decay = p.decay(dt)
         theta = self.x[..., THETA] + u[..., 1]
-        c, s, d = np.cos(theta), np.sin(theta), u[..., 0]
-        var_d = (p.sigma_d * np.asarray(input_scale)) ** 2 * frac
+        c, s = np.cos(theta), np.sin(theta)
+        m = 1.0 + self.x[..., models.SCALE]
+        d = u[..., 0] * m
+        var_d = (p.sigma_d * np.asarray(input_scale) * m) ** 2 * frac
         var_w = p.sigma_omega**2 * frac
         dw = var_w * d
         q = np.zeros((*self.x.shape[:-1], STATE_DIM, STATE_DIM))
@@ -104,7 +102,7 @@ class BatchedNavFilter:
         q[..., 0, 2] = q[..., 2, 0] = -dw * s
         q[..., 1, 2] = q[..., 2, 1] = dw * c
         q[..., 2, 2] = var_w
-        q[..., 3, 3] = p.sigma_compass_bias**2 * (1.0 - decay**2)
+        q[..., models.BIAS, models.BIAS] = p.sigma_compass_bias**2 * (1.0 - decay**2)
         return q
 
     def predict(self, u: FloatArray, dt: float, input_scale: FloatArray | float = 1.0) -> None:
@@ -117,12 +115,13 @@ class BatchedNavFilter:
         # cosines serve both the step and the circular mean (wrapping changes neither).
         theta = sig[..., THETA] + u[..., 1, None]
         cos, sin = np.cos(theta), np.sin(theta)
-        d = u[..., 0, None]
+        d = u[..., 0, None] * (1.0 + sig[..., models.SCALE])
         sig_f = np.empty_like(sig)
         sig_f[..., models.X] = sig[..., models.X] + d * cos
         sig_f[..., models.Y] = sig[..., models.Y] + d * sin
         sig_f[..., THETA] = models.wrap_angle(theta)
         sig_f[..., models.BIAS] = sig[..., models.BIAS] * decay
+        sig_f[..., models.SCALE] = sig[..., models.SCALE]
         x = np.asarray(self.wm @ sig_f)
         x[..., THETA] = np.arctan2(sin @ self.wm, cos @ self.wm)
         y = models.residual_state(sig_f, x[..., None, :])
@@ -159,7 +158,7 @@ class BatchedNavFilter:
         """
         mask = np.ones(self.runs, bool) if mask is None else mask
         p = self.p
-        ph = p[..., :, models.THETA] + p[..., :, models.BIAS]  # P h^T, h = [0, 0, 1, 1]
+        ph = p[..., :, models.THETA] + p[..., :, models.BIAS]  # P h^T, h = [0, 0, 1, 1, 0]
         s = ph[..., models.THETA] + ph[..., models.BIAS] + self.params.sigma_compass**2
         innovation = models.wrap_angle(np.asarray(heading) - self.x[..., models.THETA] - self.x[..., models.BIAS])
         d2 = innovation * innovation / s
@@ -174,14 +173,27 @@ class BatchedNavFilter:
         return accepted, d2
 
     def update_usbl(self, slant: FloatArray, azimuth: FloatArray, beacon_xy: FloatArray, dz: FloatArray,
-                    mask: BoolArray) -> tuple[BoolArray, FloatArray]:
+                    mask: BoolArray, noise_scale: FloatArray | float = 1.0) -> tuple[BoolArray, FloatArray]:
         z = np.stack([slant, azimuth], axis=-1)
         r = models.usbl_noise(np.asarray(slant), np.asarray(azimuth), dz, self.params.usbl)
+        r = r * np.asarray(noise_scale)[..., None, None]
         bxy = np.asarray(beacon_xy, dtype=np.float64)[..., None, :]
         dzb = np.asarray(dz, dtype=np.float64)
+        dzs = dzb[..., None] if dzb.ndim else dzb
+        bearing = models.bearing_usable(slant, dz, self.params.max_bearing_elevation_rad)
 
         def hx(sig: FloatArray) -> FloatArray:
-            return models.usbl_h(sig, bxy, dzb[..., None] if dzb.ndim else dzb)
+            return models.usbl_h(sig, bxy, dzs)
 
-        accepted, d2 = self._update(z, r, hx, models.angle_aware_residual((1,)), models.angle_aware_mean((1,)), mask)
+        def hx_range(sig: FloatArray) -> FloatArray:
+            return models.usbl_range_h(sig, bxy, dzs)
+
+        accepted, d2 = self._update(z, r, hx, models.angle_aware_residual((1,)), models.angle_aware_mean((1,)),
+                                    mask & bearing)
+        steep = mask & ~bearing
+        if steep.any():
+            acc_r, d2_r = self._update(z[..., :1], r[..., :1, :1], hx_range, np.subtract,
+                                       models.angle_aware_mean(()), steep)
+            accepted = np.where(steep, acc_r, accepted)
+            d2 = np.where(steep, d2_r, d2)
         return accepted, d2

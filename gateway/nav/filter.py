@@ -29,9 +29,11 @@ class FilterParams:
     sigma_omega: float = math.radians(0.05)  # rad per step: gyro angle random walk
     sigma_compass: float = math.radians(1.0)  # rad, white part of a compass reading
     sigma_compass_bias: float = math.radians(1.5)  # rad, stationary sigma of the bias
+    sigma_scale: float = 0.003  # prior sigma of the along-track scale error k
     compass_bias_tau_s: float = 1800.0  # s, correlation time of the bias
     usbl: UsblConstants = field(default_factory=UsblConstants)
     gate_probability: float = 0.999  # chi-square gate of every update
+    max_bearing_elevation_rad: float = math.radians(60.0)  # steeper fixes are fused as ranges only
     alpha: float = 0.3
     beta: float = 2.0
     kappa: float = 0.0
@@ -70,7 +72,8 @@ class NavState:
     y: float
     theta: float
     compass_bias: float
-    covariance: FloatArray  # 4x4 over (x, y, theta, b)
+    scale: float
+    covariance: FloatArray  # 5x5 over (x, y, theta, b, k)
 
     @property
     def horizontal_sigma(self) -> float:
@@ -89,6 +92,7 @@ _COMPASS_RESIDUAL = models.angle_aware_residual((0,))
 _COMPASS_MEAN = models.angle_aware_mean((0,))
 _USBL_RESIDUAL = models.angle_aware_residual((1,))
 _USBL_MEAN = models.angle_aware_mean((1,))
+_RANGE_MEAN = models.angle_aware_mean(())
 
 
 class NavFilter:
@@ -150,11 +154,14 @@ class NavFilter:
         r = np.array([[self.params.sigma_compass**2]])
         return self._update(np.array([heading]), r, models.compass_h, _COMPASS_RESIDUAL, _COMPASS_MEAN, {})
 
-    def update_usbl(self, slant: float, azimuth: float, beacon_xy: FloatArray, dz: float) -> UpdateResult:
-        z = np.array([slant, azimuth])
-        r = models.usbl_noise(np.asarray(slant), np.asarray(azimuth), dz, self.params.usbl)
-        return self._update(z, r, models.usbl_h, _USBL_RESIDUAL, _USBL_MEAN,
-                            {"beacon_xy": np.asarray(beacon_xy, dtype=np.float64), "dz": dz})
+    def update_usbl(self, slant: float, azimuth: float, beacon_xy: FloatArray, dz: float,
+                    noise_scale: float = 1.0) -> UpdateResult:
+        """A USBL fix; ``noise_scale`` inflates R (see ``Fusion`` on correlated errors)."""
+        r = noise_scale * models.usbl_noise(np.asarray(slant), np.asarray(azimuth), dz, self.params.usbl)
+        args = {"beacon_xy": np.asarray(beacon_xy, dtype=np.float64), "dz": dz}
+        if models.bearing_usable(slant, dz, self.params.max_bearing_elevation_rad):
+            return self._update(np.array([slant, azimuth]), r, models.usbl_h, _USBL_RESIDUAL, _USBL_MEAN, args)
+        return self._update(np.array([slant]), r[:1, :1], models.usbl_range_h, np.subtract, _RANGE_MEAN, args)
 
     def _update(  # type: ignore[no-untyped-def]
         self, z: FloatArray, r: FloatArray, hx, residual, mean, hx_args: dict[str, object]
@@ -191,4 +198,5 @@ class NavFilter:
 
     def state(self) -> NavState:
         x = self._ukf.x
-        return NavState(self.time, float(x[0]), float(x[1]), float(x[2]), float(x[3]), self._ukf.P.copy())
+        return NavState(self.time, float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]),
+                        self._ukf.P.copy())

@@ -6,6 +6,13 @@ velocity are integrated into the paper's input ``u = [d, omega]``; a step is
 closed when sensor time crosses the next step boundary, then the step's
 compass readings (each carried to the step's end by the gyro) are applied.
 
+Successive fixes from one beacon share its constant error (sound speed,
+clock offset, array calibration: eq. 9's constant part). Treated as
+independent they would make the filter overconfident after a pass, so the
+k-th fix of a pass is fused with ``R_k = (k + rho^2) / (1 + rho^2) R``
+(``rho`` the random-to-constant ratio): the information a pass can give
+then grows only logarithmically with its length, as a shared error allows.
+
 USBL fixes are applied at their time of validity (the receive time), not at
 arrival: a fix for a time inside an already closed step rewinds the filter
 to that step's start, splits the step at the fix, and replays the later
@@ -32,6 +39,8 @@ DVL_STALE_S = 3.0
 HELD_VELOCITY_INFLATION = 5.0
 # How far back a late fix can still be applied at its time of validity.
 HISTORY_S = 30.0
+# A beacon not heard for this long starts a new pass (its fixes count afresh).
+PASS_GAP_S = 120.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,6 +60,7 @@ class Fix:
     azimuth: float
     beacon_xy: tuple[float, float]
     dz: float
+    noise_scale: float = 1.0
 
 
 @dataclass(slots=True)
@@ -68,8 +78,9 @@ class StepRecord:
 class Fusion:
     def __init__(self, x0: float, y0: float, theta0: float, params: FilterParams, t0: float,
                  sigma_xy0: float = 1.0, sigma_theta0: float = math.radians(1.0)) -> None:
-        p0 = np.diag([sigma_xy0**2, sigma_xy0**2, sigma_theta0**2, params.sigma_compass_bias**2])
-        self.filter = NavFilter(np.array([x0, y0, theta0, 0.0]), p0, params, time=t0)
+        p0 = np.diag([sigma_xy0**2, sigma_xy0**2, sigma_theta0**2, params.sigma_compass_bias**2,
+                      params.sigma_scale**2])
+        self.filter = NavFilter(np.array([x0, y0, theta0, 0.0, 0.0]), p0, params, time=t0)
         self.params = params
         self.counters: Counter[str] = Counter()
         self.depth = 0.0
@@ -85,6 +96,7 @@ class Fusion:
         self._compass: list[tuple[float, float]] = []  # (reading, omega integrated at its time)
         self._pending: list[Fix] = []
         self._history: deque[StepRecord] = deque()
+        self._passes: dict[int, tuple[int, float]] = {}  # beacon id -> (fixes this pass, last heard)
 
     @property
     def degraded(self) -> bool:
@@ -117,8 +129,12 @@ class Fusion:
 
     def on_usbl(self, ping: UsblPing, beacon: Beacon) -> list[NavState]:
         """Apply a USBL fix at its time of validity; return the new current state if it changed."""
+        count, last = self._passes.get(beacon.beacon_id, (0, -math.inf))
+        count = 1 if ping.rx_time - last > PASS_GAP_S else count + 1
+        self._passes[beacon.beacon_id] = (count, max(last, ping.rx_time))
+        rho2 = self.params.usbl.random_to_constant**2
         fix = Fix(ping.rx_time, (ping.rx_time - ping.tx_time) * self.params.usbl.sound_speed,
-                  ping.azimuth, (beacon.x, beacon.y), beacon.depth - self.depth)
+                  ping.azimuth, (beacon.x, beacon.y), beacon.depth - self.depth, (count + rho2) / (1.0 + rho2))
         if fix.time > self.filter.time:
             self._pending.append(fix)
             return []
@@ -191,7 +207,8 @@ class Fusion:
             frac = (fix.time - t0) / span
             self.filter.predict(record.u * (frac - done), fix.time, record.input_scale)
             done = frac
-            result = self.filter.update_usbl(fix.slant, fix.azimuth, np.asarray(fix.beacon_xy), fix.dz)
+            result = self.filter.update_usbl(fix.slant, fix.azimuth, np.asarray(fix.beacon_xy), fix.dz,
+                                             fix.noise_scale)
             if first or fix is new_fix:
                 self.counters["fixes_accepted" if result.accepted else "fixes_rejected"] += 1
         self.filter.predict(record.u * (1.0 - done), record.t_end, record.input_scale)

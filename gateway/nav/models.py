@@ -7,18 +7,23 @@ Conventions
 -----------
 * Local frame NED: x north, y east (metres). Heading ``theta`` is yaw,
   clockwise from north, radians, wrapped to (-pi, pi].
-* State ``s = [x, y, theta, b]``: the paper's ``[x, y, theta]`` (eq. 5) plus
-  ``b``, the compass's slowly varying bias (first-order Gauss-Markov). The
-  bias is the dominant error of a DVL + magnetic compass dead reckoner; a
-  filter that ignores it believes its heading to the compass's white noise,
-  grows far too little position uncertainty and then gates out the first
-  USBL fix. Carrying it keeps the filter consistent, and a USBL azimuth
-  (measured relative to the bow) makes it observable.
+* State ``s = [x, y, theta, b, k]``: the paper's ``[x, y, theta]`` (eq. 5)
+  plus ``b``, the compass's slowly varying bias (first-order Gauss-Markov),
+  and ``k``, the along-track scale error of dead reckoning (a constant).
+  The bias is the dominant error of a DVL + magnetic compass dead reckoner;
+  a filter that ignores it believes its heading to the compass's white
+  noise, grows far too little position uncertainty and then gates out the
+  first USBL fix. ``k`` carries the DVL's scale factor and the second-order
+  shortening of every step that a persistent heading error causes
+  (``cos e ~ 1 - e^2/2``), which white step noise cannot represent: without
+  it the filter is overconfident along track (NEES well above its band).
+  USBL azimuths (measured from the bow) and successive fixes make both
+  observable.
 * Input ``u = [d, omega]`` per filter step: distance run along the heading
   and heading change (integrated DVL forward velocity and gyro yaw rate).
 * Order of turn and step (paper eq. 3): **turn first, then step**:
-  ``theta' = theta + omega``, ``x' = x + d cos(theta')``,
-  ``y' = y + d sin(theta')``.
+  ``theta' = theta + omega``, ``x' = x + d (1 + k) cos(theta')``,
+  ``y' = y + d (1 + k) sin(theta')``.
 * Compass: ``z = theta + b + noise``.
 * USBL (passive, one-way travel time) from a beacon at local ``(bx, by)``,
   ``dz = beacon depth - AUV depth``: ``z = [slant range, azimuth]`` where
@@ -35,9 +40,9 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 
-STATE_DIM = 4
+STATE_DIM = 5
 TWO_PI = 2.0 * np.pi
-X, Y, THETA, BIAS = 0, 1, 2, 3
+X, Y, THETA, BIAS, SCALE = 0, 1, 2, 3, 4
 
 
 def wrap_angle(a: FloatArray | float) -> FloatArray:
@@ -47,33 +52,39 @@ def wrap_angle(a: FloatArray | float) -> FloatArray:
 
 
 def motion(s: FloatArray, u: FloatArray, bias_decay: float = 1.0) -> FloatArray:
-    """Propagate states ``s[..., 4]`` by inputs ``u[..., 2]`` (turn, then step)."""
+    """Propagate states ``s[..., 5]`` by inputs ``u[..., 2]`` (turn, then step)."""
     theta = s[..., THETA] + u[..., 1]
+    step = u[..., 0] * (1.0 + s[..., SCALE])
     out = np.empty(np.broadcast_shapes(s.shape, (*u.shape[:-1], STATE_DIM)))
-    out[..., X] = s[..., X] + u[..., 0] * np.cos(theta)
-    out[..., Y] = s[..., Y] + u[..., 0] * np.sin(theta)
+    out[..., X] = s[..., X] + step * np.cos(theta)
+    out[..., Y] = s[..., Y] + step * np.sin(theta)
     out[..., THETA] = wrap_angle(theta)
     out[..., BIAS] = s[..., BIAS] * bias_decay
+    out[..., SCALE] = s[..., SCALE]
     return out
 
 
 def motion_jacobians(s: FloatArray, u: FloatArray, bias_decay: float = 1.0) -> tuple[FloatArray, FloatArray]:
-    """d motion / d state (4x4) and d motion / d input (4x2), broadcasting."""
+    """d motion / d state (5x5) and d motion / d input (5x2), broadcasting."""
     theta = s[..., THETA] + u[..., 1]
     c, sn, d = np.cos(theta), np.sin(theta), u[..., 0]
+    m = 1.0 + s[..., SCALE]
     shape = np.broadcast_shapes(s.shape[:-1], u.shape[:-1])
     f = np.zeros((*shape, STATE_DIM, STATE_DIM))
     f[..., X, X] = 1.0
     f[..., Y, Y] = 1.0
     f[..., THETA, THETA] = 1.0
     f[..., BIAS, BIAS] = bias_decay
-    f[..., X, THETA] = -d * sn
-    f[..., Y, THETA] = d * c
+    f[..., SCALE, SCALE] = 1.0
+    f[..., X, THETA] = -d * m * sn
+    f[..., Y, THETA] = d * m * c
+    f[..., X, SCALE] = d * c
+    f[..., Y, SCALE] = d * sn
     g = np.zeros((*shape, STATE_DIM, 2))
-    g[..., X, 0] = c
-    g[..., Y, 0] = sn
-    g[..., X, 1] = -d * sn
-    g[..., Y, 1] = d * c
+    g[..., X, 0] = m * c
+    g[..., Y, 0] = m * sn
+    g[..., X, 1] = -d * m * sn
+    g[..., Y, 1] = d * m * c
     g[..., THETA, 1] = 1.0
     return f, g
 
@@ -157,6 +168,25 @@ def usbl_noise(slant: FloatArray, azimuth: FloatArray, dz: float | FloatArray, k
     r[..., 1, 1] = np.sum(var * perp**2, axis=-1) / horiz**2
     r[..., 0, 1] = r[..., 1, 0] = np.sum(var * los * perp, axis=-1) / horiz
     return r
+
+
+def usbl_range_h(s: FloatArray, beacon_xy: FloatArray, dz: float | FloatArray) -> FloatArray:
+    """Predicted ``[slant range]`` alone, shape ``(..., 1)``: for beacons near the zenith or nadir."""
+    return usbl_h(s, beacon_xy, dz)[..., :1]
+
+
+def bearing_usable(slant: FloatArray | float, dz: FloatArray | float,
+                   max_elevation_rad: float) -> npt.NDArray[np.bool_]:
+    """Whether a fix's azimuth is worth fusing.
+
+    Near the vertical the bearing swings through half a turn within a few
+    metres of horizontal offset: it is not the near-linear measurement a
+    Gaussian filter can take (a pass straight over a beacon made the filter
+    overconfident by three orders of magnitude), and a real array resolves it
+    worst there. Such fixes are fused as ranges only.
+    """
+    horiz = horizontal_range(slant, dz)
+    return np.asarray(np.arctan2(np.abs(dz), horiz) <= max_elevation_rad, dtype=np.bool_)
 
 
 def residual_state(a: FloatArray, b: FloatArray) -> FloatArray:

@@ -87,13 +87,15 @@ class ErrorPropagator:
     def step(self, theta_before: float, u: FloatArray) -> float:
         """Advance one step; return the error radius after it."""
         p = self.params
-        s = np.array([0.0, 0.0, theta_before, 0.0])
+        s = np.zeros(models.STATE_DIM)
+        s[models.THETA] = theta_before
         f, g = models.motion_jacobians(s, u, p.bias_decay)
         q = g @ self._q_u @ g.T
         q[models.BIAS, models.BIAS] += p.bias_process_var
         self.p = f @ self.p @ f.T + q
         if self.use_compass:
-            h = np.array([0.0, 0.0, 1.0, 1.0])
+            h = np.zeros(models.STATE_DIM)
+            h[models.THETA] = h[models.BIAS] = 1.0
             ph = self.p @ h
             self.p = self.p - np.outer(ph, ph) / (h @ ph + p.sigma_compass**2)
         self.steps_since_fix += 1
@@ -112,7 +114,7 @@ class ErrorPropagator:
         """What a beacon pass leaves: the position to the fix and the heading to
         what the fixes along the pass resolve, as one Kalman update (so the
         compass's hold on heading + bias is kept)."""
-        h = np.zeros((3, 4))
+        h = np.zeros((3, models.STATE_DIM))
         h[0, 0] = h[1, 1] = h[2, 2] = 1.0
         r = np.zeros((3, 3))
         r[:2, :2] = fix_cov

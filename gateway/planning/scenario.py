@@ -84,10 +84,11 @@ class Scenario:
         return self.water_depth_m
 
     def initial_covariance(self) -> FloatArray:
-        """What the AUV knows as it dives, over (x, y, theta, compass bias)."""
+        """What the AUV knows as it dives, over (x, y, theta, compass bias, scale)."""
         return np.diag([self.initial_position_sigma_m**2, self.initial_position_sigma_m**2,
                         math.radians(self.initial_heading_sigma_deg) ** 2,
-                        math.radians(self.sensors.compass_bias_sigma_deg) ** 2])
+                        math.radians(self.sensors.compass_bias_sigma_deg) ** 2,
+                        self.filter_params().sigma_scale ** 2])
 
     def filter_params(self) -> FilterParams:
         """The noise model the gateway's filter and the planner assume for these sensors."""
@@ -95,12 +96,14 @@ class Scenario:
         step = self.filter_step_s
         return FilterParams(
             step_s=step,
-            sigma_d=math.hypot(s.dvl_sigma_mps * step / math.sqrt(max(s.dvl_rate_hz * step, 1.0)),
-                               s.dvl_scale_factor_sigma * self.auv_speed_mps * step),
+            sigma_d=s.dvl_sigma_mps * step / math.sqrt(max(s.dvl_rate_hz * step, 1.0)),
             sigma_omega=math.radians(s.gyro_arw_deg_rt_s) * math.sqrt(step),
             sigma_compass=math.radians(s.compass_sigma_deg) / math.sqrt(max(s.imu_rate_hz * step, 1.0)),
             sigma_compass_bias=math.radians(s.compass_bias_sigma_deg),
             compass_bias_tau_s=s.compass_bias_tau_s,
+            # the DVL's scale factor, and the 1 - cos e shortening of a persistent heading
+            # error e (mean e^2 / 2, spread of the same order) taken as a scale error too
+            sigma_scale=math.hypot(s.dvl_scale_factor_sigma, math.radians(s.compass_bias_sigma_deg) ** 2),
             usbl=self.usbl,
         )
 

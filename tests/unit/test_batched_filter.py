@@ -15,10 +15,10 @@ def test_batched_filter_equals_filterpy_step_by_step() -> None:
     params = FilterParams()
     runs = 6
     x0 = np.column_stack([rng.normal(0, 5, runs), rng.normal(0, 5, runs), rng.uniform(-3, 3, runs),
-                          rng.normal(0, 0.02, runs)])
-    p0 = np.diag([4.0, 4.0, math.radians(10) ** 2, params.sigma_compass_bias**2])
+                          rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
+    p0 = np.diag([4.0, 4.0, math.radians(10) ** 2, params.sigma_compass_bias**2, params.sigma_scale**2])
     singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
-    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 4, 4)), params)
+    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
     beacon = np.array([150.0, 40.0])
     dz = 30.0
     worst = 0.0
@@ -48,7 +48,7 @@ def test_batched_filter_equals_filterpy_step_by_step() -> None:
                     assert f.update_usbl(float(slant[r]), float(az[r]), beacon, dz).accepted == accepted[r]
         for r, f in enumerate(singles):
             s = f.state()
-            single = np.array([s.x, s.y, s.theta, s.compass_bias])
+            single = np.array([s.x, s.y, s.theta, s.compass_bias, s.scale])
             diff = single - batched.x[r]
             diff[2] = (diff[2] + math.pi) % (2 * math.pi) - math.pi
             worst = max(worst, float(np.abs(diff).max()), float(np.abs(s.covariance - batched.p[r]).max()))
@@ -58,8 +58,8 @@ def test_batched_filter_equals_filterpy_step_by_step() -> None:
 def test_gate_rejects_a_50_m_outlier_in_every_run() -> None:
     params = FilterParams()
     runs = 4
-    x0 = np.zeros((runs, 4))
-    p0 = np.broadcast_to(np.diag([4.0, 4.0, 1e-4, 1e-4]), (runs, 4, 4))
+    x0 = np.zeros((runs, 5))
+    p0 = np.broadcast_to(np.diag([4.0, 4.0, 1e-4, 1e-4, 1e-6]), (runs, 5, 5))
     f = BatchedNavFilter(x0, p0, params)
     slant = np.full(runs, math.hypot(100.0 + 50.0, 30.0))
     accepted, d2 = f.update_usbl(slant, np.zeros(runs), np.tile([100.0, 0.0], (runs, 1)),

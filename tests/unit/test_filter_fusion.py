@@ -24,13 +24,13 @@ DZ = BEACON_DEPTH - AUV_DEPTH
 
 def _p(sigma_xy: float, sigma_theta_deg: float = 1.0, sigma_bias_deg: float = 1.5) -> np.ndarray:
     return np.diag([sigma_xy**2, sigma_xy**2, math.radians(sigma_theta_deg) ** 2,
-                    math.radians(sigma_bias_deg) ** 2])
+                    math.radians(sigma_bias_deg) ** 2, FilterParams().sigma_scale**2])
 
 
 def _usbl_from(truth_xy: tuple[float, float], theta: float, beacon_xy: tuple[float, float],
                dz: float = DZ) -> tuple[float, float]:
     """Noise-free [slant, azimuth] that an AUV at ``truth_xy`` heading ``theta`` would measure."""
-    z = models.usbl_h(np.array([truth_xy[0], truth_xy[1], theta, 0.0]), np.asarray(beacon_xy), dz)
+    z = models.usbl_h(np.array([truth_xy[0], truth_xy[1], theta, 0.0, 0.0]), np.asarray(beacon_xy), dz)
     return float(z[0]), float(z[1])
 
 
@@ -46,15 +46,15 @@ def _assert_spd(p: np.ndarray) -> None:
 
 def test_predict_without_noise_follows_the_motion_model() -> None:
     quiet = FilterParams(sigma_d=0.0, sigma_omega=0.0, sigma_compass_bias=1e-9)
-    x0 = np.array([10.0, -20.0, 0.4, 0.01])
-    p0 = np.diag([1e-8, 1e-8, 1e-10, 1e-10])
+    x0 = np.array([10.0, -20.0, 0.4, 0.01, 0.0])
+    p0 = np.diag([1e-8, 1e-8, 1e-10, 1e-10, 1e-12])
     f = NavFilter(x0, p0, quiet, time=5.0)
     u = np.array([2.0, 0.3])
     f.predict(u, 6.0)
     expected = models.motion(x0, u, quiet.decay(1.0))
     s = f.state()
     assert s.time == 6.0
-    assert [s.x, s.y, s.theta, s.compass_bias] == pytest.approx(expected, abs=1e-6)
+    assert [s.x, s.y, s.theta, s.compass_bias, s.scale] == pytest.approx(expected, abs=1e-6)
     # and the covariance is carried by the motion Jacobian: P' = F P F^T
     jac, _ = models.motion_jacobians(x0, u, quiet.decay(1.0))
     np.testing.assert_allclose(s.covariance, jac @ p0 @ jac.T, rtol=1e-4, atol=1e-16)
@@ -62,8 +62,8 @@ def test_predict_without_noise_follows_the_motion_model() -> None:
 
 def test_predict_sequence_follows_the_motion_model() -> None:
     quiet = FilterParams(sigma_d=0.0, sigma_omega=0.0, sigma_compass_bias=1e-9)
-    x = np.array([0.0, 0.0, 0.0, 0.0])
-    f = NavFilter(x, np.diag([1e-8, 1e-8, 1e-10, 1e-10]), quiet)
+    x = np.array([0.0, 0.0, 0.0, 0.0, 0.0])
+    f = NavFilter(x, np.diag([1e-8, 1e-8, 1e-10, 1e-10, 1e-12]), quiet)
     for k, u in enumerate([(1.0, math.pi / 2), (2.0, 0.0), (1.5, -math.pi / 4), (3.0, 3.0)]):
         f.predict(np.array(u), float(k + 1))
         x = models.motion(x, np.array(u), quiet.decay(1.0))
@@ -73,7 +73,7 @@ def test_predict_sequence_follows_the_motion_model() -> None:
 
 
 def test_predict_backwards_or_at_the_same_time_is_a_no_op() -> None:
-    f = NavFilter(np.zeros(4), _p(1.0), PARAMS, time=10.0)
+    f = NavFilter(np.zeros(5), _p(1.0), PARAMS, time=10.0)
     before = f.snapshot()
     f.predict(np.array([5.0, 0.5]), 10.0)
     f.predict(np.array([5.0, 0.5]), 9.0)
@@ -85,8 +85,8 @@ def test_predict_backwards_or_at_the_same_time_is_a_no_op() -> None:
 
 def test_predict_grows_the_position_covariance_and_input_scale_inflates_it() -> None:
     u = np.array([2.0, 0.0])
-    a = NavFilter(np.zeros(4), _p(1.0), PARAMS)
-    b = NavFilter(np.zeros(4), _p(1.0), PARAMS)
+    a = NavFilter(np.zeros(5), _p(1.0), PARAMS)
+    b = NavFilter(np.zeros(5), _p(1.0), PARAMS)
     a.predict(u, 1.0)
     b.predict(u, 1.0, input_scale=5.0)
     p0 = _p(1.0)
@@ -95,7 +95,7 @@ def test_predict_grows_the_position_covariance_and_input_scale_inflates_it() -> 
 
 
 def test_compass_update_pulls_heading() -> None:
-    f = NavFilter(np.zeros(4), _p(1.0, sigma_theta_deg=10.0), PARAMS)
+    f = NavFilter(np.zeros(5), _p(1.0, sigma_theta_deg=10.0), PARAMS)
     before = f.state()
     result = f.update_compass(0.1)
     after = f.state()
@@ -106,7 +106,7 @@ def test_compass_update_pulls_heading() -> None:
 
 
 def test_compass_update_across_the_wrap() -> None:
-    f = NavFilter(np.array([0.0, 0.0, math.pi - 0.05, 0.0]), _p(1.0, sigma_theta_deg=10.0), PARAMS)
+    f = NavFilter(np.array([0.0, 0.0, math.pi - 0.05, 0.0, 0.0]), _p(1.0, sigma_theta_deg=10.0), PARAMS)
     result = f.update_compass(-math.pi + 0.05)  # 0.1 rad clockwise of the estimate, across +-pi
     assert result.accepted
     assert result.innovation == pytest.approx([0.1], abs=1e-9)
@@ -117,7 +117,7 @@ def test_compass_update_across_the_wrap() -> None:
 
 
 def test_compass_outlier_is_gated() -> None:
-    f = NavFilter(np.zeros(4), _p(1.0), PARAMS)
+    f = NavFilter(np.zeros(5), _p(1.0), PARAMS)
     before = f.snapshot()
     result = f.update_compass(1.0)  # 57 degrees off with a 1.8 degree sigma
     assert not result.accepted
@@ -130,7 +130,7 @@ BEACON_XY = (80.0, 60.0)  # off the array axes (azimuth ~0.64 rad from the bow)
 
 
 def test_usbl_fix_50_m_off_is_rejected() -> None:
-    f = NavFilter(np.zeros(4), _p(2.0), PARAMS)
+    f = NavFilter(np.zeros(5), _p(2.0), PARAMS)
     before = f.snapshot()
     slant, azimuth = _usbl_from((0.0, 50.0), 0.0, BEACON_XY)
     result = f.update_usbl(slant, azimuth, np.array(BEACON_XY), DZ)
@@ -142,7 +142,7 @@ def test_usbl_fix_50_m_off_is_rejected() -> None:
 
 
 def test_consistent_usbl_fix_is_accepted_and_shrinks_the_position_covariance() -> None:
-    f = NavFilter(np.zeros(4), _p(5.0), PARAMS)
+    f = NavFilter(np.zeros(5), _p(5.0), PARAMS)
     truth = (3.0, -2.0)
     before = f.state()
     slant, azimuth = _usbl_from(truth, 0.0, BEACON_XY)
@@ -158,8 +158,8 @@ def test_consistent_usbl_fix_is_accepted_and_shrinks_the_position_covariance() -
 
 def test_covariance_stays_symmetric_positive_definite_over_1000_random_steps() -> None:
     rng = np.random.default_rng(1234)
-    truth = np.array([0.0, 0.0, 0.0, math.radians(2.0)])
-    f = NavFilter(np.zeros(4), _p(2.0, 5.0, 1.5), PARAMS)
+    truth = np.array([0.0, 0.0, 0.0, math.radians(2.0), 0.0])
+    f = NavFilter(np.zeros(5), _p(2.0, 5.0, 1.5), PARAMS)
     beacon = np.array([0.0, 0.0])
     accepted_fixes = 0
     for k in range(1, 1001):
@@ -185,7 +185,7 @@ def test_covariance_stays_symmetric_positive_definite_over_1000_random_steps() -
 
 
 def test_snapshot_restore_round_trip() -> None:
-    f = NavFilter(np.array([1.0, 2.0, 0.3, 0.0]), _p(1.0), PARAMS)
+    f = NavFilter(np.array([1.0, 2.0, 0.3, 0.0, 0.0]), _p(1.0), PARAMS)
     snap = f.snapshot()
     f.predict(np.array([2.0, 0.1]), 1.0)
     f.update_compass(0.5)

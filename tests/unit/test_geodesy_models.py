@@ -39,7 +39,8 @@ def test_many_matches_scalar(origin: tuple[float, float], north: float, east: fl
     frame = LocalFrame(*origin)
     lat, lon = frame.to_geo_many(np.array([north, 0.0]), np.array([east, 0.0]))
     assert (lat[0], lon[0]) == pytest.approx(frame.to_geo(north, east), abs=1e-12)
-    assert (lat[1], lon[1]) == pytest.approx((origin[0], origin[1]), abs=1e-12)
+    # PROJ reads the origin from its parameter string to about 1e-8 deg (a millimetre)
+    assert (lat[1], lon[1]) == pytest.approx((origin[0], origin[1]), abs=1e-7)
     n, e = frame.to_local_many(lat, lon)
     assert n == pytest.approx([north, 0.0], abs=1e-3) and e == pytest.approx([east, 0.0], abs=1e-3)
 
@@ -115,7 +116,7 @@ def test_wrap_angle_edges() -> None:
 
 
 def test_quarter_turn_moves_east_not_north() -> None:
-    s = np.array([0.0, 0.0, 0.0, 0.0])
+    s = np.array([0.0, 0.0, 0.0, 0.0, 0.0])
     out = models.motion(s, np.array([1.0, math.pi / 2]))
     assert out[X] == pytest.approx(0.0, abs=1e-12)
     assert out[Y] == pytest.approx(1.0)
@@ -123,14 +124,20 @@ def test_quarter_turn_moves_east_not_north() -> None:
 
 
 def test_motion_known_values() -> None:
-    s = np.array([10.0, -5.0, math.radians(30.0), 0.02])
+    s = np.array([10.0, -5.0, math.radians(30.0), 0.02, 0.0])
     out = models.motion(s, np.array([2.0, math.radians(15.0)]), bias_decay=0.5)
     th = math.radians(45.0)
-    assert out == pytest.approx([10.0 + 2 * math.cos(th), -5.0 + 2 * math.sin(th), th, 0.01])
+    assert out == pytest.approx([10.0 + 2 * math.cos(th), -5.0 + 2 * math.sin(th), th, 0.01, 0.0])
+
+
+def test_motion_scale_error_lengthens_the_step() -> None:
+    s = np.array([0.0, 0.0, 0.0, 0.0, 0.01])
+    out = models.motion(s, np.array([100.0, 0.0]))
+    assert out[X] == pytest.approx(101.0) and out[models.SCALE] == 0.01
 
 
 def test_motion_wraps_heading() -> None:
-    s = np.array([0.0, 0.0, 3.0, 0.0])
+    s = np.array([0.0, 0.0, 3.0, 0.0, 0.0])
     out = models.motion(s, np.array([1.0, 0.5]))
     assert -math.pi < out[THETA] <= math.pi
     assert out[THETA] == pytest.approx(3.5 - 2 * math.pi)
@@ -138,7 +145,7 @@ def test_motion_wraps_heading() -> None:
 
 
 def test_motion_does_not_modify_its_inputs() -> None:
-    s = np.array([1.0, 2.0, 0.3, 0.1])
+    s = np.array([1.0, 2.0, 0.3, 0.1, 0.002])
     u = np.array([1.0, 0.2])
     s0, u0 = s.copy(), u.copy()
     models.motion(s, u, 0.9)
@@ -148,26 +155,27 @@ def test_motion_does_not_modify_its_inputs() -> None:
 def test_motion_broadcasts_like_a_loop() -> None:
     rng = np.random.default_rng(1)
     s = np.column_stack([rng.normal(0, 100, 50), rng.normal(0, 100, 50),
-                         rng.uniform(-math.pi, math.pi, 50), rng.normal(0, 0.05, 50)])
+                         rng.uniform(-math.pi, math.pi, 50), rng.normal(0, 0.05, 50),
+                         rng.normal(0, 0.003, 50)])
     u = np.column_stack([rng.uniform(0, 3, 50), rng.normal(0, 0.3, 50)])
     batch = models.motion(s, u, 0.99)
     loop = np.array([models.motion(s[i], u[i], 0.99) for i in range(50)])
-    assert batch.shape == (50, 4)
+    assert batch.shape == (50, 5)
     np.testing.assert_allclose(batch, loop, rtol=0, atol=1e-12)
     # one state, many inputs; and a (runs, steps) batch
     one = models.motion(s[0], u, 0.99)
     np.testing.assert_allclose(one, [models.motion(s[0], u[i], 0.99) for i in range(50)], atol=1e-12)
-    grid = models.motion(s.reshape(5, 10, 4), u.reshape(5, 10, 2), 0.99)
-    np.testing.assert_allclose(grid.reshape(50, 4), loop, atol=1e-12)
+    grid = models.motion(s.reshape(5, 10, 5), u.reshape(5, 10, 2), 0.99)
+    np.testing.assert_allclose(grid.reshape(50, 5), loop, atol=1e-12)
 
 
 def test_motion_jacobians_match_finite_differences() -> None:
-    s = np.array([3.0, -4.0, 0.7, 0.02])
+    s = np.array([3.0, -4.0, 0.7, 0.02, 0.003])
     u = np.array([1.8, 0.1])
     f, g = models.motion_jacobians(s, u, 0.95)
     eps = 1e-6
-    for j in range(4):
-        ds = np.zeros(4)
+    for j in range(5):
+        ds = np.zeros(5)
         ds[j] = eps
         col = (models.motion(s + ds, u, 0.95) - models.motion(s - ds, u, 0.95)) / (2 * eps)
         np.testing.assert_allclose(f[:, j], col, atol=1e-6)

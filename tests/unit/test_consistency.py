@@ -1,0 +1,91 @@
+"""Filter consistency (NEES) over a Monte Carlo of the simulated sensors.
+
+The truth is drawn from the filter's prior and driven through the
+simulator's own error terms (``sim_vehicle.batch``: gyro angle random walk
+and bias, compass white noise and Gauss-Markov bias, DVL white noise and
+scale factor) and USBL fixes with eq. 9's constant and random parts. NEES is
+taken over ``[x, y, theta, b]``, the states with a defined truth.
+
+Where this stands (see the navigation issue): without fixes the mean NEES
+stays at the 95 % chi-square band (median inside, peaks 5 % above its upper
+edge, from the unmodelled gyro bias); with fixes its median is 4 % above the
+band's upper edge and it peaks 70 % above it as a pass begins, because a
+pass's constant error is only approximated (``gateway.nav.fusion``). The bounds below hold those figures so that a
+change making the filter less consistent fails; they are not the band.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from gateway.nav.batched import BatchedNavFilter
+from gateway.nav.prediction import sample_path
+from gateway.planning.scenario import load_scenario
+from sim_vehicle.batch import simulate_steps, usbl_axis_sigma
+from sim_vehicle.sensors import SensorConfig
+
+RUNS = 300
+BEACONS = (np.array([700.0, 20.0]), np.array([1400.0, 300.0]))
+BEACON_DEPTH, AUV_DEPTH = 60.0, 30.0
+
+
+def mean_nees(with_fixes: bool) -> np.ndarray:
+    scenario = load_scenario("quick")
+    params, usbl = scenario.filter_params(), scenario.usbl
+    config = SensorConfig(**{k: getattr(scenario.sensors, k) for k in scenario.sensors.__dataclass_fields__})
+    pts = []
+    for k in range(3):
+        a, b = (0.0, 1500.0) if k % 2 == 0 else (1500.0, 0.0)
+        pts += [(a, 150.0 * k), (b, 150.0 * k)]
+    path = sample_path(np.array(pts), 2.572, 1.0)
+    rng = np.random.default_rng(2)
+    p0 = scenario.initial_covariance()
+    start = np.column_stack([rng.normal(0, math.sqrt(p0[0, 0]), RUNS), rng.normal(0, math.sqrt(p0[1, 1]), RUNS),
+                             path.theta[0] + rng.normal(0, math.sqrt(p0[2, 2]), RUNS)])
+    m = simulate_steps(path.u[:, 0], path.u[:, 1], start, config, 1.0, rng)
+    x0 = np.zeros((RUNS, 5))
+    x0[:, 2] = path.theta[0]
+    f = BatchedNavFilter(x0, np.broadcast_to(p0, (RUNS, 5, 5)), params)
+    dz = BEACON_DEPTH - AUV_DEPTH
+    constant = [rng.standard_normal((RUNS, 3)) for _ in BEACONS]
+    count = [np.zeros(RUNS) for _ in BEACONS]
+    rho2 = usbl.random_to_constant**2
+    nees = np.zeros(len(path.u))
+    for k in range(len(path.u)):
+        f.predict(np.column_stack([m.d[:, k], m.omega[:, k]]), 1.0)
+        f.update_compass(m.compass[:, k])
+        truth = m.truth[:, k + 1]
+        for beacon, const, n in zip(BEACONS, constant, count, strict=True) if with_fixes else ():
+            rel = np.column_stack([beacon[0] - truth[:, 0], beacon[1] - truth[:, 1], np.full(RUNS, dz)])
+            slant = np.linalg.norm(rel, axis=1)
+            heard = slant <= scenario.d_max_m
+            if not heard.any():
+                continue
+            c, s = np.cos(truth[:, 2]), np.sin(truth[:, 2])
+            array = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]])
+            sigma = usbl_axis_sigma(slant, array / slant[:, None], usbl.sound_speed, usbl.rel_sound_speed_error,
+                                    usbl.timing_error_s, usbl.rel_phase_error, usbl.angle_floor_rad)
+            meas = array + sigma * (const + usbl.random_to_constant * rng.standard_normal((RUNS, 3)))
+            n += heard
+            f.update_usbl(np.linalg.norm(meas, axis=1), np.arctan2(meas[:, 1], meas[:, 0]),
+                          np.broadcast_to(beacon, (RUNS, 2)), np.full(RUNS, dz), heard, (n + rho2) / (1 + rho2))
+        e = np.column_stack([f.x[:, 0] - truth[:, 0], f.x[:, 1] - truth[:, 1],
+                             (f.x[:, 2] - truth[:, 2] + np.pi) % (2 * np.pi) - np.pi, f.x[:, 3] - m.compass_bias[:, k + 1]])
+        nees[k] = np.mean(np.einsum("ri,rij,rj->r", e, np.linalg.inv(f.p[:, :4, :4]), e))
+    return nees
+
+
+BAND = (chi2.ppf(0.025, 4 * RUNS) / RUNS, chi2.ppf(0.975, 4 * RUNS) / RUNS)
+
+
+@pytest.mark.parametrize(("with_fixes", "median_max", "peak_max"), [(False, BAND[1], 1.1 * BAND[1]),
+                                                                    (True, 1.15 * BAND[1], 1.8 * BAND[1])])
+def test_nees_over_simulated_sensors(with_fixes: bool, median_max: float, peak_max: float) -> None:
+    nees = mean_nees(with_fixes)
+    assert np.median(nees) <= median_max, np.median(nees)
+    assert nees.max() <= peak_max, nees.max()
+    assert np.median(nees) >= BAND[0]  # not hiding behind a conservative covariance either
