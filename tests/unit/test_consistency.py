@@ -73,8 +73,9 @@ def mean_nees(with_fixes: bool) -> np.ndarray:
             n += heard
             f.update_usbl(np.linalg.norm(meas, axis=1), np.arctan2(meas[:, 1], meas[:, 0]),
                           np.broadcast_to(beacon, (RUNS, 2)), np.full(RUNS, dz), heard, (n + rho2) / (1 + rho2))
-        e = np.column_stack([f.x[:, 0] - truth[:, 0], f.x[:, 1] - truth[:, 1],
-                             (f.x[:, 2] - truth[:, 2] + np.pi) % (2 * np.pi) - np.pi, f.x[:, 3] - m.compass_bias[:, k + 1]])
+        heading_error = (f.x[:, 2] - truth[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        e = np.column_stack([f.x[:, 0] - truth[:, 0], f.x[:, 1] - truth[:, 1], heading_error,
+                             f.x[:, 3] - m.compass_bias[:, k + 1]])
         nees[k] = np.mean(np.einsum("ri,rij,rj->r", e, np.linalg.inv(f.p[:, :4, :4]), e))
     return nees
 
