@@ -63,18 +63,28 @@ class BatchedNavFilter:
         counted) instead.
         """
         n = a.shape[-1]
-        u = np.zeros(a.shape)
+        lower: list[list[FloatArray]] = [[] for _ in range(n)]  # lower[i][k]: column k of row i
         ok = np.ones(a.shape[:-2], bool)
         with np.errstate(invalid="ignore", divide="ignore"):
             for j in range(n):
-                diag = a[..., j, j] - np.sum(u[..., :j, j] ** 2, axis=-1)
+                diag = a[..., j, j].copy()
+                for k in range(j):
+                    diag -= lower[j][k] * lower[j][k]
                 ok &= diag > 0.0
-                u[..., j, j] = np.sqrt(diag)
+                root = np.sqrt(diag)
+                lower[j].append(root)
                 for i in range(j + 1, n):
-                    u[..., j, i] = (a[..., j, i] - np.sum(u[..., :j, j] * u[..., :j, i], axis=-1)) / u[..., j, j]
+                    off = a[..., i, j].copy()
+                    for k in range(j):
+                        off -= lower[i][k] * lower[j][k]
+                    lower[i].append(off / root)
         if not np.all(ok):
             self.cholesky_recoveries += 1
             return np.swapaxes(np.linalg.cholesky(nearest_positive_definite(a)), -1, -2)
+        u = np.zeros(a.shape)
+        for i in range(n):
+            for k in range(i + 1):
+                u[..., k, i] = lower[i][k]
         return u
 
     def _transform(self, sigmas: FloatArray, mean_fn, residual_fn, noise: FloatArray):  # type: ignore[no-untyped-def]
