@@ -69,7 +69,7 @@ def fix_covariance(params: FilterParams, slant: float, dz: float) -> FloatArray:
 @dataclass(frozen=True, slots=True)
 class PredictedError:
     bias: FloatArray  # (n+1, 2) expected dead-reckoning error, eq. 4
-    covariance: FloatArray  # (n+1, 4, 4)
+    covariance: FloatArray  # (n+1, 5, 5)
     radius: FloatArray  # (n+1,) |bias| + CONFIDENCE_95_2D * largest position sigma
 
 
@@ -143,7 +143,7 @@ def predict_error(path: NominalPath, params: FilterParams, p0: FloatArray,
     prop = ErrorPropagator(params, p0, use_compass)
     n = len(path.u)
     bias = np.zeros((n + 1, 2))
-    cov = np.zeros((n + 1, 4, 4))
+    cov = np.zeros((n + 1, models.STATE_DIM, models.STATE_DIM))
     radius = np.zeros(n + 1)
     cov[0] = prop.p
     radius[0] = prop.radius()

@@ -7,7 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from gateway.nav.prediction import NominalPath, dead_reckoning_moments, sample_path
+from gateway.nav.batched import BatchedNavFilter
+from gateway.nav.filter import FilterParams
+from gateway.nav.prediction import NominalPath, dead_reckoning_moments, predict_error, sample_path
 
 SIGMA_D = 0.1  # m per 1 s step: table 1's sigma_v = 0.1 m/s
 SIGMA_W = math.radians(0.5)  # rad per step: table 1's sigma_theta = 0.5 deg
@@ -76,3 +78,48 @@ def test_eq4_bias_on_a_straight_run() -> None:
     assert m.bias[-1, 0] == pytest.approx(expected, rel=1e-9)
     assert abs(m.bias[-1, 1]) < 1e-9
     assert m.bias[-1, 0] < -100.0  # heading random walk shortens the dead-reckoned run
+
+
+def test_predicted_covariance_with_compass_matches_the_filter_over_monte_carlo() -> None:
+    """The planner's linearised prediction (with compass updates) against the errors of the
+    batched UKF over 2000 runs of the same noise model, along the same 10 km lawnmower.
+
+    The prediction linearises about the planned path. Where heading errors are a few
+    degrees the runs' paths turn away from it and mix the large cross-track error into
+    along-track (30 % more along-track spread at 5 deg): the check uses a compass
+    whose bias is known to a degree, where the linearisation is what the planner uses.
+    """
+    params = FilterParams(sigma_d=SIGMA_D, sigma_omega=math.radians(0.05), sigma_compass=math.radians(0.3),
+                          sigma_compass_bias=math.radians(1.0), compass_bias_tau_s=3600.0, sigma_scale=0.002)
+    path = lawnmower_10km()
+    n, runs = len(path.u), 2000
+    p0 = np.diag([4.0, 4.0, math.radians(1.0) ** 2, params.sigma_compass_bias**2, params.sigma_scale**2])
+    predicted = predict_error(path, params, p0, use_compass=True)
+    rng = np.random.default_rng(5)
+    sd = np.sqrt(np.diag(p0))
+    truth0 = np.column_stack([path.xy[0, 0] + sd[0] * rng.standard_normal(runs),
+                              path.xy[0, 1] + sd[1] * rng.standard_normal(runs),
+                              path.theta[0] + sd[2] * rng.standard_normal(runs)])
+    bias = sd[3] * rng.standard_normal(runs)
+    scale = sd[4] * rng.standard_normal(runs)
+    x0 = np.zeros((runs, 5))
+    x0[:, :2] = path.xy[0]
+    x0[:, 2] = path.theta[0]
+    f = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    tx, ty, tth = truth0[:, 0].copy(), truth0[:, 1].copy(), truth0[:, 2].copy()
+    phi = params.decay(1.0)
+    checks = set(np.linspace(n // 10, n - 1, 6).astype(int))
+    for k in range(n):
+        d, w = path.u[k]
+        tth = tth + w
+        tx, ty = tx + d * np.cos(tth), ty + d * np.sin(tth)
+        bias = phi * bias + params.sigma_compass_bias * math.sqrt(1 - phi * phi) * rng.standard_normal(runs)
+        u = np.column_stack([d / (1 + scale) + SIGMA_D * rng.standard_normal(runs),
+                             w + params.sigma_omega * rng.standard_normal(runs)])
+        f.predict(u, 1.0)
+        f.update_compass(tth + bias + params.sigma_compass * rng.standard_normal(runs))
+        if k in checks:
+            err = np.column_stack([f.x[:, 0] - tx, f.x[:, 1] - ty])
+            std_pred = np.sqrt(np.diag(predicted.covariance[k + 1])[:2])
+            assert err.std(axis=0) == pytest.approx(std_pred, rel=0.05), (k, err.std(axis=0), std_pred)
+            assert np.all(np.abs(err.mean(axis=0)) <= 3 * std_pred / math.sqrt(runs) + 0.05 * std_pred)
