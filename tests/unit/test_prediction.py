@@ -10,6 +10,9 @@ import pytest
 from gateway.nav.batched import BatchedNavFilter
 from gateway.nav.filter import FilterParams
 from gateway.nav.prediction import NominalPath, dead_reckoning_moments, predict_error, sample_path
+from gateway.planning.scenario import load_scenario
+from sim_vehicle.batch import simulate_steps
+from sim_vehicle.sensors import SensorConfig
 
 SIGMA_D = 0.1  # m per 1 s step: table 1's sigma_v = 0.1 m/s
 SIGMA_W = math.radians(0.5)  # rad per step: table 1's sigma_theta = 0.5 deg
@@ -123,3 +126,35 @@ def test_predicted_covariance_with_compass_matches_the_filter_over_monte_carlo()
             std_pred = np.sqrt(np.diag(predicted.covariance[k + 1])[:2])
             assert err.std(axis=0) == pytest.approx(std_pred, rel=0.05), (k, err.std(axis=0), std_pred)
             assert np.all(np.abs(err.mean(axis=0)) <= 3 * std_pred / math.sqrt(runs) + 0.05 * std_pred)
+
+
+def test_predicted_95th_percentile_matches_the_simulated_sensors_within_20_percent() -> None:
+    """The planner's prediction against the simulator's own error terms (gyro angle random
+    walk and bias, compass white noise and Gauss-Markov bias, DVL noise and scale factor),
+    with the gateway's filter in the loop: the 95th percentile of the position error along
+    a 10 km lawnmower."""
+    scenario = load_scenario("quick")
+    params = scenario.filter_params()
+    config = SensorConfig(**{k: getattr(scenario.sensors, k) for k in scenario.sensors.__dataclass_fields__})
+    path = lawnmower_10km()
+    runs, n = 1000, len(path.u)
+    p0 = scenario.initial_covariance()
+    predicted = predict_error(path, params, p0, use_compass=True)
+    rng = np.random.default_rng(3)
+    sd = np.sqrt(np.diag(p0))
+    start = np.column_stack([sd[0] * rng.standard_normal(runs), sd[1] * rng.standard_normal(runs),
+                             path.theta[0] + sd[2] * rng.standard_normal(runs)])
+    m = simulate_steps(path.u[:, 0], path.u[:, 1], start, config, 1.0, rng)
+    x0 = np.zeros((runs, 5))
+    x0[:, 2] = path.theta[0]
+    f = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    unit = np.random.default_rng(9).standard_normal((100_000, 2))
+    for k in range(n):
+        f.predict(np.column_stack([m.d[:, k], m.omega[:, k]]), 1.0)
+        f.update_compass(m.compass[:, k])
+        if k % 400 == 399:
+            truth = m.truth[:, k + 1]
+            simulated = np.percentile(np.hypot(f.x[:, 0] - truth[:, 0], f.x[:, 1] - truth[:, 1]), 95)
+            chol = np.linalg.cholesky(predicted.covariance[k + 1][:2, :2])
+            expected = np.percentile(np.hypot(*(unit @ chol.T + predicted.bias[k + 1]).T), 95)
+            assert simulated == pytest.approx(expected, rel=0.2), (k, simulated, expected)
