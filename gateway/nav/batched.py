@@ -141,21 +141,28 @@ class BatchedNavFilter:
 
     def _update(self, z: FloatArray, r: FloatArray, hx, residual, mean, mask: BoolArray):  # type: ignore[no-untyped-def]
         sig = self.sigma_points(self.x, self.p)
-        sig_h = hx(sig)
-        zp, s, dz = self._transform(sig_h, mean, residual, r)
+        zp, s, _ = self._transform(hx(sig), mean, residual, r)
         innovation = residual(z, zp)
-        s_inv = np.linalg.inv(s)
-        d2 = np.sum((s_inv @ innovation[..., None])[..., 0] * innovation, axis=-1)
+        d2 = np.sum((np.linalg.inv(s) @ innovation[..., None])[..., 0] * innovation, axis=-1)
         accepted = mask & (d2 <= self._gate[z.shape[-1]])
-        dx = models.residual_state(sig, self.x[..., None, :])
-        pxz = np.swapaxes(dx, -1, -2) @ (self.wc[:, None] * dz)
-        k = pxz @ s_inv
-        x_new = self.x + (k @ innovation[..., None])[..., 0]
-        x_new[..., THETA] = models.wrap_angle(x_new[..., THETA])
-        p_new = self.p - k @ s @ np.swapaxes(k, -1, -2)
-        p_new = 0.5 * (p_new + np.swapaxes(p_new, -1, -2))
-        self.x = np.where(accepted[..., None], x_new, self.x)
-        self.p = np.where(accepted[..., None, None], p_new, self.p)
+        splits = np.where(accepted, models.update_splits(s - r, r), 0)
+        for step in range(int(splits.max(initial=0))):
+            active = splits > step
+            if step:
+                sig = self.sigma_points(self.x, self.p)
+            r_step = r * np.maximum(splits, 1)[..., None, None]
+            zp, s, dz = self._transform(hx(sig), mean, residual, r_step)
+            innovation = residual(z, zp)
+            s_inv = np.linalg.inv(s)
+            dx = models.residual_state(sig, self.x[..., None, :])
+            pxz = np.swapaxes(dx, -1, -2) @ (self.wc[:, None] * dz)
+            k = pxz @ s_inv
+            x_new = self.x + (k @ innovation[..., None])[..., 0]
+            x_new[..., THETA] = models.wrap_angle(x_new[..., THETA])
+            p_new = self.p - k @ s @ np.swapaxes(k, -1, -2)
+            p_new = 0.5 * (p_new + np.swapaxes(p_new, -1, -2))
+            self.x = np.where(active[..., None], x_new, self.x)
+            self.p = np.where(active[..., None, None], p_new, self.p)
         return accepted, d2
 
     def update_compass(self, heading: FloatArray, mask: BoolArray | None = None) -> tuple[BoolArray, FloatArray]:

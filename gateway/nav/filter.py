@@ -152,7 +152,9 @@ class NavFilter:
 
     def update_compass(self, heading: float) -> UpdateResult:
         r = np.array([[self.params.sigma_compass**2]])
-        return self._update(np.array([heading]), r, models.compass_h, _COMPASS_RESIDUAL, _COMPASS_MEAN, {})
+        # linear in the state: one step is exact, no progressive correction needed
+        return self._update(np.array([heading]), r, models.compass_h, _COMPASS_RESIDUAL, _COMPASS_MEAN, {},
+                            progressive=False)
 
     def update_usbl(self, slant: float, azimuth: float, beacon_xy: FloatArray, dz: float,
                     noise_scale: float = 1.0) -> UpdateResult:
@@ -164,7 +166,8 @@ class NavFilter:
         return self._update(np.array([slant]), r[:1, :1], models.usbl_range_h, np.subtract, _RANGE_MEAN, args)
 
     def _update(  # type: ignore[no-untyped-def]
-        self, z: FloatArray, r: FloatArray, hx, residual, mean, hx_args: dict[str, object]
+        self, z: FloatArray, r: FloatArray, hx, residual, mean, hx_args: dict[str, object],
+        progressive: bool = True,
     ) -> UpdateResult:
         ukf = self._ukf
         # filterpy's update reuses the sigma points of the last predict; redraw
@@ -179,9 +182,13 @@ class NavFilter:
         if not d2 <= self._gate[len(z)]:
             return UpdateResult(False, d2, innovation)
         ukf.residual_z, ukf.z_mean = residual, mean
-        ukf.update(z, R=r, hx=hx, **hx_args)
-        ukf.x[models.THETA] = float(models.wrap_angle(ukf.x[models.THETA]))
-        self._symmetrise()
+        splits = int(models.update_splits(s - r, r)) if progressive else 1
+        for step in range(splits):
+            if step:
+                ukf.sigmas_f = ukf.points_fn.sigma_points(ukf.x, ukf.P)
+            ukf.update(z, R=r * splits, hx=hx, **hx_args)
+            ukf.x[models.THETA] = float(models.wrap_angle(ukf.x[models.THETA]))
+            self._symmetrise()
         return UpdateResult(True, d2, innovation)
 
     def _symmetrise(self) -> None:

@@ -189,6 +189,25 @@ def bearing_usable(slant: FloatArray | float, dz: FloatArray | float,
     return np.asarray(np.arctan2(np.abs(dz), horiz) <= max_elevation_rad, dtype=np.bool_)
 
 
+MAX_UPDATE_SPLITS = 8
+
+
+def update_splits(spread: FloatArray, noise: FloatArray) -> FloatArray:
+    """How many progressive steps a measurement update takes (broadcasting).
+
+    When the state's spread in measurement space (``S - R``) dwarfs the noise,
+    one unscented update is a long jump through a non-linear function (the
+    first fix of a pass, from tens of metres of dead-reckoning error, left two
+    to three times eq. 9's error). Applying the same measurement ``n`` times
+    with ``n R`` gives the same answer for a linear model and re-draws the
+    sigma points between steps for a non-linear one (progressive correction).
+    ``n = ceil(log2(tr(spread R^-1) / dim))``, from 1 to ``MAX_UPDATE_SPLITS``.
+    """
+    dim = noise.shape[-1]
+    ratio = np.trace(spread @ np.linalg.inv(noise), axis1=-2, axis2=-1) / dim
+    return np.asarray(np.clip(np.ceil(np.log2(np.maximum(ratio, 1.0))), 1, MAX_UPDATE_SPLITS))
+
+
 def residual_state(a: FloatArray, b: FloatArray) -> FloatArray:
     """``a - b`` with the heading wrapped (filterpy ``residual_x``)."""
     y = np.subtract(a, b)

@@ -90,3 +90,41 @@ def test_nees_over_simulated_sensors(with_fixes: bool, median_max: float, peak_m
     assert np.median(nees) <= median_max, np.median(nees)
     assert nees.max() <= peak_max, nees.max()
     assert np.median(nees) >= BAND[0]  # not hiding behind a conservative covariance either
+
+
+@pytest.mark.parametrize("horizontal", [60.0, 90.0, 200.0, 450.0])
+def test_error_after_a_fix_is_what_eq9_predicts_for_its_slant_range(horizontal: float) -> None:
+    """One fix: the position error it leaves is eq. 9's at that slant range, combined with the prior."""
+    scenario = load_scenario("quick")
+    params, usbl = scenario.filter_params(), scenario.usbl
+    runs, dz, prior = 4000, BEACON_DEPTH - AUV_DEPTH, 5.0
+    rng = np.random.default_rng(int(horizontal))
+    beacon = np.array([horizontal, 0.0])  # dead ahead of an AUV near the origin heading north
+    truth = rng.normal(0.0, prior, (runs, 2))
+    x0 = np.zeros((runs, 5))
+    x0[:, :2] = truth + rng.normal(0.0, prior, (runs, 2))  # estimates drawn from the prior about truth
+    f = BatchedNavFilter(x0, np.broadcast_to(np.diag([prior**2, prior**2, 1e-8, 1e-8, 1e-8]), (runs, 5, 5)),
+                         params)
+    rel = np.column_stack([beacon[0] - truth[:, 0], beacon[1] - truth[:, 1], np.full(runs, dz)])
+    slant = np.linalg.norm(rel, axis=1)
+    axis_sigma = usbl_axis_sigma(slant, rel / slant[:, None], usbl.sound_speed, usbl.rel_sound_speed_error,
+                                 usbl.timing_error_s, usbl.rel_phase_error, usbl.angle_floor_rad)
+    total = math.sqrt(1.0 + usbl.random_to_constant**2)  # one fix holds its constant and random parts
+    meas = rel + axis_sigma * total * rng.standard_normal((runs, 3))
+    accepted, _ = f.update_usbl(np.linalg.norm(meas, axis=1), np.arctan2(meas[:, 1], meas[:, 0]),
+                                np.broadcast_to(beacon, (runs, 2)), np.full(runs, dz), np.ones(runs, bool))
+    assert accepted.mean() > 0.99
+    err = f.x[accepted, :2] - truth[accepted]
+    # eq. 9 at each run's own geometry, as an RMS over the runs: along the line of sight
+    # (north) the horizontal error is the slant error over cos(elevation); across it
+    # (east) it is eq. 9's y axis
+    sx, sy, sz = (total * axis_sigma).T
+    horiz = np.hypot(rel[:, 0], rel[:, 1])
+    along = float(np.sqrt(np.mean((np.hypot(sx * horiz / slant, sz * dz / slant) * slant / horiz) ** 2)))
+    across = float(np.sqrt(np.mean(sy**2)))
+
+    def with_prior(fix: float) -> float:
+        return 1.0 / math.sqrt(1.0 / fix**2 + 1.0 / prior**2)
+
+    assert err[:, 0].std() == pytest.approx(with_prior(along), rel=0.1)
+    assert err[:, 1].std() == pytest.approx(with_prior(across), rel=0.15)
