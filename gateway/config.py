@@ -51,6 +51,7 @@ class GatewayConfig:
     heartbeat_timeout_s: float = 60.0
     upload_attempts: int = 5
     start_vehicles: bool = True
+    start_at_s: float | None = None  # mission time to start the USV at; None: as soon as ready
     status_period_s: float = 0.5
 
 
@@ -90,5 +91,6 @@ def parse_config(data: dict[str, Any], base: Path = Path(".")) -> GatewayConfig:
         heartbeat_timeout_s=float(data.get("heartbeat_timeout_s", 60.0)),
         upload_attempts=int(data.get("upload_attempts", 5)),
         start_vehicles=bool(data.get("start_vehicles", True)),
+        start_at_s=float(data["start_at_s"]) if "start_at_s" in data else None,
         status_period_s=float(data.get("status_period_s", 0.5)),
     )

@@ -36,6 +36,9 @@ from protocols.telemetry import STATUS_KEY, GatewayStatus, NavEstimate, Truth, n
 log = logging.getLogger(__name__)
 
 
+START_AT_S = 240.0  # mission seconds: after every process is up (about 3 s of wall time at x40)
+
+
 @dataclass(frozen=True)
 class DemoOptions:
     out: Path = Path("demo_out")
@@ -113,9 +116,11 @@ async def run_demo(opts: DemoOptions) -> dict[str, Any]:
     scenario = load_scenario(opts.scenario)
     plan = make_plan(scenario, seed=opts.seed, d_max=opts.d_max, use_beacons=opts.beacons)
     opts.out.mkdir(parents=True, exist_ok=True)
-    config = SystemConfig(opts.out, scenario, plan, opts.scale, opts.seed)
+    # Start at a fixed mission time, so that every run with this seed meets the same sensor
+    # errors at the same point of its mission (runs with and without beacons compare).
+    config = SystemConfig(opts.out, scenario, plan, opts.scale, opts.seed, start_at_s=START_AT_S)
     obs = Observation()
-    mission_end = plan.duration_s
+    mission_end = START_AT_S + plan.duration_s
     print(f"plan: {len(plan.auv_route)} AUV waypoints, {plan.path_length_m / 1000:.1f} km, "
           f"{len(plan.beacons)} beacons, about {mission_end / 60:.0f} min of mission time "
           f"({mission_end / opts.scale:.0f} s at x{opts.scale:g})", flush=True)

@@ -152,6 +152,7 @@ class SystemConfig:
     vehicle_id: str = "auv1"
     usv_id: str = "usv1"
     start_vehicles: bool = True
+    start_at_s: float | None = None
 
     def write(self) -> dict[str, Path]:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -188,6 +189,7 @@ class SystemConfig:
             "version = 1", f'vehicle_id = "{self.vehicle_id}"', f'usv_id = "{self.usv_id}"',
             'plan = "plan.json"', 'summary = "gateway_summary.json"',
             f"start_vehicles = {'true' if self.start_vehicles else 'false'}",
+            *([f"start_at_s = {self.start_at_s}"] if self.start_at_s is not None else []),
             "[can]", f'interface = "{self.can_interface}"', f'channel = "{self.can_channel}"',
             "[zenoh]", f'listen = ["{endpoint(p.zenoh_gateway)}"]', "connect = []",
             "[mavlink]", f'auv_url = "udpout:127.0.0.1:{p.mavlink_auv}"',

@@ -148,6 +148,8 @@ class Gateway:
         if not (usv_ok and auv_ok and self.config.start_vehicles):
             return
         try:
+            if self.config.start_at_s is not None:
+                await self.clock.sleep_until(self.config.start_at_s)
             t_usv = self.clock.now()
             if len(usv_items) > 1:  # item 0 is home: a route of only home has nothing to fly
                 await self._start(usv, ROVER_AUTO)

@@ -82,8 +82,7 @@ class AuvSim:
         self.clock = clock
         # Independent streams, so that the sensors' errors do not depend on which beacons
         # were heard: runs with and without beacons share the same sensor noise.
-        launch, usbl = (np.random.default_rng(s) for s in np.random.SeedSequence(config.seed).spawn(2))
-        self.rng = launch
+        self.rng = np.random.default_rng(config.seed)
         self.frame = LocalFrame(*config.origin)
         # The launch fix is not perfect: truth starts off the nominal pose.
         e = self.rng.standard_normal(3)
@@ -91,7 +90,7 @@ class AuvSim:
                          config.start[1] + config.initial_position_sigma_m * e[1],
                          math.radians(config.start_heading_deg + config.initial_heading_sigma_deg * e[2]))
         self.sensors = Sensors(config.sensors, config.seed + 1)
-        self.usbl = UsblReceiver(config.usbl, usbl)
+        self.usbl = UsblReceiver(config.usbl, config.seed + 2)
         # The autopilot's own position: the last navigation feed, carried forward
         # by the distance run since (its short-term dead reckoning).
         self.nav_xy: tuple[float, float] | None = None
@@ -142,7 +141,8 @@ class AuvSim:
         dt = 1.0 / PHYSICS_HZ
         s = self.c.sensors
         next_imu = next_dvl = next_depth = next_truth = 0.0
-        t = self.clock.now()
+        # on a grid of absolute mission time, so that runs sample their sensors at the same instants
+        t = math.ceil(self.clock.now() / dt) * dt
         while True:
             await self.clock.sleep_until(t)
             pos = self.autopilot_position()
@@ -154,14 +154,14 @@ class AuvSim:
                                                 self.c.lookahead_m)
             self.body.step(dt, heading, self.c.speed_mps, math.radians(self.c.max_turn_rate_dps))
             if t >= next_imu:
-                can_port.send(*can_frames.encode(self.sensors.imu_rate(self.body.yaw_rate)))
+                can_port.send(*can_frames.encode(self.sensors.imu_rate(t, self.body.yaw_rate)))
                 can_port.send(*can_frames.encode(self.sensors.compass(t, self.body.theta)))
                 next_imu = t + 1.0 / s.imu_rate_hz
             if t >= next_dvl:
                 can_port.send(*can_frames.encode(self.sensors.dvl(t, self.body.speed)))
                 next_dvl = t + 1.0 / s.dvl_rate_hz
             if t >= next_depth:
-                can_port.send(*can_frames.encode(self.sensors.depth(self.c.depth_m)))
+                can_port.send(*can_frames.encode(self.sensors.depth(t, self.c.depth_m)))
                 next_depth = t + 1.0
             if t >= next_truth:
                 zenoh_port.put(truth_key(self.c.vehicle_id), payloads.encode(Truth(

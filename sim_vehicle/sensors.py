@@ -58,11 +58,39 @@ class BiasPath:
         return (1.0 - frac) * self.values[k] + frac * self.values[k + 1]
 
 
+class NoiseStream:
+    """Standard normal draws as a function of a sample index, not of call order.
+
+    Two runs with the same seed see the same noise at the same mission time
+    whatever their timing, so runs with and without beacons share their
+    sensor errors (common random numbers).
+    """
+
+    CHUNK = 4096
+
+    def __init__(self, seed: int, stream: int, width: int = 1) -> None:
+        self.seed, self.stream, self.width = seed, stream, width
+        self._chunks: dict[int, np.ndarray] = {}
+
+    def normal(self, k: int) -> np.ndarray:
+        chunk, offset = divmod(k, self.CHUNK)
+        block = self._chunks.get(chunk)
+        if block is None:
+            if len(self._chunks) > 8:  # mission time only moves forward: keep a few chunks
+                self._chunks.pop(min(self._chunks))
+            key = np.random.SeedSequence([self.seed, self.stream, chunk + 2**31])
+            block = self._chunks[chunk] = np.random.default_rng(key).standard_normal((self.CHUNK, self.width))
+        return np.asarray(block[offset])
+
+
 class Sensors:
     def __init__(self, config: SensorConfig, seed: int) -> None:
         self.c = config
-        constants, bias, dropouts, self.rng = (
-            np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
+        constants, bias, dropouts = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+        self._gyro_noise = NoiseStream(seed, 1)
+        self._compass_noise = NoiseStream(seed, 2, 2)
+        self._dvl_noise = NoiseStream(seed, 3, 3)
+        self._depth_noise = NoiseStream(seed, 4)
         self.gyro_bias = math.radians(config.gyro_bias_deg_s) * constants.standard_normal()
         self.dvl_scale = 1.0 + config.dvl_scale_factor_sigma * constants.standard_normal()
         self.compass_bias_path = BiasPath(math.radians(config.compass_bias_sigma_deg),
@@ -86,25 +114,32 @@ class Sensors:
         self._seq[key] = (seq + 1) % 256
         return seq
 
-    def imu_rate(self, yaw_rate: float) -> ImuRate:
-        dt = 1.0 / self.c.imu_rate_hz
-        noise = math.radians(self.c.gyro_arw_deg_rt_s) / math.sqrt(dt) * self.rng.standard_normal()
+    @staticmethod
+    def _index(t: float, rate: float) -> int:
+        return round(t * rate)
+
+    def imu_rate(self, t: float, yaw_rate: float) -> ImuRate:
+        rate = self.c.imu_rate_hz
+        noise = math.radians(self.c.gyro_arw_deg_rt_s) * math.sqrt(rate) * float(
+            self._gyro_noise.normal(self._index(t, rate))[0])
         return ImuRate(yaw_rate + self.gyro_bias + noise, 0.0, 0.0, self._next("rate"))
 
     def compass(self, t: float, heading: float) -> ImuAttitude:
         self.compass_bias = self.compass_bias_path(t)
-        noise = math.radians(self.c.compass_sigma_deg) * self.rng.standard_normal()
-        roll = pitch = math.radians(0.1) * self.rng.standard_normal()
+        n = self._compass_noise.normal(self._index(t, self.c.imu_rate_hz))
+        noise = math.radians(self.c.compass_sigma_deg) * float(n[0])
+        roll = pitch = math.radians(0.1) * float(n[1])
         return ImuAttitude(wrap(heading + self.compass_bias + noise), roll, pitch, self._next("att"))
 
     def dvl(self, t: float, forward_speed: float) -> DvlVelocity:
         seq = self._next("dvl")
         if self.bottom_lock_lost(t):
             return DvlVelocity(0.0, 0.0, 0.0, False, False, 0.315, seq)
-        n = self.c.dvl_sigma_mps * self.rng.standard_normal(3)
-        vx = self.dvl_scale * forward_speed + n[0]
+        n = self.c.dvl_sigma_mps * self._dvl_noise.normal(self._index(t, self.c.dvl_rate_hz))
+        vx = self.dvl_scale * forward_speed + float(n[0])
         return DvlVelocity(vx, float(n[1]), float(n[2]), True, True,
                            min(self.c.dvl_sigma_mps, 0.315), seq)
 
-    def depth(self, depth: float) -> Depth:
-        return Depth(depth + self.c.depth_sigma_m * self.rng.standard_normal(), self._next("depth"))
+    def depth(self, t: float, depth: float) -> Depth:
+        noise = self.c.depth_sigma_m * float(self._depth_noise.normal(self._index(t, 1.0))[0])
+        return Depth(depth + noise, self._next("depth"))

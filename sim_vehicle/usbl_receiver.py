@@ -18,6 +18,7 @@ import numpy as np
 
 from protocols.acoustic import BeaconTx, UsblPing
 from sim_vehicle.batch import usbl_axis_sigma
+from sim_vehicle.sensors import NoiseStream
 
 
 @dataclass(frozen=True)
@@ -33,10 +34,12 @@ class UsblConfig:
 
 
 class UsblReceiver:
-    def __init__(self, config: UsblConfig, rng: np.random.Generator) -> None:
+    def __init__(self, config: UsblConfig, seed: int) -> None:
         self.c = config
-        self.rng = rng
-        self._constant: dict[int, np.ndarray] = {}
+        # keyed by beacon and by transmission, not by the order of hearing: the same
+        # seed gives the same errors whatever the timing of a run
+        self._constant = NoiseStream(seed, 100, 3)
+        self._random = NoiseStream(seed, 101, 3)
         self.heard = 0
         self.out_of_range = 0
         self.transmissions = 0  # passive: stays zero, reported for the record
@@ -59,8 +62,8 @@ class UsblReceiver:
         ch, sh = math.cos(heading), math.sin(heading)
         rel_arr = np.array([ch * rel_ned[0] + sh * rel_ned[1], -sh * rel_ned[0] + ch * rel_ned[1], rel_ned[2]])
         sigma = self._sigma(slant, rel_arr / slant)
-        const = self._constant.setdefault(tx.beacon_id, self.rng.standard_normal(3))
-        err = sigma * (const + self.c.random_to_constant * self.rng.standard_normal(3))
+        const = self._constant.normal(tx.beacon_id)
+        err = sigma * (const + self.c.random_to_constant * self._random.normal(tx.beacon_id * 2**20 + tx.seq))
         meas = rel_arr + err
         meas_slant = float(np.linalg.norm(meas))
         self.heard += 1

@@ -84,7 +84,8 @@ class Fusion:
         self.params = params
         self.counters: Counter[str] = Counter()
         self.depth = 0.0
-        self._step_end = t0 + params.step_s
+        # steps on a grid of mission time (the first one is shorter), not on the first frame's time
+        self._step_end = (math.floor(t0 / params.step_s) + 1) * params.step_s
         self._d = 0.0
         self._omega = 0.0
         self._held = False
