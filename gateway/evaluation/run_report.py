@@ -30,10 +30,6 @@ class Track:
     def __len__(self) -> int:
         return len(self.t)
 
-    def between(self, t0: float, t1: float) -> Track:
-        keep = (self.t >= t0) & (self.t <= t1)
-        return Track(self.t[keep], self.x[keep], self.y[keep])
-
 
 def coverage_fraction(track: Track, target: Polygon, swath_each_side: float) -> float:
     """Share of the target area within one swath of the track, on either side."""

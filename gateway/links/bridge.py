@@ -38,9 +38,3 @@ class ThreadBridge(Generic[T]):
 
     async def get(self) -> T:
         return await self._queue.get()
-
-    def get_nowait(self) -> T:
-        return self._queue.get_nowait()
-
-    def qsize(self) -> int:
-        return self._queue.qsize()

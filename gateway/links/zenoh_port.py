@@ -121,11 +121,3 @@ class ZenohPort:
 
     def peers(self) -> int:
         return len(self.session.info.peers_zid())
-
-    def has_subscribers(self, key_expr: str) -> bool:
-        """Whether a matching subscriber exists somewhere (Zenoh's matching status)."""
-        pub = self._pubs.get(key_expr)
-        if pub is None:
-            pub = self._pubs[key_expr] = self.session.declare_publisher(key_expr)
-        status: Any = pub.matching_status
-        return bool(status.matching)
