@@ -185,6 +185,7 @@ async def run_demo(opts: DemoOptions) -> dict[str, Any]:
         "usbl_pings": int(counters.get("usbl_pings", 0)),
         "usbl_rejected": int(counters.get("usbl_rejected", 0)),
         "compass_rejected": int(counters.get("compass_rejected", 0)),
+        "degraded_estimates": obs.degraded_steps,
         "mission_upload_failures": int(counters.get("mission_upload_failures", 0)),
         "exit_codes": codes,
         "simulator": {"auv": auv_summary, "usv": usv_summary},

@@ -101,7 +101,7 @@ class Gateway:
                     tg.create_task(self._heartbeats(), name="heartbeats"),
                     tg.create_task(self._can_loop(can_port), name="can"),
                     tg.create_task(self._usbl_loop(usbl_sub), name="usbl"),
-                    tg.create_task(self._status_loop(zenoh_port), name="status"),
+                    tg.create_task(self._status_loop(), name="status"),
                     tg.create_task(self._progress(auv, "auv"), name="auv-progress"),
                     tg.create_task(self._progress(usv, "usv"), name="usv-progress"),
                     tg.create_task(self._supervise(auv_client, usv_client), name="supervisor"),
@@ -290,7 +290,7 @@ class Gateway:
         self._zenoh.put(STATUS_KEY, payloads.encode(GatewayStatus(
             self.clock.now(), counters, self._links(), dict(self.mission))))
 
-    async def _status_loop(self, zenoh_port: ZenohPort) -> None:
+    async def _status_loop(self) -> None:
         # Status is for people and launchers watching: wall-time paced.
         while True:
             self._publish_status()

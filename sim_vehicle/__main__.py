@@ -13,7 +13,7 @@ import json
 import logging
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +59,6 @@ class AuvSimConfig:
     seed: int
     initial_position_sigma_m: float = 0.0
     initial_heading_sigma_deg: float = 0.0
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def read(cls, path: Path) -> AuvSimConfig:

@@ -205,12 +205,10 @@ class BatchedNavFilter:
         def hx_range(sig: FloatArray) -> FloatArray:
             return models.usbl_range_h(sig, bxy, dzs)
 
-        accepted, d2 = self._update(z, r, hx, models.angle_aware_residual((1,)), models.angle_aware_mean((1,)),
-                                    mask & bearing)
+        accepted, d2 = self._update(z, r, hx, models.USBL_RESIDUAL, models.USBL_MEAN, mask & bearing)
         steep = mask & ~bearing
         if steep.any():
-            acc_r, d2_r = self._update(z[..., :1], r[..., :1, :1], hx_range, np.subtract,
-                                       models.angle_aware_mean(()), steep)
+            acc_r, d2_r = self._update(z[..., :1], r[..., :1, :1], hx_range, np.subtract, models.RANGE_MEAN, steep)
             accepted = np.where(steep, acc_r, accepted)
             d2 = np.where(steep, d2_r, d2)
         return accepted, d2

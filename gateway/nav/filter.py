@@ -88,11 +88,6 @@ class UpdateResult:
     innovation: FloatArray
 
 
-_COMPASS_RESIDUAL = models.angle_aware_residual((0,))
-_COMPASS_MEAN = models.angle_aware_mean((0,))
-_USBL_RESIDUAL = models.angle_aware_residual((1,))
-_USBL_MEAN = models.angle_aware_mean((1,))
-_RANGE_MEAN = models.angle_aware_mean(())
 
 
 class NavFilter:
@@ -153,7 +148,7 @@ class NavFilter:
     def update_compass(self, heading: float) -> UpdateResult:
         r = np.array([[self.params.sigma_compass**2]])
         # linear in the state: one step is exact, no progressive correction needed
-        return self._update(np.array([heading]), r, models.compass_h, _COMPASS_RESIDUAL, _COMPASS_MEAN, {},
+        return self._update(np.array([heading]), r, models.compass_h, models.COMPASS_RESIDUAL, models.COMPASS_MEAN, {},
                             progressive=False)
 
     def update_usbl(self, slant: float, azimuth: float, beacon_xy: FloatArray, dz: float,
@@ -162,8 +157,9 @@ class NavFilter:
         r = noise_scale * models.usbl_noise(np.asarray(slant), np.asarray(azimuth), dz, self.params.usbl)
         args = {"beacon_xy": np.asarray(beacon_xy, dtype=np.float64), "dz": dz}
         if models.bearing_usable(slant, dz, self.params.max_bearing_elevation_rad):
-            return self._update(np.array([slant, azimuth]), r, models.usbl_h, _USBL_RESIDUAL, _USBL_MEAN, args)
-        return self._update(np.array([slant]), r[:1, :1], models.usbl_range_h, np.subtract, _RANGE_MEAN, args)
+            return self._update(np.array([slant, azimuth]), r, models.usbl_h, models.USBL_RESIDUAL,
+                                models.USBL_MEAN, args)
+        return self._update(np.array([slant]), r[:1, :1], models.usbl_range_h, np.subtract, models.RANGE_MEAN, args)
 
     def _update(  # type: ignore[no-untyped-def]
         self, z: FloatArray, r: FloatArray, hx, residual, mean, hx_args: dict[str, object],

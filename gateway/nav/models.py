@@ -245,3 +245,12 @@ def angle_aware_mean(angle_index: tuple[int, ...]):  # type: ignore[no-untyped-d
         return np.asarray(z)
 
     return mean
+
+
+# The measurement residuals and means of the filters: compass [heading], USBL
+# [slant, azimuth], USBL range alone [slant].
+COMPASS_RESIDUAL = angle_aware_residual((0,))
+COMPASS_MEAN = angle_aware_mean((0,))
+USBL_RESIDUAL = angle_aware_residual((1,))
+USBL_MEAN = angle_aware_mean((1,))
+RANGE_MEAN = angle_aware_mean(())

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -72,7 +72,6 @@ class Scenario:
     usv_start: tuple[float, float]
     deadline_margin_s: float
     obstacle_margin_m: float
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def lane_spacing_m(self) -> float:
