@@ -74,41 +74,66 @@ class PredictedError:
 
 
 class ErrorPropagator:
-    """Steps the predicted error along a nominal path; resettable by a USBL fix."""
+    """Steps the predicted error along a nominal path; resettable by a USBL fix.
 
-    def __init__(self, params: FilterParams, p0: FloatArray, use_compass: bool = True) -> None:
+    The path's Jacobians and input noise are computed for every step at once
+    (the nominal states are known in advance), so a step is two 5x5 products
+    and a scalar compass update: Algorithm 1 walks a ten-hour mission in a
+    fraction of a second.
+    """
+
+    def __init__(self, params: FilterParams, p0: FloatArray, path: NominalPath,
+                 use_compass: bool = True) -> None:
         self.params = params
         self.use_compass = use_compass
         self.p = np.asarray(p0, dtype=np.float64).copy()
-        self.bias = np.zeros(2)
+        self.bias = (0.0, 0.0)
         self.steps_since_fix = 0
-        self._q_u = np.diag([params.sigma_d**2, params.sigma_omega**2])
+        s = np.zeros((len(path.u), models.STATE_DIM))
+        s[:, models.THETA] = path.theta[:-1]
+        f, g = models.motion_jacobians(s, path.u, params.bias_decay)
+        q = g @ np.diag([params.sigma_d**2, params.sigma_omega**2]) @ np.swapaxes(g, -1, -2)
+        q[:, models.BIAS, models.BIAS] += params.bias_process_var
+        self._f, self._ft, self._q = f, np.ascontiguousarray(np.swapaxes(f, -1, -2)), q
+        theta_after = path.theta[:-1] + path.u[:, 1]
+        self._run = list(zip((path.u[:, 0] * np.cos(theta_after)).tolist(),
+                             (path.u[:, 0] * np.sin(theta_after)).tolist(), strict=True))
+        self._r_compass = params.sigma_compass**2
+        self._radius = self._radius_of(self.p.ravel().tolist())
 
-    def step(self, theta_before: float, u: FloatArray) -> float:
-        """Advance one step; return the error radius after it."""
-        p = self.params
-        s = np.zeros(models.STATE_DIM)
-        s[models.THETA] = theta_before
-        f, g = models.motion_jacobians(s, u, p.bias_decay)
-        q = g @ self._q_u @ g.T
-        q[models.BIAS, models.BIAS] += p.bias_process_var
-        self.p = f @ self.p @ f.T + q
+    def step(self, k: int) -> float:
+        """Advance over step ``k`` of the path; return the error radius after it."""
+        p = self._f[k] @ self.p @ self._ft[k]
+        p += self._q[k]
         if self.use_compass:
-            h = np.zeros(models.STATE_DIM)
-            h[models.THETA] = h[models.BIAS] = 1.0
-            ph = self.p @ h
-            self.p = self.p - np.outer(ph, ph) / (h @ ph + p.sigma_compass**2)
+            ph = p[:, models.THETA] + p[:, models.BIAS]  # P h for h = e_theta + e_bias
+            p -= ph[:, None] * (ph / (ph[models.THETA] + ph[models.BIAS] + self._r_compass))
+        self.p = p
+        flat = p.ravel().tolist()
         self.steps_since_fix += 1
-        heading_var = self.p[models.THETA, models.THETA] if self.use_compass else (
-            self.steps_since_fix * p.sigma_omega**2)
-        theta = theta_before + u[1]
-        self.bias += u[0] * np.array([math.cos(theta), math.sin(theta)]) * (
-            math.exp(-heading_var / 2.0) - 1.0)
-        return self.radius()
+        heading_var = flat[models.THETA * (models.STATE_DIM + 1)] if self.use_compass else (
+            self.steps_since_fix * self.params.sigma_omega**2)
+        shrink = math.exp(-heading_var / 2.0) - 1.0
+        dx, dy = self._run[k]
+        self.bias = (self.bias[0] + dx * shrink, self.bias[1] + dy * shrink)
+        self._radius = self._radius_of(flat)
+        return self._radius
+
+    def _radius_of(self, flat: list[float]) -> float:
+        a, b, c = flat[0], flat[1], flat[models.STATE_DIM + 1]
+        lam = 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)  # largest eigenvalue of the 2x2 block
+        return math.hypot(*self.bias) + CONFIDENCE_95_2D * math.sqrt(max(lam, 0.0))
+
+    def snapshot(self) -> tuple[FloatArray, tuple[float, float], int]:
+        return self.p.copy(), self.bias, self.steps_since_fix
+
+    def restore(self, state: tuple[FloatArray, tuple[float, float], int]) -> None:
+        p, self.bias, self.steps_since_fix = state
+        self.p = p.copy()
+        self._radius = self._radius_of(self.p.ravel().tolist())
 
     def radius(self) -> float:
-        lam = float(np.linalg.eigvalsh(self.p[:2, :2])[-1])
-        return float(np.hypot(*self.bias)) + CONFIDENCE_95_2D * math.sqrt(max(lam, 0.0))
+        return self._radius
 
     def reset(self, fix_cov: FloatArray, heading_var: float) -> None:
         """What a beacon pass leaves: the position to the fix and the heading to
@@ -122,8 +147,9 @@ class ErrorPropagator:
         ph = self.p @ h.T
         self.p = self.p - ph @ np.linalg.solve(h @ ph + r, ph.T)
         self.p = 0.5 * (self.p + self.p.T)
-        self.bias[:] = 0.0
+        self.bias = (0.0, 0.0)
         self.steps_since_fix = 0
+        self._radius = self._radius_of(self.p.ravel().tolist())
 
 
 def pass_heading_variance(fix_cov: FloatArray, d_max: float, dz: float) -> float:
@@ -140,7 +166,7 @@ def pass_heading_variance(fix_cov: FloatArray, d_max: float, dz: float) -> float
 def predict_error(path: NominalPath, params: FilterParams, p0: FloatArray,
                   use_compass: bool = True) -> PredictedError:
     """Predicted bias, covariance and error radius at every step, without fixes."""
-    prop = ErrorPropagator(params, p0, use_compass)
+    prop = ErrorPropagator(params, p0, path, use_compass)
     n = len(path.u)
     bias = np.zeros((n + 1, 2))
     cov = np.zeros((n + 1, models.STATE_DIM, models.STATE_DIM))
@@ -148,7 +174,7 @@ def predict_error(path: NominalPath, params: FilterParams, p0: FloatArray,
     cov[0] = prop.p
     radius[0] = prop.radius()
     for k in range(n):
-        radius[k + 1] = prop.step(float(path.theta[k]), path.u[k])
+        radius[k + 1] = prop.step(k)
         bias[k + 1] = prop.bias
         cov[k + 1] = prop.p
     return PredictedError(bias=bias, covariance=cov, radius=radius)
