@@ -9,9 +9,8 @@ compass readings (each carried to the step's end by the gyro) are applied.
 Successive fixes from one beacon share its constant error (sound speed,
 clock offset, array calibration: eq. 9's constant part). Treated as
 independent they would make the filter overconfident after a pass, so the
-k-th fix of a pass is fused with ``R_k = (k + rho^2) / (1 + rho^2) R``
-(``rho`` the random-to-constant ratio): the information a pass can give
-then grows only logarithmically with its length, as a shared error allows.
+k-th fix of a pass is fused with ``R_k = models.pass_inflation(k) R``: the
+information a pass gives saturates at what its constant error allows.
 
 USBL fixes are applied at their time of validity (the receive time), not at
 arrival: a fix for a time inside an already closed step rewinds the filter
@@ -28,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gateway.nav import models
 from gateway.nav.filter import FilterParams, NavFilter, NavState
 from gateway.nav.models import FloatArray
 from protocols.acoustic import UsblPing
@@ -133,9 +133,9 @@ class Fusion:
         count, last = self._passes.get(beacon.beacon_id, (0, -math.inf))
         count = 1 if ping.rx_time - last > PASS_GAP_S else count + 1
         self._passes[beacon.beacon_id] = (count, max(last, ping.rx_time))
-        rho2 = self.params.usbl.random_to_constant**2
         fix = Fix(ping.rx_time, (ping.rx_time - ping.tx_time) * self.params.usbl.sound_speed,
-                  ping.azimuth, (beacon.x, beacon.y), beacon.depth - self.depth, (count + rho2) / (1.0 + rho2))
+                  ping.azimuth, (beacon.x, beacon.y), beacon.depth - self.depth,
+                  float(models.pass_inflation(count, self.params.usbl.random_to_constant)))
         if fix.time > self.filter.time:
             self._pending.append(fix)
             return []

@@ -192,6 +192,29 @@ def bearing_usable(slant: FloatArray | float, dz: FloatArray | float,
 MAX_UPDATE_SPLITS = 8
 
 
+def pass_inflation(k: FloatArray | float, random_to_constant: float) -> FloatArray:
+    """Factor on eq. 9's R for the k-th fix (k >= 1) of one pass by a beacon.
+
+    The fixes of a pass share the beacon's constant error (sound speed,
+    clock, array calibration). With constant and random variances
+    ``a = 1 / (1 + rho^2)`` and ``b = rho^2 / (1 + rho^2)`` of R, the mean of k
+    fixes has variance ``V_k = a + b / k``; fusing the k-th with
+    ``R_k = k (k - 1) V_k V_{k-1} / b`` makes the information of the first k
+    fixes exactly ``1 / V_k``: it saturates at ``1 / a``, as a shared error
+    allows (a pass cannot average the constant error away). For rho = 1,
+    ``R_k = k (k + 1) / 2``. Exact for a fixed geometry; along a pass the
+    geometry turns, so it errs on the cautious side.
+    """
+    rho2 = random_to_constant**2
+    a, b = 1.0 / (1.0 + rho2), rho2 / (1.0 + rho2)
+    k = np.maximum(np.asarray(k, dtype=np.float64), 1.0)
+    if b == 0.0:  # no random part: only the first fix of a pass informs
+        return np.where(k <= 1.0, 1.0, np.inf)
+    previous = np.maximum(k - 1.0, 1.0)
+    later = k * (k - 1.0) * (a + b / k) * (a + b / previous) / b
+    return np.asarray(np.where(k <= 1.0, 1.0, later))
+
+
 def update_splits(spread: FloatArray, noise: FloatArray) -> FloatArray:
     """How many progressive steps a measurement update takes (broadcasting).
 

@@ -23,6 +23,7 @@ import pytest
 from scipy.stats import chi2
 
 from gateway.nav.batched import BatchedNavFilter
+from gateway.nav.models import pass_inflation
 from gateway.nav.prediction import sample_path
 from gateway.planning.scenario import load_scenario
 from sim_vehicle.batch import simulate_steps, usbl_axis_sigma
@@ -53,7 +54,6 @@ def mean_nees(with_fixes: bool) -> np.ndarray:
     dz = BEACON_DEPTH - AUV_DEPTH
     constant = [rng.standard_normal((RUNS, 3)) for _ in BEACONS]
     count = [np.zeros(RUNS) for _ in BEACONS]
-    rho2 = usbl.random_to_constant**2
     nees = np.zeros(len(path.u))
     for k in range(len(path.u)):
         f.predict(np.column_stack([m.d[:, k], m.omega[:, k]]), 1.0)
@@ -72,7 +72,8 @@ def mean_nees(with_fixes: bool) -> np.ndarray:
             meas = array + sigma * (const + usbl.random_to_constant * rng.standard_normal((RUNS, 3)))
             n += heard
             f.update_usbl(np.linalg.norm(meas, axis=1), np.arctan2(meas[:, 1], meas[:, 0]),
-                          np.broadcast_to(beacon, (RUNS, 2)), np.full(RUNS, dz), heard, (n + rho2) / (1 + rho2))
+                          np.broadcast_to(beacon, (RUNS, 2)), np.full(RUNS, dz), heard,
+                          pass_inflation(n, usbl.random_to_constant))
         heading_error = (f.x[:, 2] - truth[:, 2] + np.pi) % (2 * np.pi) - np.pi
         e = np.column_stack([f.x[:, 0] - truth[:, 0], f.x[:, 1] - truth[:, 1], heading_error,
                              f.x[:, 3] - m.compass_bias[:, k + 1]])
@@ -83,13 +84,20 @@ def mean_nees(with_fixes: bool) -> np.ndarray:
 BAND = (chi2.ppf(0.025, 4 * RUNS) / RUNS, chi2.ppf(0.975, 4 * RUNS) / RUNS)
 
 
-@pytest.mark.parametrize(("with_fixes", "median_max", "peak_max"), [(False, BAND[1], 1.1 * BAND[1]),
-                                                                    (True, 1.15 * BAND[1], 1.8 * BAND[1])])
-def test_nees_over_simulated_sensors(with_fixes: bool, median_max: float, peak_max: float) -> None:
+@pytest.mark.parametrize("with_fixes", [False, True])
+def test_nees_over_simulated_sensors(with_fixes: bool) -> None:
+    """The mean NEES over the runs keeps to the 95 % chi-square band.
+
+    A consistent filter's mean NEES leaves a 95 % band at about 5 % of the
+    steps (the band is a per-step probability), so the test asks for at
+    least 95 % of the steps inside, the median inside, and no excursion
+    beyond 10 % of the band's edge.
+    """
     nees = mean_nees(with_fixes)
-    assert np.median(nees) <= median_max, np.median(nees)
-    assert nees.max() <= peak_max, nees.max()
-    assert np.median(nees) >= BAND[0]  # not hiding behind a conservative covariance either
+    inside = (nees >= BAND[0]) & (nees <= BAND[1])
+    assert inside.mean() >= 0.95, inside.mean()
+    assert BAND[0] <= np.median(nees) <= BAND[1], np.median(nees)
+    assert 0.9 * BAND[0] <= nees.min() and nees.max() <= 1.1 * BAND[1], (nees.min(), nees.max())
 
 
 @pytest.mark.parametrize("horizontal", [60.0, 90.0, 200.0, 450.0])
