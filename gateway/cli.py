@@ -8,27 +8,86 @@ import logging
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from gateway.links import netns
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from gateway.planning.export import write_plan_outputs
     from gateway.planning.planner import make_plan
     from gateway.planning.scenario import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
+        overrides = {name: value for name, value in (
+            ("eta", args.eta), ("lane_overlap", args.overlap), ("obstacle_margin_m", args.margin))
+            if value is not None}
+        scenario = dataclasses.replace(scenario, **overrides)
+        plan = make_plan(scenario, seed=args.seed, d_max=args.d_max, use_beacons=not args.no_beacons,
+                         direction_deg=args.direction_deg, irregular=not args.on_track, decoys=args.decoys)
+    except (ScenarioError, ValueError) as exc:  # a TransitError is a ValueError too
         print(f"auvgw plan: {exc}", file=sys.stderr)
         return 2
-    plan = make_plan(scenario, seed=args.seed, d_max=args.d_max, use_beacons=not args.no_beacons)
     paths = write_plan_outputs(plan, args.out)
-    print(f"{scenario.name}: {plan.path_length_m / 1000:.2f} km, {len(plan.beacons)} beacons, "
-          f"AUV starts {plan.auv_start_delay_s:.0f} s after the USV")
+    print(f"{scenario.name}: {plan.path_length_m / 1000:.2f} km of AUV route "
+          f"({plan.duration_s / 3600:.1f} h), lanes at {plan.sweep_direction_deg:.1f} deg, "
+          f"{len(plan.beacons)} beacons for d_max {plan.d_max_m:.0f} m")
+    print(f"USV leads the AUV by {plan.auv_start_delay_s:.0f} s; concealment {plan.concealment_score:.3f} "
+          f"(naive plan {plan.naive_concealment_score:.3f}; share of the lanes an observer reconstructs)")
     print("wrote " + ", ".join(str(p) for p in paths.values()))
     return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from gateway.evaluation.evaluate import evaluate
+    from gateway.evaluation.report import write_report
+    from gateway.planning.plan import PlanError
+    from gateway.planning.scenario import ScenarioError
+
+    bars: dict[str, tqdm[None]] = {}
+
+    def progress(label: str, done: int, total: int) -> None:
+        bar = bars.get(label)
+        if bar is None:
+            for old in bars.values():
+                old.close()
+            bar = bars[label] = tqdm(total=total, desc=label, unit="step", file=sys.stderr, leave=True)
+        bar.update(done - bar.n)
+
+    try:
+        ev = evaluate(args.target, args.runs, args.seed, d_max=args.d_max, methods=args.methods,
+                      delta=args.delta, epsilon=args.epsilon, progress=progress)
+    except (ScenarioError, PlanError, ValueError) as exc:
+        print(f"auvgw evaluate: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        for bar in bars.values():
+            bar.close()
+    paths = write_report(ev, args.out)
+    print(f"{'method':<16}{'d_max':>7}{'beacons':>9}{'covered':>9}{'mean':>7}{'max':>6}{'P(C)':>7}"
+          f"{'RMSE m':>9}{'end p50':>9}{'end p95':>9}{'calib':>7}")
+    for r in ev.rows:
+        cal = "-" if r["calibration_success"] is None else f"{r['calibration_success']:.2f}"
+        print(f"{r['method']:<16}{r['d_max_m']:>7g}{r['beacons']:>9}{r['covered_once_fraction']:>9.3f}"
+              f"{r['mean_coverage']:>7.2f}{r['max_coverage']:>6.1f}{r['p_coverage']:>7.2f}{r['rmse_m']:>9.1f}"
+              f"{r['endpoint_error_p50_m']:>9.1f}{r['endpoint_error_p95_m']:>9.1f}{cal:>7}")
+    print(f"wrote {paths['json']}, {paths['markdown']} and {len(paths) - 3} figures")
+    return 0
+
+
+def _fraction(low: float, high: float) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        value = float(text)
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{value} is not in [{low}, {high}]")
+        return value
+    return parse
 
 
 def _cmd_gateway(args: argparse.Namespace) -> int:
@@ -84,7 +143,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--d-max", type=float, default=None, help="USBL effective range (m), overrides the scenario")
     p.add_argument("--no-beacons", action="store_true", help="plan without calibration beacons")
+    p.add_argument("--direction-deg", type=float, default=None,
+                   help="sweep direction (deg from north); default: the one with the fewest lanes")
+    p.add_argument("--eta", type=_fraction(0.01, 1.0), default=None,
+                   help="Algorithm 1 safety factor, V_max = eta * d_max (overrides the scenario)")
+    p.add_argument("--overlap", type=_fraction(0.0, 0.9), default=None,
+                   help="share of the swath adjacent lanes overlap (overrides the scenario)")
+    p.add_argument("--margin", type=_fraction(0.0, 10_000.0), default=None,
+                   help="obstacle safety margin (m) (overrides the scenario)")
+    p.add_argument("--on-track", action="store_true",
+                   help="leave the drop points on the track (the naive, unconcealed plan)")
+    p.add_argument("--decoys", type=int, default=None, help="decoy stops on the USV route (default: about half "
+                   "the beacons)")
     p.set_defaults(func=_cmd_plan)
+
+    e = sub.add_parser("evaluate", help="Monte Carlo of a plan (plan.json) or of a scenario planned per d_max")
+    e.add_argument("target", help="plan.json, or a scenario (shipped name or TOML file)")
+    e.add_argument("--out", type=Path, default=Path("evaluation_out"))
+    e.add_argument("--runs", type=int, default=500)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--d-max", type=float, nargs="+", default=[300.0, 500.0, 1000.0, 2000.0],
+                   help="USBL ranges (m) to plan a scenario for (ignored for a plan file)")
+    e.add_argument("--methods", nargs="+", default=["ukf_only", "random_beacons", "proposed"],
+                   choices=["ukf_only", "random_beacons", "proposed"])
+    e.add_argument("--delta", type=_fraction(0.0, 1.0), default=0.1,
+                   help="eq. 10: a run succeeds when it covers at least 1 - delta of the target")
+    e.add_argument("--epsilon", type=_fraction(0.0, 1.0), default=0.05,
+                   help="eq. 10: the plan meets it when P(C >= 1 - delta) >= 1 - epsilon")
+    e.set_defaults(func=_cmd_evaluate)
 
     g = sub.add_parser("gateway", help="run the gateway service")
     g.add_argument("--config", type=Path, required=True)

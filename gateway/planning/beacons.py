@@ -1,13 +1,30 @@
-"""Beacon drop points by Algorithm 1 of the paper.
+"""Beacon drop points by Algorithm 1 of the paper, made irregular.
 
-Walk the path at the filter step, grow the predicted error (covariance with
-compass updates plus the eq. 4 bias); where its 95 % radius reaches
-``V_max = eta * d_max`` a calibration point goes on the track, the predicted
-error is reset to what a USBL fix at that geometry leaves, and the walk goes on.
+Walk the path at the filter step and grow the predicted error (covariance
+with compass updates plus the eq. 4 bias). Where its 95 % radius reaches
+``V_max = eta * d_max`` a calibration point is due: the predicted error is
+reset to what a USBL fix at that geometry leaves, and the walk goes on from
+there.
+
+Drop points exactly on the threshold points would draw the lawnmower for
+anyone who sees them, so each is moved by a random offset that keeps it
+reachable:
+
+* along the track, only earlier (up to ``max_advance`` of the way back to the
+  previous fix): the AUV then gets its fix sooner, with a smaller error, and
+  the walk resumes from the earlier point, so every later point moves too;
+* across the track, at most the range margin left at that point: a beacon at
+  lateral offset ``c`` is heard by an AUV ``r`` off its track as long as
+  ``c + r <= sqrt(d_max^2 - dz^2)``, with ``r`` the predicted radius there;
+* never inside an obstacle's keep-out (offsets are redrawn, then dropped).
+
+Without a random generator the points stay on the track (the naive plan).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,45 +38,77 @@ from gateway.nav.prediction import (
     pass_heading_variance,
 )
 
+# Share of the way back to the previous fix a drop point may move up the track.
+MAX_ADVANCE = 0.5
+OFFSET_ATTEMPTS = 8
+
 
 @dataclass(frozen=True, slots=True)
 class CalibrationPoint:
-    step: int  # index into the nominal path
-    x: float
+    step: int  # index into the nominal path where the AUV passes the beacon
+    x: float  # drop point
     y: float
     time_s: float  # planned AUV time at the point, from the AUV's start
-    predicted_radius_m: float
+    predicted_radius_m: float  # predicted error as the AUV reaches it, before the fix
+    threshold_step: int  # where the error would have reached V_max
+    lateral_offset_m: float  # signed, from the track (positive to starboard)
 
 
 @dataclass(frozen=True, slots=True)
 class ErrorWalk:
     points: tuple[CalibrationPoint, ...]
     radius: FloatArray  # predicted 95 % error radius per step, with the planned fixes
-    radius_no_fix: FloatArray  # the same without any fix
 
 
 def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatArray,
-                             d_max: float, eta: float, dz: float, use_compass: bool = True) -> ErrorWalk:
+                             d_max: float, eta: float, dz: float, use_compass: bool = True,
+                             rng: np.random.Generator | None = None,
+                             allowed: Callable[[float, float], bool] | None = None,
+                             max_advance: float = MAX_ADVANCE) -> ErrorWalk:
     v_max = eta * d_max
-    with_fix = ErrorPropagator(params, p0, use_compass)
-    no_fix = ErrorPropagator(params, p0, use_compass)
+    reach = math.sqrt(max(d_max**2 - dz**2, 0.0))  # horizontal range at which a beacon is heard
     n = len(path.u)
+    prop = ErrorPropagator(params, p0, path, use_compass)
     radius = np.zeros(n + 1)
-    radius_nf = np.zeros(n + 1)
-    radius[0] = radius_nf[0] = with_fix.radius()
-    # A fix is taken with the beacon close by: its slant is the vertical separation.
-    reset = fix_covariance(params, max(abs(dz), 1.0), dz)
-    reset_heading = pass_heading_variance(reset, d_max, dz)
+    radius[0] = prop.radius()
+    # the propagator's state at every step since the last fix, to move a fix earlier
+    history = [prop.snapshot()]
+    last_fix = 0
     points: list[CalibrationPoint] = []
-    for k in range(n):
-        theta = float(path.theta[k])
-        r = with_fix.step(theta, path.u[k])
-        radius_nf[k + 1] = no_fix.step(theta, path.u[k])
-        if r >= v_max:
-            points.append(CalibrationPoint(k + 1, float(path.xy[k + 1, 0]), float(path.xy[k + 1, 1]),
-                                           float(path.time[k + 1]), r))
-            with_fix.reset(reset, reset_heading)
-            r = with_fix.radius()
-        radius[k + 1] = r
-    return ErrorWalk(tuple(points), radius, radius_nf)
+    k = 0
+    while k < n:
+        r = prop.step(k)
+        k += 1
+        radius[k] = r
+        history.append(prop.snapshot())
+        if r < v_max:
+            continue
+        j, x, y, offset = k, float(path.xy[k, 0]), float(path.xy[k, 1]), 0.0
+        if rng is not None:
+            j, x, y, offset = _irregular(path, radius, k, last_fix, reach, rng, allowed, max_advance)
+            prop.restore(history[j - last_fix])
+        reset = fix_covariance(params, math.hypot(offset, dz), dz)
+        points.append(CalibrationPoint(j, x, y, float(path.time[j]), float(radius[j]), k, offset))
+        prop.reset(reset, pass_heading_variance(reset, d_max, dz))
+        radius[j] = prop.radius()
+        k = last_fix = j
+        history = [prop.snapshot()]
+    return ErrorWalk(tuple(points), radius)
 
+
+def _irregular(path: NominalPath, radius: FloatArray, k: int, last_fix: int, reach: float,
+               rng: np.random.Generator, allowed: Callable[[float, float], bool] | None,
+               max_advance: float) -> tuple[int, float, float, float]:
+    """A random drop point no later than step ``k``, within the range margin, outside keep-outs."""
+    earliest = max(last_fix + 1, k - math.floor(max_advance * (k - last_fix)))
+    for _ in range(OFFSET_ATTEMPTS):
+        j = int(rng.integers(earliest, k + 1))
+        margin = max(reach - float(radius[j]), 0.0)
+        offset = float(rng.uniform(-margin, margin))
+        heading = float(path.theta[j])
+        # starboard of a heading theta (x north, y east) is (-sin theta, cos theta)
+        x = float(path.xy[j, 0]) - offset * math.sin(heading)
+        y = float(path.xy[j, 1]) + offset * math.cos(heading)
+        if allowed is None or allowed(x, y):
+            return j, x, y, offset
+    return k, float(path.xy[k, 0]), float(path.xy[k, 1]), 0.0

@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import itertools
 import json
 from pathlib import Path
 from typing import Any
@@ -106,14 +105,13 @@ def geojson(plan: Plan) -> dict[str, Any]:
     features += [{"type": "Feature", "properties": {"kind": "obstacle", "index": i},
                   "geometry": {"type": "Polygon", "coordinates": [ring(o)]}} for i, o in enumerate(plan.obstacles)]
     lane = 0
-    for a, b in itertools.pairwise(plan.auv_route):
-        kind = "lane" if (a.kind, b.kind) == ("lane_start", "lane_end") else "transit"
+    for kind, run in plan.route_runs():
         props: dict[str, Any] = {"kind": kind}
         if kind == "lane":
             lane += 1
             props["lane"] = lane
         features.append({"type": "Feature", "properties": props, "geometry": {
-            "type": "LineString", "coordinates": [[a.lon, a.lat], [b.lon, b.lat]]}})
+            "type": "LineString", "coordinates": [[w.lon, w.lat] for w in run]}})
     features += [{"type": "Feature", "properties": {
         "kind": "beacon", "beacon_id": b.beacon_id, "depth_m": b.depth, "planned_time_s": b.planned_time_s,
         "deadline_s": b.deadline_s, "usv_arrival_s": b.usv_arrival_s, "range_m": plan.d_max_m},
@@ -123,28 +121,36 @@ def geojson(plan: Plan) -> dict[str, Any]:
     return {"type": "FeatureCollection", "features": features}
 
 
-def plot_plan(plan: Plan, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def draw_plan_map(ax: Any, plan: Plan, routes: bool = True) -> None:
+    """The plan on a map (east right, north up): area, obstacles, routes, beacons and their range."""
     from matplotlib.patches import Circle
 
-    fig, (ax, err) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.2, 1]})
     tx, ty = zip(*plan.target, strict=True)
     ax.fill([*ty, ty[0]], [*tx, tx[0]], color="#dde8f0", label="target area")
     for obstacle in plan.obstacles:
         ox, oy = zip(*obstacle, strict=True)
         ax.fill([*oy, oy[0]], [*ox, ox[0]], color="#888888")
-    ax.plot([w.y for w in plan.auv_route], [w.x for w in plan.auv_route], color="#1f77b4", lw=1, label="AUV route")
-    ax.plot([w.y for w in plan.usv_route], [w.x for w in plan.usv_route], color="#2ca02c", lw=1, ls="--",
-            label="USV route")
+    if routes:
+        ax.plot([w.y for w in plan.auv_route], [w.x for w in plan.auv_route], color="#1f77b4", lw=1,
+                label="AUV route")
+        ax.plot([w.y for w in plan.usv_route], [w.x for w in plan.usv_route], color="#2ca02c", lw=1, ls="--",
+                label="USV route")
     for i, b in enumerate(plan.beacons):
-        ax.plot(b.y, b.x, "k^", ms=8, label="beacon" if i == 0 else None)
+        ax.plot(b.y, b.x, "k^", ms=7, label="beacon" if i == 0 else None)
         ax.add_patch(Circle((b.y, b.x), plan.d_max_m, fill=False, ls=":"))
     ax.set_aspect("equal")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
+
+
+def plot_plan(plan: Plan, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, err) = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [1.2, 1]})
+    draw_plan_map(ax, plan)
     ax.set_title(f"{plan.scenario}: {plan.path_length_m / 1000:.1f} km, {len(plan.beacons)} beacons, "
                  f"d_max {plan.d_max_m:.0f} m")
     ax.legend(fontsize=8, loc="best")

@@ -1,109 +1,283 @@
 """Boustrophedon coverage lanes over the target area minus the obstacles.
 
-Lanes are parallel lines spaced by the sonar swath (less the overlap), clipped
-to the free area; where an obstacle splits a line, each piece is its own lane,
-so no lane crosses an obstacle. The sweep direction is chosen among the
-directions of the area's edges as the one giving the fewest lanes (fewest
-turns), which for a convex area is the optimum of the classic
-minimum-altitude argument.
+Lanes are parallel lines spaced by the sonar swath (less the overlap) across
+the free area (the target less every obstacle's keep-out). Each line's
+pieces are stretched along the line until their swath covers the whole strip
+of the free area that the line serves (so slanted edges and concave corners
+leave no uncovered triangles), and cut back wherever they would enter a
+keep-out.
+
+Where a keep-out cuts the lanes, the corners of their swaths next to it stay
+dark (a lane must stop where the keep-out starts, and a side-scan sonar sees
+sideways only), so every keep-out that reaches into the target also gets a
+contour pass: the AUV follows its edge, at the margin, with the sonar on.
+
+The pieces are grouped into cells by a discrete boustrophedon decomposition:
+a cell is a run of pieces on consecutive lines, each overlapping the next one
+and nothing else, so it can be swept back and forth without leaving the free
+area. A cell ends where the free area splits or merges (an obstacle, a bay of
+a concave target). The cells are then visited in the order, and each from the
+corner, that makes the connecting transits shortest.
+
+The sweep direction is chosen among the directions of the area's convex hull
+edges (for a convex area, one of them gives the fewest lanes, by the classic
+minimum-altitude argument) as the one giving the fewest lanes, then the
+shortest sweep; a fixed direction can be asked for instead.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from shapely import affinity
-from shapely.geometry import LineString, MultiLineString, Polygon
+from shapely.geometry import LineString, MultiLineString, Polygon, box
 from shapely.geometry.base import BaseGeometry
-from shapely.ops import unary_union
+from shapely.ops import linemerge, unary_union
 
-from gateway.nav.models import FloatArray
-from gateway.planning.transit import circumscribed_keep_out
+from gateway.planning.transit import circumscribed_keep_out, transit_ring
+
+Point2 = tuple[float, float]
+Interval = tuple[float, float]
 
 
 @dataclass(frozen=True, slots=True)
 class Lane:
-    start: tuple[float, float]
-    end: tuple[float, float]
+    start: Point2
+    end: Point2
 
     @property
     def length(self) -> float:
         return math.dist(self.start, self.end)
 
+    def reversed(self) -> Lane:
+        return Lane(self.end, self.start)
+
+
+@dataclass(frozen=True, slots=True)
+class Cell:
+    lanes: tuple[Lane, ...]
+    contour: bool = False  # a chain round a keep-out, not a zigzag
+
+    def variants(self) -> list[tuple[Lane, ...]]:
+        """The ways to sweep the cell: from either end, and a zigzag in either direction."""
+        forward = self.lanes
+        backward = tuple(lane.reversed() for lane in reversed(forward))
+        if self.contour:
+            return [forward, backward]
+        return [forward, backward, tuple(reversed(forward)), tuple(lane.reversed() for lane in forward)]
+
+
+@dataclass(frozen=True, slots=True)
+class Coverage:
+    """The lanes of a sweep, grouped in cells, in visiting order and direction.
+
+    Consecutive lanes of a contour chain share their ends.
+    """
+
+    direction: float  # radians from north toward east, in [0, pi)
+    spacing: float  # between adjacent lanes: the nominal one, narrowed to fit the area
+    cells: tuple[tuple[Lane, ...], ...]
+
+    @property
+    def lanes(self) -> list[Lane]:
+        return [lane for cell in self.cells for lane in cell]
+
+    @property
+    def lane_length(self) -> float:
+        return sum(lane.length for lane in self.lanes)
+
+
+def keep_out(obstacles: tuple[Polygon, ...], margin: float) -> BaseGeometry:
+    return unary_union([circumscribed_keep_out(o, margin) for o in obstacles])
+
 
 def free_area(target: Polygon, obstacles: tuple[Polygon, ...], margin: float) -> BaseGeometry:
     if not obstacles:
         return target
-    return target.difference(unary_union([circumscribed_keep_out(o, margin) for o in obstacles]))
+    return target.difference(keep_out(obstacles, margin))
 
 
-def candidate_directions(area: Polygon) -> list[float]:
+def candidate_directions(area: BaseGeometry) -> list[float]:
     """Edge directions of the area's convex hull, radians in [0, pi)."""
     hull = np.asarray(area.convex_hull.exterior.coords)
     d = np.diff(hull, axis=0)
     angles = np.mod(np.arctan2(d[:, 1], d[:, 0]), math.pi)
-    return sorted({round(float(a), 9) for a in angles})
+    return sorted({round(float(a), 9) % math.pi for a in angles})
 
 
-def lanes_at(area: BaseGeometry, direction: float, spacing: float) -> list[Lane]:
-    """Lanes along ``direction`` (radians from north, toward east), in sweep order."""
-    # Rotate so lanes run along local x (north), sweep across y.
-    deg = math.degrees(direction)
-    rotated = affinity.rotate(area, -deg, origin=(0.0, 0.0), use_radians=False)
-    minx, miny, maxx, maxy = rotated.bounds
-    width = maxy - miny
-    n = max(math.ceil(width / spacing - 1e-9), 1)
-    offsets = miny + (np.arange(n) + 0.5) * (width / n)  # centred, never wider than spacing
-    lanes: list[Lane] = []
-    for k, y in enumerate(offsets):
-        line = LineString([(minx - 1.0, y), (maxx + 1.0, y)])
-        pieces = rotated.intersection(line)
-        segs = _segments(pieces)
-        segs.sort(key=lambda s: s[0][0])
-        if k % 2 == 1:
-            segs = [(b, a) for a, b in reversed(segs)]
-        for a, b in segs:
-            lanes.append(Lane(_unrotate(a, direction), _unrotate(b, direction)))
-    return lanes
-
-
-def _segments(geom: BaseGeometry) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+def _intervals(geom: BaseGeometry, min_length: float = 1.0) -> list[Interval]:
+    """The x extents of the line pieces of ``geom`` (in the rotated frame), sorted."""
     if geom.is_empty:
         return []
-    lines = geom.geoms if isinstance(geom, MultiLineString) else (
-        [g for g in getattr(geom, "geoms", [geom]) if isinstance(g, LineString)])
+    parts = geom.geoms if isinstance(geom, MultiLineString) else getattr(geom, "geoms", [geom])
     out = []
-    for line in lines:
-        if isinstance(line, LineString) and line.length > 1.0:
-            (x0, y0), (x1, y1) = line.coords[0], line.coords[-1]
-            if x1 < x0:
-                (x0, y0), (x1, y1) = (x1, y1), (x0, y0)
-            out.append(((x0, y0), (x1, y1)))
-    return out
+    for part in parts:
+        if isinstance(part, LineString) and part.length > min_length:
+            xs = [c[0] for c in part.coords]
+            out.append((min(xs), max(xs)))
+    return sorted(out)
 
 
-def _unrotate(p: tuple[float, float], direction: float) -> tuple[float, float]:
+def _line_pieces(area: BaseGeometry, blocked: BaseGeometry | None, y: float, half_width: float,
+                 x_span: Interval) -> list[Interval]:
+    """Pieces of the line at ``y`` that sweep the strip of the free area it serves.
+
+    Every connected part of the strip (the free area within half a lane
+    spacing of the line) gets the line over its whole along-line extent, so
+    slanted edges, tips and concave corners are swept too; the pieces stop
+    at keep-outs and may run briefly outside the target, never into an
+    obstacle.
+    """
+    strip = area.intersection(box(x_span[0] - 1.0, y - half_width, x_span[1] + 1.0, y + half_width))
+    out: list[Interval] = []
+    for part in getattr(strip, "geoms", [strip]):
+        if not isinstance(part, Polygon) or part.area <= 1.0:
+            continue
+        px0, _, px1, _ = part.bounds
+        line = LineString([(px0, y), (px1, y)])
+        if blocked is not None and blocked.intersects(line):
+            out.extend(_intervals(line.difference(blocked)))
+        else:
+            out.append((px0, px1))
+    merged: list[Interval] = []  # neighbouring parts may overlap along the line
+    for lo, hi in sorted(i for i in out if i[1] - i[0] > 1.0):
+        if merged and lo <= merged[-1][1]:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], hi))
+        else:
+            merged.append((lo, hi))
+    return merged
+
+
+def _overlaps(a: Interval, b: Interval) -> bool:
+    return a[0] < b[1] and b[0] < a[1]
+
+
+def _decompose(rows: list[list[Interval]]) -> list[list[tuple[int, Interval]]]:
+    """Group pieces of consecutive lines into cells (runs with one-to-one overlaps)."""
+    cells: list[list[tuple[int, Interval]]] = []
+    open_cells: list[int] = []  # indices into cells, of the cells ending on the previous line
+    for k, row in enumerate(rows):
+        prev = [cells[c][-1][1] for c in open_cells]
+        next_open: list[int] = []
+        for piece in row:
+            above = [i for i, p in enumerate(prev) if _overlaps(p, piece)]
+            if len(above) == 1 and sum(_overlaps(prev[above[0]], q) for q in row) == 1:
+                c = open_cells[above[0]]
+                cells[c].append((k, piece))
+            else:
+                cells.append([(k, piece)])
+                c = len(cells) - 1
+            next_open.append(c)
+        open_cells = next_open
+    return cells
+
+
+def _unrotate(p: Point2, direction: float) -> Point2:
     c, s = math.cos(direction), math.sin(direction)
-    # undo the rotation by -direction applied in lanes_at
+    # undo the rotation by -direction applied to the area
     return (p[0] * c - p[1] * s, p[0] * s + p[1] * c)
 
 
-def plan_lanes(target: Polygon, obstacles: tuple[Polygon, ...], spacing: float,
-               margin: float, direction: float | None = None) -> tuple[float, list[Lane]]:
-    """Choose the sweep direction (fewest lanes, then shortest) and return it with the lanes."""
-    area = free_area(target, obstacles, margin)
-    directions = [direction] if direction is not None else candidate_directions(target)
-    best: tuple[int, float, float, list[Lane]] | None = None
+def cells_at(area: BaseGeometry, blocked: BaseGeometry | None, direction: float,
+             spacing: float) -> tuple[float, list[Cell]]:
+    """The lane spacing used and the cells of a sweep along ``direction``, lanes in zigzag order."""
+    deg = math.degrees(direction)
+    rotated = affinity.rotate(area, -deg, origin=(0.0, 0.0))
+    rot_blocked = None if blocked is None else affinity.rotate(blocked, -deg, origin=(0.0, 0.0))
+    minx, miny, maxx, maxy = rotated.bounds
+    width = maxy - miny
+    n = max(math.ceil(width / spacing - 1e-9), 1)
+    step = width / n  # lanes centred, never wider apart than the spacing
+    offsets = miny + (np.arange(n) + 0.5) * step
+    rows = [_line_pieces(rotated, rot_blocked, float(y), 0.5 * step, (minx, maxx)) for y in offsets]
+    cells = []
+    for members in _decompose(rows):
+        lanes = []
+        for j, (k, (lo, hi)) in enumerate(members):
+            y = float(offsets[k])
+            a, b = ((lo, y), (hi, y)) if j % 2 == 0 else ((hi, y), (lo, y))
+            lanes.append(Lane(_unrotate(a, direction), _unrotate(b, direction)))
+        cells.append(Cell(tuple(lanes)))
+    return step, cells
+
+
+def contour_cells(target: Polygon, obstacles: tuple[Polygon, ...], margin: float,
+                  min_length: float) -> list[Cell]:
+    """Chains along the edge of every keep-out, where it lies in the target."""
+    cells = []
+    rings = [transit_ring(o, margin) for o in obstacles]
+    for i, ring in enumerate(rings):
+        others = [circumscribed_keep_out(o, margin) for j, o in enumerate(obstacles) if j != i]
+        edge = ring.exterior.intersection(target)
+        if others:
+            edge = edge.difference(unary_union(others))
+        merged = linemerge(edge) if not isinstance(edge, LineString) and not edge.is_empty else edge
+        for piece in getattr(merged, "geoms", [merged]):
+            if isinstance(piece, LineString) and piece.length >= min_length:
+                pts = [(float(x), float(y)) for x, y in piece.coords]
+                cells.append(Cell(tuple(Lane(a, b) for a, b in itertools.pairwise(pts)
+                                        if math.dist(a, b) > 1e-6), contour=True))
+    return cells
+
+
+def order_cells(cells: list[Cell], start: Point2, end: Point2) -> tuple[tuple[Lane, ...], ...]:
+    """Visit order and entry corner of every cell, keeping the straight-line joins short.
+
+    Greedy nearest entry, tried from every first cell and corner; the tour
+    with the shortest joins (start to first lane, cell to cell, last lane to
+    end) wins. Cells are few, so this is cheap.
+    """
+    variants = [c.variants() for c in cells]
+    best: tuple[float, list[tuple[Lane, ...]]] | None = None
+    for first in range(len(cells)):
+        for first_variant in variants[first]:
+            tour = [first_variant]
+            todo = set(range(len(cells))) - {first}
+            cost = math.dist(start, first_variant[0].start)
+            while todo:
+                here = tour[-1][-1].end
+                gap, c, i = min((math.dist(here, v[0].start), c, i)
+                                for c in sorted(todo) for i, v in enumerate(variants[c]))
+                v = variants[c][i]
+                cost += gap
+                tour.append(v)
+                todo.remove(c)
+            cost += math.dist(tour[-1][-1].end, end)
+            if best is None or cost < best[0] - 1e-9:
+                best = (cost, tour)
+    return tuple(best[1]) if best else ()
+
+
+def plan_lanes(target: Polygon, obstacles: tuple[Polygon, ...], spacing: float, margin: float,
+               start: Point2, end: Point2, direction: float | None = None) -> Coverage:
+    """The sweep: fewest lanes (then shortest) among the candidate directions, or ``direction``."""
+    blocked = keep_out(obstacles, margin) if obstacles else None
+    area = target if blocked is None else target.difference(blocked)
+    directions = [direction % math.pi] if direction is not None else candidate_directions(target)
+    best: tuple[int, float, float, float, list[Cell]] | None = None
     for d in directions:
-        lanes = lanes_at(area, d, spacing)
+        step, cells = cells_at(area, blocked, d, spacing)
+        lanes = [lane for cell in cells for lane in cell.lanes]
         key = (len(lanes), sum(lane.length for lane in lanes))
         if best is None or key < best[:2]:
-            best = (key[0], key[1], d, lanes)
+            best = (key[0], key[1], d, step, cells)
     assert best is not None
-    return best[2], best[3]
+    contours = contour_cells(target, obstacles, margin, 0.5 * spacing)
+    return Coverage(best[2], best[3], order_cells(best[4] + contours, start, end))
 
 
-def lanes_polyline(lanes: list[Lane]) -> FloatArray:
-    return np.array([p for lane in lanes for p in (lane.start, lane.end)], dtype=np.float64)
+def count_turns(route: list[Point2], min_turn_rad: float = math.radians(5.0)) -> int:
+    """Vertices of a route where the heading changes by more than ``min_turn_rad``."""
+    turns = 0
+    for a, b, c in zip(route, route[1:], route[2:], strict=False):
+        h1 = math.atan2(b[1] - a[1], b[0] - a[0])
+        h2 = math.atan2(c[1] - b[1], c[0] - b[0])
+        if abs(math.remainder(h2 - h1, 2.0 * math.pi)) > min_turn_rad:
+            turns += 1
+    return turns
+
+
+

@@ -31,7 +31,7 @@ class Waypoint:
     y: float
     lat: float
     lon: float
-    kind: str  # "transit" | "lane_start" | "lane_end"
+    kind: str  # "transit" | "lane_start" | "lane" | "lane_end": the sonar sweeps from a start to its end
 
 
 @dataclass(frozen=True)
@@ -82,11 +82,35 @@ class Plan:
     filter_params: dict[str, Any] = field(default_factory=dict)
     initial_position_sigma_m: float = 2.0
     initial_heading_sigma_deg: float = 10.0
+    # share of the AUV's lanes an observer of the beacons and the USV reconstructs
+    # (gateway.planning.concealment), and the same for the naive plan
+    concealment_score: float = 0.0
+    naive_concealment_score: float = 0.0
+    concealment_by_reconstruction: dict[str, float] = field(default_factory=dict)
+    # the scenario's sensor grades (planning.scenario.SensorGrades), for simulations of the plan
+    sensor_grades: dict[str, float] = field(default_factory=dict)
 
     @property
     def path_length_m(self) -> float:
         pts = [(w.x, w.y) for w in self.auv_route]
         return float(sum(math.dist(a, b) for a, b in itertools.pairwise(pts)))
+
+    def route_runs(self) -> list[tuple[str, list[Waypoint]]]:
+        """The AUV route as alternating runs: ``("lane", ...)`` swept from a
+        ``lane_start`` to its ``lane_end``, ``("transit", ...)`` between them."""
+        runs: list[tuple[str, list[Waypoint]]] = []
+        for a, b in itertools.pairwise(self.auv_route):
+            kind = "lane" if a.kind in ("lane_start", "lane") and b.kind in ("lane", "lane_end") else "transit"
+            if runs and runs[-1][0] == kind:
+                runs[-1][1].append(b)
+            else:
+                runs.append((kind, [a, b]))
+        return runs
+
+    def swept_legs(self) -> list[tuple[Waypoint, Waypoint]]:
+        """The legs of the AUV route with the sonar sweeping (lanes and contour passes)."""
+        return [(a, b) for a, b in itertools.pairwise(self.auv_route)
+                if a.kind in ("lane_start", "lane") and b.kind in ("lane", "lane_end")]
 
     @property
     def duration_s(self) -> float:

@@ -6,10 +6,13 @@ import math
 from dataclasses import asdict
 
 import numpy as np
+from shapely.geometry import Point
+from shapely.prepared import prep
 
-from gateway.nav.prediction import sample_path
+from gateway.nav.prediction import predict_error, sample_path
 from gateway.planning.beacons import place_calibration_points
-from gateway.planning.lanes import plan_lanes
+from gateway.planning.concealment import concealment_score, naive_usv_route
+from gateway.planning.lanes import Coverage, keep_out, plan_lanes
 from gateway.planning.plan import Plan, PlannedBeacon, UsvWaypoint, Waypoint
 from gateway.planning.scenario import Scenario
 from gateway.planning.transit import shortest_path
@@ -19,39 +22,75 @@ from gateway.planning.usv_route import plan_usv_route
 PREDICTION_STORE_EVERY_S = 10.0
 
 
-def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
-              use_beacons: bool = True) -> Plan:
-    d_max = scenario.d_max_m if d_max is None else d_max
-    frame = scenario.frame
-    params = scenario.filter_params()
-    direction, lanes = plan_lanes(scenario.target, scenario.obstacles, scenario.lane_spacing_m,
-                                  scenario.obstacle_margin_m)
-    if not lanes:
-        raise ValueError(f"scenario {scenario.name}: the target area leaves no room for a lane")
+def auv_route(scenario: Scenario, coverage: Coverage) -> list[tuple[float, float, str]]:
+    """Start, lanes in visiting order joined by obstacle-free transits, end.
 
+    A lane is swept from a ``lane_start`` to the next ``lane_end``; chained
+    lanes (a contour pass) continue through ``lane`` waypoints.
+    """
+    obstacles, margin = scenario.obstacles, scenario.obstacle_margin_m
+    lanes = coverage.lanes
     route: list[tuple[float, float, str]] = []
-    for p in shortest_path(scenario.start, lanes[0].start, scenario.obstacles, scenario.obstacle_margin_m)[:-1]:
+    for p in shortest_path(scenario.start, lanes[0].start, obstacles, margin)[:-1]:
         route.append((p[0], p[1], "transit"))
     for i, lane in enumerate(lanes):
-        if i > 0:  # join lanes without crossing obstacles
-            link = shortest_path(lanes[i - 1].end, lane.start, scenario.obstacles, scenario.obstacle_margin_m)
-            route.extend((p[0], p[1], "transit") for p in link[1:-1])
-        route.append((lane.start[0], lane.start[1], "lane_start"))
+        chained = i > 0 and lanes[i - 1].end == lane.start
+        if chained:
+            x, y, _ = route[-1]
+            route[-1] = (x, y, "lane")
+        else:
+            if i > 0:  # join lanes (and cells) without crossing obstacles
+                link = shortest_path(lanes[i - 1].end, lane.start, obstacles, margin)
+                route.extend((p[0], p[1], "transit") for p in link[1:-1])
+            route.append((lane.start[0], lane.start[1], "lane_start"))
         route.append((lane.end[0], lane.end[1], "lane_end"))
-    for p in shortest_path(lanes[-1].end, scenario.end, scenario.obstacles, scenario.obstacle_margin_m)[1:]:
+    for p in shortest_path(lanes[-1].end, scenario.end, obstacles, margin)[1:]:
         route.append((p[0], p[1], "transit"))
+    return route
+
+
+def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
+              use_beacons: bool = True, direction_deg: float | None = None,
+              irregular: bool = True, decoys: int | None = None) -> Plan:
+    """Plan a scenario.
+
+    ``seed`` drives every random choice (drop point offsets, the USV's order
+    and decoys): the same seed gives the same plan. ``direction_deg`` fixes
+    the sweep direction instead of choosing it; ``irregular=False`` leaves
+    the drop points on the track (the naive plan); ``decoys`` sets the
+    number of decoy stops on the USV route (default: the route's own choice).
+    """
+    d_max = scenario.d_max_m if d_max is None else d_max
+    rng = np.random.default_rng(seed)
+    frame = scenario.frame
+    params = scenario.filter_params()
+    direction = None if direction_deg is None else math.radians(direction_deg)
+    coverage = plan_lanes(scenario.target, scenario.obstacles, scenario.lane_spacing_m,
+                          scenario.obstacle_margin_m, scenario.start, scenario.end, direction)
+    if not coverage.cells:
+        raise ValueError(f"scenario {scenario.name}: the target area leaves no room for a lane")
+    route = auv_route(scenario, coverage)
 
     points = np.array([(x, y) for x, y, _ in route])
     path = sample_path(points, scenario.auv_speed_mps, scenario.filter_step_s)
     dz = scenario.beacon_depth_m - scenario.auv_depth_m
-    walk = place_calibration_points(path, params, scenario.initial_covariance(), d_max, scenario.eta, dz)
+    blocked = prep(keep_out(scenario.obstacles, scenario.obstacle_margin_m)) if scenario.obstacles else None
+
+    def allowed(x: float, y: float) -> bool:
+        return blocked is None or not blocked.contains(Point(x, y))
+
+    walk = place_calibration_points(path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
+                                    rng=rng if irregular else None, allowed=allowed)
     calib = walk.points if use_beacons else ()
+    naive = walk if not irregular else place_calibration_points(
+        path, params, scenario.initial_covariance(), d_max, scenario.eta, dz)
 
     drops = [(c.x, c.y) for c in calib]
     # deadline in the AUV's clock; the USV's is shifted by the start delay found below
     auv_deadlines = [c.time_s - scenario.deadline_margin_s for c in calib]
     usv = plan_usv_route(scenario.usv_start, drops, auv_deadlines, scenario.obstacles,
-                         scenario.obstacle_margin_m, scenario.usv_speed_mps)
+                         scenario.obstacle_margin_m, scenario.usv_speed_mps, scenario.usv_turn_radius_m, rng,
+                         decoys)
     delay = max([0.0] + [usv.arrival_s[k] - auv_deadlines[k] for k in range(len(calib))])
     delay = math.ceil(delay)
 
@@ -65,13 +104,21 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     usv_wps = tuple(UsvWaypoint(x, y, *frame.to_geo(x, y), release_at.get(i))
                     for i, (x, y) in enumerate(usv.points))
 
+    lanes = [(lane.start, lane.end) for lane in coverage.lanes]
+    stops = np.array([usv.points[i] for i in sorted(usv.drop_after + usv.decoy_after)]).reshape(-1, 2)
+    concealment = concealment_score(lanes, stops, np.array(usv.points), coverage.spacing)
+    naive_points = np.array([(c.x, c.y) for c in naive.points if use_beacons]).reshape(-1, 2)
+    naive_concealment = concealment_score(lanes, naive_points, naive_usv_route(naive_points, scenario.usv_start),
+                                          coverage.spacing)
+
     keep = max(round(PREDICTION_STORE_EVERY_S / scenario.filter_step_s), 1)
-    radius = walk.radius if use_beacons else walk.radius_no_fix
+    radius_no_fix = predict_error(path, params, scenario.initial_covariance()).radius
+    radius = walk.radius if use_beacons else radius_no_fix
     return Plan(
         scenario=scenario.name, origin=(frame.lat0, frame.lon0), seed=seed, d_max_m=d_max,
         eta=scenario.eta, auv_speed_mps=scenario.auv_speed_mps, auv_depth_m=scenario.auv_depth_m,
         auv_start_heading_deg=scenario.start_heading_deg, usv_speed_mps=scenario.usv_speed_mps,
-        auv_start_delay_s=float(delay), sweep_direction_deg=math.degrees(direction),
+        auv_start_delay_s=float(delay), sweep_direction_deg=math.degrees(coverage.direction),
         lane_spacing_m=scenario.lane_spacing_m, swath_each_side_m=scenario.swath_each_side_m,
         target=tuple((float(x), float(y)) for x, y in scenario.target.exterior.coords[:-1]),
         obstacles=tuple(tuple((float(x), float(y)) for x, y in o.exterior.coords[:-1])
@@ -80,8 +127,11 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
         beacons=tuple(beacons), usv_route=usv_wps,
         predicted_time_s=tuple(float(t) for t in path.time[::keep]),
         predicted_radius_m=tuple(float(r) for r in radius[::keep]),
-        predicted_radius_no_fix_m=tuple(float(r) for r in walk.radius_no_fix[::keep]),
+        predicted_radius_no_fix_m=tuple(float(r) for r in radius_no_fix[::keep]),
         filter_params=asdict(params),
         initial_position_sigma_m=scenario.initial_position_sigma_m,
         initial_heading_sigma_deg=scenario.initial_heading_sigma_deg,
+        concealment_score=concealment.score, naive_concealment_score=naive_concealment.score,
+        concealment_by_reconstruction=concealment.by_reconstruction,
+        sensor_grades=asdict(scenario.sensors),
     )

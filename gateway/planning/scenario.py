@@ -1,12 +1,14 @@
 """Scenario files: TOML in, a validated typed model out, errors that name the field.
 
 Geometry is in local NED metres about ``[origin]`` (x north, y east):
-polygons are lists of ``[x, y]`` points. Two scenarios ship in
+polygons are lists of ``[x, y]`` points; or ``area.geojson`` gives it as a
+WGS84 GeoJSON FeatureCollection (see ``scenario_geojson``). Two scenarios ship in
 ``gateway/planning/scenarios/``; ``load_scenario`` accepts their name or a path.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass
@@ -19,6 +21,7 @@ from shapely.geometry import Point, Polygon
 
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray, UsblConstants
+from gateway.planning.scenario_geojson import geometry_from_geojson
 from protocols.geodesy import LocalFrame
 
 SCHEMA_VERSION = 1
@@ -119,17 +122,19 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                                 f"(shipped: {', '.join(names)})")
         text = shipped.read_text()
         source = f"shipped scenario {name_or_path!r}"
+        base_dir = None
     else:
         try:
             text = path.read_text()
         except OSError as exc:
             raise ScenarioError(f"cannot read scenario {path}: {exc.strerror}") from None
         source = str(path)
+        base_dir = path.parent
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
-    return parse_scenario(data, source)
+    return parse_scenario(data, source, base_dir)
 
 
 class _Reader:
@@ -209,7 +214,33 @@ def _polygon(value: Any, fail: Any) -> Polygon:
     return poly
 
 
-def parse_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
+def _geojson_document(area: _Reader, base_dir: Path | None) -> Any:
+    """``area.geojson``: a file name (relative to the scenario file) or an inline table."""
+    area.used.add("geojson")
+    value = area.data["geojson"]
+    if isinstance(value, dict):
+        return value
+    if not isinstance(value, str):
+        raise area.fail("geojson", "must be a file name or an inline GeoJSON table")
+    path = Path(value) if base_dir is None else base_dir / value
+    try:
+        return json.loads(path.read_text())
+    except OSError as exc:
+        raise area.fail("geojson", f"cannot read {path}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise area.fail("geojson", f"{path} is not valid JSON: {exc}") from None
+
+
+def _point_once(table: _Reader, key: str, from_geojson: tuple[float, float] | None) -> tuple[float, float]:
+    """A point from the TOML table or from the GeoJSON, never from both."""
+    if from_geojson is None:
+        return table.point(key)
+    if key in table.data:
+        raise table.fail(key, "is also given as a GeoJSON point; give it one way")
+    return from_geojson
+
+
+def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Path | None = None) -> Scenario:
     root = _Reader(data, "", source)
     version = root.number("version", lo=1)
     if int(version) != SCHEMA_VERSION:
@@ -223,19 +254,28 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
     origin.check_unknown()
 
     area = root.table("area")
-    target = area.polygon("target")
-    obstacles: list[Polygon] = []
-    raw_obstacles = area.data.get("obstacles", [])
-    area.used.add("obstacles")
-    if not isinstance(raw_obstacles, list):
-        raise area.fail("obstacles", "must be a list of polygons")
-    for i, raw in enumerate(raw_obstacles):
-        obstacles.append(_polygon(raw, lambda p, i=i: area.fail(f"obstacles[{i}]", p)))
+    geo_points: dict[str, tuple[float, float]] = {}
+    if "geojson" in area.data:
+        if "target" in area.data or "obstacles" in area.data:
+            raise area.fail("geojson", "comes with area.target or area.obstacles; give the geometry one way")
+        geo = geometry_from_geojson(_geojson_document(area, base_dir), frame,
+                                    lambda p: area.fail("geojson", p))
+        target, obstacles, geo_points = geo.target, geo.obstacles, geo.points
+    else:
+        target = area.polygon("target")
+        obstacles = []
+        raw_obstacles = area.data.get("obstacles", [])
+        area.used.add("obstacles")
+        if not isinstance(raw_obstacles, list):
+            raise area.fail("obstacles", "must be a list of polygons")
+        for i, raw in enumerate(raw_obstacles):
+            obstacles.append(_polygon(raw, lambda p, i=i: area.fail(f"obstacles[{i}]", p)))
     area.check_unknown()
 
     auv = root.table("auv")
-    start = auv.point("start")
-    end = auv.point("end", start)
+    start = _point_once(auv, "start", geo_points.get("auv_start"))
+    end = _point_once(auv, "end", geo_points.get("auv_end")) if (
+        "end" in auv.data or "auv_end" in geo_points) else start
     speed = auv.number("speed_kn", 5.0, lo=0.0, hi=20.0, lo_open=True) * KNOT
     depth = auv.number("depth_m", lo=0.0, hi=6000.0)
     heading = auv.number("start_heading_deg", 0.0, lo=-360, hi=360)
@@ -286,7 +326,8 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
     usv = root.table("usv")
     usv_speed = usv.number("speed_kn", 8.0, lo=0.0, hi=40.0, lo_open=True) * KNOT
     turn_radius = usv.number("turn_radius_m", 20.0, lo=0.0)
-    usv_start = usv.point("start", start)
+    usv_start = _point_once(usv, "start", geo_points.get("usv_start")) if (
+        "start" in usv.data or "usv_start" in geo_points) else start
     usv.check_unknown()
     root.check_unknown()
 

@@ -12,17 +12,38 @@ Point2 = tuple[float, float]
 
 
 EDGE_TOLERANCE_M = 0.01
+# Segments per quarter turn of the polygons that stand for round buffers.
+KEEP_OUT_QUAD_SEGS = 16
+RING_QUAD_SEGS = 2
+VISIBILITY_QUAD_SEGS = 64
+
+
+def _chord_factor(quad_segs: int) -> float:
+    """How much to grow a buffer's radius so its chords stay outside the true circle.
+
+    GEOS splits a corner's arc into ``round(angle / (pi / 2 / quad_segs))``
+    equal steps, so one step spans up to 1.5 times the nominal angle, and its
+    chord dips ``1 - cos(step / 2)`` of the radius inside the circle.
+    """
+    return 1.0 / math.cos(1.5 * (math.pi / 2.0 / quad_segs) / 2.0)
 
 
 def circumscribed_keep_out(obstacle: Polygon, margin: float) -> Polygon:
     """The obstacle's ``margin`` buffer as a polygon that contains the true rounded buffer.
 
-    shapely's buffer puts its vertices on the circle (16 per quarter turn), so
-    its chords cut up to ``1 - cos(pi/64)`` of the radius inside; growing the
-    radius by ``1 / cos(pi/64)`` (and a centimetre) keeps every point of the
-    polygon at least ``margin`` away from the obstacle.
+    Every point of the polygon's boundary is at least ``margin`` (and a
+    centimetre) from the obstacle: lanes clipped to it keep the margin.
     """
-    return obstacle.buffer(margin / math.cos(math.pi / 64) + EDGE_TOLERANCE_M)
+    return obstacle.buffer(margin * _chord_factor(KEEP_OUT_QUAD_SEGS) + EDGE_TOLERANCE_M,
+                           quad_segs=KEEP_OUT_QUAD_SEGS)
+
+
+def transit_ring(obstacle: Polygon, margin: float) -> Polygon:
+    """A coarse polygon round the obstacle whose edges keep ``margin`` from it.
+
+    Its vertices are the visibility graph's nodes, its edges the contour passes.
+    """
+    return obstacle.buffer(margin * _chord_factor(RING_QUAD_SEGS) + EDGE_TOLERANCE_M, quad_segs=RING_QUAD_SEGS)
 
 
 class TransitError(ValueError):
@@ -38,9 +59,10 @@ def shortest_path(start: Point2, goal: Point2, obstacles: tuple[Polygon, ...], m
     visible nodes. Points on the buffer's edge (where clipped lanes end) are
     valid ends.
     """
-    # Visibility is tested against the buffer shrunk by a centimetre, so that
-    # a path may run along the buffer's edge but never into it.
-    keep_out = [o.buffer(max(margin - EDGE_TOLERANCE_M, 0.0)) for o in obstacles]
+    # Visibility is tested against a fine polygon inscribed in the buffer
+    # shrunk by a centimetre, so that a path may run along the buffer's edge
+    # (its chords dip less than 0.02 % of the margin) but never into it.
+    keep_out = [o.buffer(max(margin - EDGE_TOLERANCE_M, 0.0), quad_segs=VISIBILITY_QUAD_SEGS) for o in obstacles]
     prepared = [prep(k) for k in keep_out]
     for label, p in (("start", start), ("goal", goal)):
         if any(o.distance(Point(p)) < margin - EDGE_TOLERANCE_M for o in obstacles):
@@ -55,9 +77,7 @@ def shortest_path(start: Point2, goal: Point2, obstacles: tuple[Polygon, ...], m
         return [start, goal]
     nodes: list[Point2] = [start, goal]
     for o in obstacles:
-        # quad_segs=2 turns corners in 45-degree steps: a chord then dips by
-        # 1 - cos(22.5 deg) of the radius, so grow the radius by 1 / cos(22.5 deg).
-        ring = o.buffer(margin / math.cos(math.pi / 8) + EDGE_TOLERANCE_M, quad_segs=2).exterior.coords[:-1]
+        ring = transit_ring(o, margin).exterior.coords[:-1]
         nodes.extend((float(x), float(y)) for x, y in ring)
     graph = nx.Graph()
     for i, a in enumerate(nodes):

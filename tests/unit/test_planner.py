@@ -160,8 +160,7 @@ def test_error_missing_table_and_start_inside_an_obstacle() -> None:
 
 
 def _lanes(sc: Scenario) -> list[Any]:
-    _, lanes = plan_lanes(sc.target, sc.obstacles, sc.lane_spacing_m, sc.obstacle_margin_m)
-    return lanes
+    return plan_lanes(sc.target, sc.obstacles, sc.lane_spacing_m, sc.obstacle_margin_m, sc.start, sc.end).lanes
 
 
 def _swath_coverage(sc: Scenario, lanes: list[Any], area: Any) -> float:
@@ -175,7 +174,7 @@ def test_quick_lanes_cover_the_target() -> None:
     lanes = _lanes(sc)
     assert lanes
     assert _swath_coverage(sc, lanes, sc.target) >= 0.995
-    for lane in lanes:  # inside the target
+    for lane in lanes:  # inside the target: its edges are parallel to the lanes
         assert sc.target.buffer(1e-6).contains(LineString([lane.start, lane.end]))
     # spacing: parallel lanes no farther apart than the swath allows
     assert len(lanes) >= math.ceil(600.0 / sc.lane_spacing_m)
@@ -366,6 +365,7 @@ def test_route_starts_and_ends_where_the_scenario_says(quick_plan: Plan) -> None
     assert (quick_plan.auv_route[-1].x, quick_plan.auv_route[-1].y) == sc.end
     kinds = [w.kind for w in quick_plan.auv_route]
     assert kinds.count("lane_start") == kinds.count("lane_end") == len(_lanes(sc))
+    assert [k for k, _ in quick_plan.route_runs()] == ["transit"] + ["lane", "transit"] * len(_lanes(sc))
 
 
 def test_plan_with_an_obstacle_in_the_target_never_drives_through_it() -> None:
@@ -393,8 +393,7 @@ def test_plan_with_an_obstacle_and_a_small_margin_elsewhere() -> None:
     assert route.intersection(obs).length < 1e-6
     assert route.distance(obs) >= 10.0 - 0.1
     free = sc.target.difference(obs.buffer(10.0))
-    lanes = [(a, b) for a, b in itertools.pairwise(plan.auv_route)
-             if a.kind == "lane_start" and b.kind == "lane_end"]
+    lanes = plan.swept_legs()
     strips = unary_union([LineString([(a.x, a.y), (b.x, b.y)]).buffer(sc.swath_each_side_m, cap_style="flat")
                           for a, b in lanes])
     assert strips.intersection(free).area / free.area >= 0.98

@@ -1,0 +1,336 @@
+"""The evaluation's report: figures like the paper's 5 to 11, ``report.json`` and ``report.md``.
+
+``report.json`` holds every figure's numbers: ``results`` is one row per
+method and ``d_max`` (the contract: ``method``, ``d_max_m``,
+``covered_once_fraction``, ``mean_coverage``, ``max_coverage``,
+``p_coverage``, ``rmse_m``, ``endpoint_error_p50_m``,
+``endpoint_error_p95_m``, ``calibration_success`` and more), each with its
+``curves`` (RMSE and error percentiles over time, coverage histogram,
+end-point errors); the coverage-count maps, too large for JSON, are in
+``coverage_maps.npz`` beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gateway.evaluation.coverage import Grid
+from gateway.nav.models import FloatArray
+from gateway.planning.export import draw_plan_map
+from gateway.planning.plan import Plan
+
+METHOD_LABELS = {"ukf_only": "UKF only", "random_beacons": "random beacons", "proposed": "proposed"}
+METHOD_COLOURS = {"ukf_only": "#d62728", "random_beacons": "#ff7f0e", "proposed": "#1f77b4"}
+PAPER_COVERED_ONCE = 0.88  # section 5.2: "88% of the areas are covered at minimum once"
+PAPER_MAX_COVERAGE_WITHOUT = 14  # "others exhibited up to 14-fold redundant coverage"
+
+FIGURES = {
+    "beacons": "fig5_beacons_per_d_max.png",
+    "maps": "fig6_coverage_maps.png",
+    "histogram": "fig8_coverage_histogram.png",
+    "error": "fig9_error_over_time.png",
+    "rmse": "fig10_rmse.png",
+    "endpoint": "fig11_endpoint_error.png",
+}
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    scenario: str
+    runs: int
+    seed: int
+    options: dict[str, Any]
+    plans: dict[float, Plan]  # by d_max
+    rows: list[dict[str, Any]]
+    maps: dict[tuple[str, float], FloatArray]  # (method, d_max) -> mean coverage count per cell
+    grid: Grid
+
+    def row(self, method: str, d_max: float) -> dict[str, Any] | None:
+        return next((r for r in self.rows if r["method"] == method and r["d_max_m"] == d_max), None)
+
+    @property
+    def methods(self) -> list[str]:
+        return [m for m in METHOD_LABELS if any(r["method"] == m for r in self.rows)]
+
+    @property
+    def d_max(self) -> list[float]:
+        return sorted(self.plans)
+
+
+def write_report(ev: Evaluation, out: Path) -> dict[str, Path]:
+    """Figures, ``report.json``, ``coverage_maps.npz`` and ``report.md`` into ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {name: out / file for name, file in FIGURES.items()}
+    _beacons_figure(ev, paths["beacons"])
+    _maps_figure(ev, paths["maps"])
+    _histogram_figure(ev, paths["histogram"])
+    _error_figure(ev, paths["error"])
+    _rmse_figure(ev, paths["rmse"])
+    _endpoint_figure(ev, paths["endpoint"])
+    paths["maps_npz"] = out / "coverage_maps.npz"
+    arrays: dict[str, Any] = {"x0": ev.grid.x0, "y0": ev.grid.y0, "cell": ev.grid.cell, "inside": ev.grid.inside}
+    arrays.update({f"{m}_{d:g}": a for (m, d), a in ev.maps.items()})
+    np.savez_compressed(paths["maps_npz"], **arrays)
+    paths["json"] = out / "report.json"
+    paths["json"].write_text(json.dumps(_json_ready({
+        "schema": "auvgw.evaluation/1", "scenario": ev.scenario, "runs": ev.runs, "seed": ev.seed,
+        "options": ev.options, "claims": claims(ev),
+        "plans": {f"{d:g}": {"beacons": len(p.beacons), "concealment_score": p.concealment_score,
+                             "naive_concealment_score": p.naive_concealment_score,
+                             "beacon_xy_m": [[b.x, b.y] for b in p.beacons]} for d, p in ev.plans.items()},
+        "figures": {name: path.name for name, path in paths.items() if name in FIGURES},
+        "results": ev.rows}), indent=1))
+    paths["markdown"] = out / "report.md"
+    paths["markdown"].write_text(markdown(ev))
+    return paths
+
+
+def _json_ready(value: Any) -> Any:
+    """NaN and infinities are not JSON: they become null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, np.generic):
+        return _json_ready(value.item())
+    return value
+
+
+# --------------------------------------------------------------------------
+# the findings against the paper's claims
+
+
+def coverage_std(histogram: Sequence[float]) -> float:
+    """Standard deviation of the coverage count over the target's cells (lower: more uniform)."""
+    h = np.asarray(histogram, dtype=np.float64)
+    if h.sum() <= 0:
+        return math.nan
+    counts = np.arange(len(h))
+    mean = float((h * counts).sum() / h.sum())
+    return float(math.sqrt((h * (counts - mean) ** 2).sum() / h.sum()))
+
+
+def error_growth(row: dict[str, Any]) -> tuple[float, float]:
+    """RMSE over the first and the last fifth of the mission."""
+    rmse = np.asarray(row["curves"]["rmse_m"], dtype=np.float64)
+    fifth = max(len(rmse) // 5, 1)
+    return float(np.sqrt(np.mean(rmse[:fifth] ** 2))), float(np.sqrt(np.mean(rmse[-fifth:] ** 2)))
+
+
+def claims(ev: Evaluation) -> list[dict[str, Any]]:
+    """Each of the paper's section 5.2 claims beside what this evaluation finds, per d_max."""
+    out = []
+    for d in ev.d_max:
+        proposed, baseline = ev.row("proposed", d), ev.row("ukf_only", d)
+        if proposed is None or baseline is None:
+            continue
+        p_std = coverage_std(proposed["curves"]["coverage_histogram"])
+        b_std = coverage_std(baseline["curves"]["coverage_histogram"])
+        p_first, p_last = error_growth(proposed)
+        b_first, b_last = error_growth(baseline)
+        out += [
+            {"d_max_m": d, "claim": "88 % of the area is covered at least once with the proposed method",
+             "paper": PAPER_COVERED_ONCE, "ours": proposed["covered_once_fraction"],
+             "holds": proposed["covered_once_fraction"] >= PAPER_COVERED_ONCE},
+            {"d_max_m": d, "claim": "coverage is more uniform than without calibration",
+             "paper": f"without calibration some regions missed, others covered up to "
+                      f"{PAPER_MAX_COVERAGE_WITHOUT} times",
+             "ours": {"proposed_count_std": p_std, "ukf_only_count_std": b_std,
+                      "proposed_max": proposed["max_coverage"], "ukf_only_max": baseline["max_coverage"],
+                      "proposed_missed": 1.0 - proposed["covered_once_fraction"],
+                      "ukf_only_missed": 1.0 - baseline["covered_once_fraction"]},
+             "holds": p_std < b_std},
+            {"d_max_m": d, "claim": "the error stays bounded while the baselines' grows",
+             "paper": "RMSE of the proposed method confined by the beacons (figure 10)",
+             "ours": {"proposed_rmse_first_fifth_m": p_first, "proposed_rmse_last_fifth_m": p_last,
+                      "ukf_only_rmse_first_fifth_m": b_first, "ukf_only_rmse_last_fifth_m": b_last,
+                      "bound_eta_d_max_m": ev.plans[d].eta * d},
+             "holds": p_last <= ev.plans[d].eta * d and p_last < b_last},
+        ]
+    return out
+
+
+def markdown(ev: Evaluation) -> str:
+    lines = [f"# Evaluation of the `{ev.scenario}` scenario", "",
+             f"{ev.runs} Monte Carlo runs per method and d_max, seed {ev.seed}, the filter in the loop "
+             f"(the AUV steers on its estimate; coverage painted from the true track). "
+             f"Options: {', '.join(f'{k} = {v}' for k, v in ev.options.items())}.", "",
+             "| method | d_max (m) | beacons | covered once | mean cov. | max cov. | P(C >= 1 - delta) | "
+             "RMSE (m) | end p50 (m) | end p95 (m) | calibration |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in ev.rows:
+        cal = "-" if r.get("calibration_success") is None else f"{r['calibration_success']:.2f}"
+        lines.append(f"| {METHOD_LABELS.get(r['method'], r['method'])} | {r['d_max_m']:g} | {r['beacons']} | "
+                     f"{r['covered_once_fraction']:.3f} | {r['mean_coverage']:.2f} | {r['max_coverage']:.1f} | "
+                     f"{r['p_coverage']:.2f} | {r['rmse_m']:.1f} | {r['endpoint_error_p50_m']:.1f} | "
+                     f"{r['endpoint_error_p95_m']:.1f} | {cal} |")
+    lines += ["", "Concealment (share of the AUV's lanes an observer of the surface reconstructs; lower is "
+              "better):", ""]
+    for d, p in sorted(ev.plans.items()):
+        lines.append(f"* d_max {d:g} m: {len(p.beacons)} beacons, proposed {p.concealment_score:.3f}, "
+                     f"naive plan {p.naive_concealment_score:.3f}")
+    lines += ["", "## Against the paper's claims", ""]
+    for c in claims(ev):
+        verdict = "holds" if c["holds"] else "does not hold"
+        lines.append(f"* d_max {c['d_max_m']:g} m, *{c['claim']}*: {verdict}; ours: {_brief(c['ours'])}")
+    lines += [""]
+    titles = {"beacons": "Beacons and their range per d_max (paper figure 5)",
+              "maps": "Mean coverage count per cell, per method (figures 6 and 7)",
+              "histogram": "Share of the target by coverage count (figure 8)",
+              "error": "Position error over time, median and 5 to 95 % band (figure 9)",
+              "rmse": "RMSE per method (figure 10)",
+              "endpoint": "End-point error density (figure 11)"}
+    for name, file in FIGURES.items():
+        lines += [f"## {titles[name]}", "", f"![{titles[name]}]({file})", ""]
+    return "\n".join(lines)
+
+
+def _brief(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3f}"
+    if isinstance(value, dict):
+        return ", ".join(f"{k} {_brief(v)}" for k, v in value.items())
+    return str(value)
+
+
+# --------------------------------------------------------------------------
+# figures
+
+
+def _grid_axes(n: int) -> tuple[Any, Any]:
+    import matplotlib.pyplot as plt
+
+    cols = min(n, 2)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(6.5 * cols, 5.5 * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    return fig, axes.flat
+
+
+def _save(fig: Any, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _beacons_figure(ev: Evaluation, path: Path) -> None:
+    fig, axes = _grid_axes(len(ev.d_max))
+    for ax, d in zip(axes, ev.d_max, strict=False):
+        plan = ev.plans[d]
+        draw_plan_map(ax, plan, routes=False)
+        ax.plot([w.y for w in plan.auv_route], [w.x for w in plan.auv_route], color="#1f77b4", lw=0.4)
+        ax.set_title(f"d_max {d:g} m: {len(plan.beacons)} beacons")
+    _save(fig, path)
+
+
+def _maps_figure(ev: Evaluation, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    methods, ds = ev.methods, ev.d_max
+    fig, axes = plt.subplots(len(methods), len(ds), figsize=(4.2 * len(ds), 3.8 * len(methods)), squeeze=False)
+    g = ev.grid
+    extent = (g.y0, g.y0 + g.n_y * g.cell, g.x0, g.x0 + g.n_x * g.cell)
+    top = max((float(np.nanmax(a)) for a in ev.maps.values() if a.size), default=1.0)
+    image = None
+    for i, m in enumerate(methods):
+        for j, d in enumerate(ds):
+            ax = axes[i, j]
+            counts = ev.maps.get((m, d))
+            if counts is not None:
+                shown = np.where(g.inside, counts, np.nan)
+                image = ax.imshow(shown, origin="lower", extent=extent, vmin=0.0, vmax=top, cmap="viridis")
+            ax.set_title(f"{METHOD_LABELS[m]}, d_max {d:g} m", fontsize=9)
+            ax.set_aspect("equal")
+            ax.tick_params(labelsize=7)
+    if image is not None:
+        fig.colorbar(image, ax=axes, shrink=0.6, label="mean coverage count")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _histogram_figure(ev: Evaluation, path: Path) -> None:
+    fig, axes = _grid_axes(len(ev.d_max))
+    width = 0.8 / max(len(ev.methods), 1)
+    for ax, d in zip(axes, ev.d_max, strict=False):
+        for k, m in enumerate(ev.methods):
+            row = ev.row(m, d)
+            if row is None:
+                continue
+            h = np.asarray(row["curves"]["coverage_histogram"], dtype=np.float64)
+            share = h / max(h.sum(), 1e-12)
+            ax.bar(np.arange(len(h)) + (k - (len(ev.methods) - 1) / 2) * width, share, width,
+                   color=METHOD_COLOURS[m], label=METHOD_LABELS[m])
+        ax.set_xlabel("coverage count")
+        ax.set_ylabel("share of the target")
+        ax.set_title(f"d_max {d:g} m")
+        ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def _error_figure(ev: Evaluation, path: Path) -> None:
+    fig, axes = _grid_axes(len(ev.d_max))
+    for ax, d in zip(axes, ev.d_max, strict=False):
+        for m in ev.methods:
+            row = ev.row(m, d)
+            if row is None:
+                continue
+            c = row["curves"]
+            t = np.asarray(c["time_s"]) / 3600.0
+            ax.fill_between(t, c["error_p05_m"], c["error_p95_m"], color=METHOD_COLOURS[m], alpha=0.18)
+            ax.plot(t, c["error_p50_m"], color=METHOD_COLOURS[m], label=f"{METHOD_LABELS[m]} median")
+            ax.plot(t, c["rmse_m"], color=METHOD_COLOURS[m], ls=":", lw=1, label=f"{METHOD_LABELS[m]} RMSE")
+        ax.axhline(ev.plans[d].eta * d, color="k", ls="--", lw=0.8, label="eta d_max")
+        ax.set_xlabel("mission time (h)")
+        ax.set_ylabel("horizontal position error (m)")
+        ax.set_title(f"d_max {d:g} m")
+        ax.legend(fontsize=7)
+    _save(fig, path)
+
+
+def _rmse_figure(ev: Evaluation, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    width = 0.8 / max(len(ev.methods), 1)
+    x = np.arange(len(ev.d_max))
+    for k, m in enumerate(ev.methods):
+        values = [(ev.row(m, d) or {}).get("rmse_m", math.nan) for d in ev.d_max]
+        ax.bar(x + (k - (len(ev.methods) - 1) / 2) * width, values, width, color=METHOD_COLOURS[m],
+               label=METHOD_LABELS[m])
+    ax.set_xticks(x, [f"{d:g}" for d in ev.d_max])
+    ax.set_xlabel("d_max (m)")
+    ax.set_ylabel("RMSE over the mission (m)")
+    ax.legend()
+    _save(fig, path)
+
+
+def _endpoint_figure(ev: Evaluation, path: Path) -> None:
+    fig, axes = _grid_axes(len(ev.d_max))
+    for ax, d in zip(axes, ev.d_max, strict=False):
+        for m in ev.methods:
+            row = ev.row(m, d)
+            if row is None:
+                continue
+            errors = np.asarray(row["curves"]["endpoint_errors_m"], dtype=np.float64)
+            ax.hist(errors, bins=30, density=True, histtype="step", lw=1.5, color=METHOD_COLOURS[m],
+                    label=METHOD_LABELS[m])
+        ax.set_xlabel("end-point error (m)")
+        ax.set_ylabel("density")
+        ax.set_title(f"d_max {d:g} m")
+        ax.legend(fontsize=8)
+    _save(fig, path)

@@ -1,0 +1,252 @@
+"""The USV's drop route: deadlines, continuous heading within the turn radius, clearance, seeded randomness."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from shapely.geometry import LineString, MultiPoint, Point, Polygon, box
+
+from gateway.planning.transit import Point2
+from gateway.planning.usv_route import (
+    DELAY_SLACK_S,
+    MIN_CURVE_M,
+    Cubic,
+    Line,
+    UsvRoute,
+    UsvRouteError,
+    clearance_tolerance,
+    leg_margin,
+    plan_usv_route,
+    segment_curvature,
+    segment_heading,
+    segment_point,
+)
+
+T = np.linspace(0.0, 1.0, 2001)
+SPEED = 5.0
+
+
+def _route(drops: list[Point2], deadlines: list[float] | None = None, obstacles: tuple[Polygon, ...] = (),
+           margin: float = 50.0, turn_radius: float = 15.0, seed: int = 0, start: Point2 = (0.0, 0.0),
+           decoys: int | None = None) -> UsvRoute:
+    deadlines = [1e6] * len(drops) if deadlines is None else deadlines
+    return plan_usv_route(start, drops, deadlines, obstacles, margin, SPEED, turn_radius,
+                          np.random.default_rng(seed), decoys)
+
+
+def _polyline_length(points: tuple[Point2, ...]) -> float:
+    return sum(math.dist(a, b) for a, b in itertools.pairwise(points))
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def check_route(route: UsvRoute, start: Point2, drops: list[Point2], deadlines: list[float],
+                obstacles: tuple[Polygon, ...], margin: float, turn_radius: float) -> None:
+    """Every property the route promises, checked from its own segments and points."""
+    # it starts and ends at home and passes exactly through every drop and decoy
+    assert route.points[0] == start and route.points[-1] == start
+    assert sorted(route.order) == list(range(len(drops)))
+    for k, drop in enumerate(drops):
+        assert route.points[route.drop_after[k]] == drop
+    for j, decoy in enumerate(route.decoys):
+        assert route.points[route.decoy_after[j]] == decoy
+    # stops come in the visiting order along the points
+    stops = sorted([*((route.drop_after[k], ("drop", k)) for k in route.order),
+                    *((i, ("decoy", j)) for j, i in enumerate(route.decoy_after))])
+    assert [s for _, s in stops if s[0] == "drop"] == [("drop", k) for k in route.order]
+    assert [s for _, s in stops if s[0] == "decoy"] == [("decoy", j) for j in range(len(route.decoys))]
+
+    # timing: the waypoint polyline at the USV's speed; each beacon in before its deadline once the
+    # AUV waits delay_s, and the randomised order costs at most the slack beyond the deadline order
+    for k in range(len(drops)):
+        assert route.arrival_s[k] == pytest.approx(_polyline_length(route.points[:route.drop_after[k] + 1]) / SPEED)
+    assert route.delay_s == pytest.approx(max([0.0] + [a - d for a, d in zip(route.arrival_s, deadlines,
+                                                                              strict=True)]))
+    assert all(a <= d + route.delay_s + 1e-9 for a, d in zip(route.arrival_s, deadlines, strict=True))
+    assert route.delay_s <= route.deadline_order_delay_s + DELAY_SLACK_S + 1e-9
+    assert route.length_m == pytest.approx(_polyline_length(route.points))
+
+    if not route.segments:
+        assert route.points == (start,)
+        return
+    # the segments join end to end with a continuous heading, from home to home
+    segs = route.segments
+    assert segs[0].p0 == start
+    end = segs[-1].p1 if isinstance(segs[-1], Line) else segs[-1].p3
+    assert end == start
+    for a, b in itertools.pairwise(segs):
+        a_end = a.p1 if isinstance(a, Line) else a.p3
+        assert math.dist(a_end, b.p0) < 1e-6
+        jump = _wrap(float(segment_heading(b, np.array([0.0]))[0] - segment_heading(a, np.array([1.0]))[0]))
+        # continuous, but for corners too small to draw as curves; a boat that turns on the spot has corners
+        assert abs(jump) <= 2.0 * MIN_CURVE_M / turn_radius + 1e-9 if turn_radius > 0.0 else True
+    # within the turn radius everywhere
+    if turn_radius > 0.0:
+        for seg in segs:
+            if isinstance(seg, Cubic):
+                assert np.abs(segment_curvature(seg, T)).max() <= 1.0 / turn_radius * (1.0 + 1e-9)
+    else:
+        assert all(isinstance(seg, Line) for seg in segs)
+    # clear of every obstacle by the margin (less shapely's polygon chords)
+    floor = margin - clearance_tolerance(margin)
+    for seg in segs:
+        geom = LineString([seg.p0, seg.p1] if isinstance(seg, Line) else segment_point(seg, T))
+        assert all(o.distance(geom) >= floor for o in obstacles), seg
+    # the waypoints lie on the curve (each cubic's samples are points of it)
+    for p in route.points:
+        assert all(o.distance(Point(p)) >= floor for o in obstacles)
+
+
+# --------------------------------------------------------------------------
+# fixed cases
+
+DROPS: list[Point2] = [(300.0, 200.0), (600.0, 500.0), (900.0, 300.0), (400.0, 700.0), (1200.0, 900.0)]
+OBSTACLES = (box(400.0, 300.0, 500.0, 420.0), Polygon([(700.0, 100.0), (800.0, 150.0), (760.0, 250.0)]))
+
+
+def test_open_water_route_with_generous_deadlines_needs_no_delay() -> None:
+    deadlines = [5000.0] * len(DROPS)
+    route = _route(DROPS, deadlines)
+    check_route(route, (0.0, 0.0), DROPS, deadlines, (), 50.0, 15.0)
+    assert route.delay_s == 0.0
+    assert all(a <= d for a, d in zip(route.arrival_s, deadlines, strict=True))
+    assert len(route.decoys) == 3  # about half the drops
+    assert any(isinstance(s, Cubic) for s in route.segments)
+
+
+def test_route_among_obstacles() -> None:
+    deadlines = [600.0, 900.0, 1200.0, 1500.0, 1800.0]
+    route = _route(DROPS, deadlines, OBSTACLES, seed=2)
+    check_route(route, (0.0, 0.0), DROPS, deadlines, OBSTACLES, 50.0, 15.0)
+    # the legs keep the wider leg margin wherever the stops allow it
+    wide = leg_margin(50.0, 15.0)
+    lines = [LineString([s.p0, s.p1]) for s in route.segments if isinstance(s, Line)]
+    assert min(o.distance(line) for o in OBSTACLES for line in lines) >= wide - clearance_tolerance(wide)
+
+
+def test_far_start_delays_the_auv_and_the_order_stays_near_the_deadline_order() -> None:
+    """The USV starts 3 km away with tight deadlines: the AUV must wait, and no more than the slack."""
+    deadlines = [100.0, 160.0, 220.0, 280.0, 340.0]
+    start = (-3000.0, -1000.0)
+    for seed in range(4):
+        route = _route(DROPS, deadlines, OBSTACLES, start=start, seed=seed)
+        check_route(route, start, DROPS, deadlines, OBSTACLES, 50.0, 15.0)
+        assert route.delay_s > 0.0
+
+
+def test_reversal_at_a_stop_passes_through_it() -> None:
+    """Out to a single drop and straight back: the route turns round at the drop, through it."""
+    drops: list[Point2] = [(800.0, 0.0)]
+    route = _route(drops, decoys=0)
+    check_route(route, (0.0, 0.0), drops, [1e6], (), 50.0, 15.0)
+    # the USV crosses the drop across the line out and back
+    here = next(i for i, s in enumerate(route.segments) if (s.p1 if isinstance(s, Line) else s.p3) == drops[0])
+    heading = float(segment_heading(route.segments[here], np.array([1.0]))[0])
+    assert abs(abs(heading) - math.pi / 2) < 1e-6
+    # the loop stays within a few turn radii of the drop
+    far = max(math.dist(p, drops[0]) for p in route.points if p[0] > 700.0)
+    assert far < 8.0 * 15.0
+
+
+def test_drop_on_the_margin_of_an_obstacle() -> None:
+    """A drop exactly ``margin`` from an obstacle's edge (where the AUV's transit hugs it)."""
+    obstacle = box(400.0, -300.0, 600.0, 300.0)
+    for drop in [(350.0, 0.0), (500.0, 350.0), (650.0, -100.0)]:
+        drops: list[Point2] = [drop, (1000.0, 600.0)]
+        route = _route(drops, obstacles=(obstacle,), decoys=0)
+        check_route(route, (0.0, 0.0), drops, [1e6, 1e6], (obstacle,), 50.0, 15.0)
+
+
+def test_same_seed_same_route_and_different_seeds_differ() -> None:
+    a, b = _route(DROPS, seed=7), _route(DROPS, seed=7)
+    assert a == b
+    orders = {_route(DROPS, seed=s, decoys=0).order for s in range(8)}
+    assert len(orders) > 1  # the deadlines leave room, so the order is random
+    decoys = {_route(DROPS, seed=s).decoys for s in range(4)}
+    assert len(decoys) == 4
+
+
+def test_tight_deadlines_leave_no_freedom() -> None:
+    """Deadlines just met in deadline order, no slack: every seed keeps that order."""
+    drops: list[Point2] = [(500.0, 0.0), (1000.0, 0.0), (1500.0, 0.0)]
+    route = _route(drops, [100.0, 200.0, 300.0], decoys=0)
+    assert route.order == (0, 1, 2)
+    deadlines = list(route.arrival_s)
+    for seed in range(4):
+        r = plan_usv_route((0.0, 0.0), drops, deadlines, (), 50.0, SPEED, 15.0, np.random.default_rng(seed), 0,
+                           slack_s=0.0)
+        assert r.order == (0, 1, 2)
+        assert r.delay_s == pytest.approx(0.0, abs=1e-6)
+
+
+def test_no_drops_no_route() -> None:
+    route = _route([])
+    assert route.points == ((0.0, 0.0),) and route.decoys == () and route.segments == ()
+    assert route.delay_s == 0.0 and route.length_m == 0.0
+
+
+def test_zero_turn_radius_gives_the_straight_legs() -> None:
+    route = _route(DROPS, obstacles=OBSTACLES, turn_radius=0.0)
+    check_route(route, (0.0, 0.0), DROPS, [1e6] * len(DROPS), OBSTACLES, 50.0, 0.0)
+
+
+def test_bad_inputs_are_named() -> None:
+    with pytest.raises(UsvRouteError, match="drop 1"):
+        _route([(100.0, 100.0), (450.0, 360.0)], obstacles=OBSTACLES)
+    with pytest.raises(UsvRouteError, match="deadlines"):
+        plan_usv_route((0.0, 0.0), DROPS, [1.0], (), 50.0, SPEED, 15.0, np.random.default_rng(0))
+
+
+# --------------------------------------------------------------------------
+# generated cases
+
+coordinate = st.floats(0.0, 2000.0, allow_nan=False)
+point = st.tuples(coordinate, coordinate)
+
+
+@st.composite
+def convex_obstacle(draw: st.DrawFn) -> Polygon:
+    cx, cy = draw(point)
+    radius = draw(st.floats(20.0, 250.0))
+    angles = draw(st.lists(st.floats(0.0, 2.0 * math.pi), min_size=3, max_size=8, unique=True))
+    hull = MultiPoint([(cx + radius * math.cos(a), cy + radius * math.sin(a)) for a in angles]).convex_hull
+    assume(isinstance(hull, Polygon) and hull.area > 100.0)
+    return hull
+
+
+@st.composite
+def scenario(draw: st.DrawFn) -> tuple[Point2, list[Point2], list[float], tuple[Polygon, ...], float, float, int]:
+    turn_radius = draw(st.floats(5.0, 30.0))
+    margin = draw(st.floats(5.0, 80.0))
+    obstacles = tuple(draw(st.lists(convex_obstacle(), max_size=3)))
+    # obstacles far enough apart for the USV to turn between them (a documented precondition)
+    gap = 2.0 * (leg_margin(margin, turn_radius) + turn_radius)
+    assume(all(a.distance(b) > gap for a, b in itertools.combinations(obstacles, 2)))
+
+    def clear(p: Point2) -> bool:
+        return all(o.distance(Point(p)) >= margin for o in obstacles)
+
+    start = draw(point.filter(clear))
+    drops = [p for p in draw(st.lists(point, min_size=1, max_size=7)) if clear(p)]
+    assume(drops)
+    deadlines = draw(st.lists(st.floats(0.0, 3000.0), min_size=len(drops), max_size=len(drops)))
+    return start, drops, deadlines, obstacles, margin, turn_radius, draw(st.integers(0, 2**32 - 1))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@given(scenario())
+def test_generated_routes_keep_every_promise(
+        case: tuple[Point2, list[Point2], list[float], tuple[Polygon, ...], float, float, int]) -> None:
+    start, drops, deadlines, obstacles, margin, turn_radius, seed = case
+    route = plan_usv_route(start, drops, deadlines, obstacles, margin, SPEED, turn_radius,
+                           np.random.default_rng(seed))
+    check_route(route, start, drops, deadlines, obstacles, margin, turn_radius)
+    assert route == plan_usv_route(start, drops, deadlines, obstacles, margin, SPEED, turn_radius,
+                                   np.random.default_rng(seed))
