@@ -292,8 +292,9 @@ class BatchedNavFilter:
 
     def _update(self, z: FloatArray, r: FloatArray, hx: Callable[[FloatArray], FloatArray],
                 residual: Callable[[FloatArray, FloatArray], FloatArray],
-                mean: Callable[[FloatArray, FloatArray], FloatArray], mask: BoolArray) -> tuple[BoolArray, FloatArray]:
-        """A gated, progressive unscented update; ``z`` is ``(R, m)``, ``r`` is ``(m, m, R)``."""
+                mean: Callable[[FloatArray, FloatArray], FloatArray], mask: BoolArray,
+                progressive: bool = True) -> tuple[BoolArray, FloatArray]:
+        """A gated (and progressive, unless told) unscented update; ``z`` is ``(R, m)``, ``r`` is ``(m, m, R)``."""
         m = z.shape[-1]
         zp, dz, cov, offsets = self._measure(self._cholesky(self._p), hx, mean, residual)
         innovation = residual(z, zp).T
@@ -301,7 +302,7 @@ class BatchedNavFilter:
         accepted = mask & (d2 <= self._gate[m])
         if not accepted.any():
             return accepted, d2
-        splits = np.where(accepted, _update_splits(cov, r), 0)
+        splits = np.where(accepted, _update_splits(cov, r) if progressive else 1, 0)
         r_step = r * np.maximum(splits, 1)
         for step in range(int(splits.max())):
             if step:
@@ -325,6 +326,9 @@ class BatchedNavFilter:
         bxy = np.asarray(beacon_xy, dtype=np.float64)
         dzb = np.asarray(dz, dtype=np.float64)
         bearing = models.bearing_usable(slant, dz, self.params.max_bearing_elevation_rad)
+        predicted = np.hypot(bxy[..., 0] - self._x[X], bxy[..., 1] - self._x[Y])
+        polar = bearing & models.polar_usable(models.horizontal_range(slant, dzb), predicted,
+                                              np.moveaxis(self._p[:2, :2], -1, 0), self.params.polar_min_sigmas)
 
         def hx(sig: FloatArray) -> FloatArray:
             return models.usbl_h(sig, bxy, dzb)
@@ -332,7 +336,20 @@ class BatchedNavFilter:
         def hx_range(sig: FloatArray) -> FloatArray:
             return models.usbl_range_h(sig, bxy, dzb)
 
-        accepted, d2 = self._update(z, r, hx, models.USBL_RESIDUAL, models.USBL_MEAN, mask & bearing)
+        # the filterpy filter's order of decision: steep -> range, near -> offset, else polar
+        accepted, d2 = self._update(z, r, hx, models.USBL_RESIDUAL, models.USBL_MEAN, mask & polar)
+        near = mask & bearing & ~polar
+        if near.any():
+            z_offset, r_offset = models.usbl_offset(slant, azimuth, dzb, np.moveaxis(r, -1, 0))
+            theta_ref = self._x[THETA].copy()
+
+            def hx_offset(sig: FloatArray) -> FloatArray:
+                return models.usbl_offset_h(sig, bxy, theta_ref, z_offset)
+
+            acc_o, d2_o = self._update(z_offset, np.moveaxis(r_offset, 0, -1), hx_offset, np.subtract,
+                                       models.OFFSET_MEAN, near, progressive=False)
+            accepted = np.where(near, acc_o, accepted)
+            d2 = np.where(near, d2_o, d2)
         steep = mask & ~bearing
         if steep.any():
             acc_r, d2_r = self._update(z[..., :1], r[:1, :1], hx_range, np.subtract, models.RANGE_MEAN, steep)

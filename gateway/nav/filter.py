@@ -34,6 +34,8 @@ class FilterParams:
     usbl: UsblConstants = field(default_factory=UsblConstants)
     gate_probability: float = 0.999  # chi-square gate of every update
     max_bearing_elevation_rad: float = math.radians(60.0)  # steeper fixes are fused as ranges only
+    # beacons nearer than this many position sigmas are fused as body-frame offsets (models.polar_usable)
+    polar_min_sigmas: float = 3.0
     alpha: float = 0.3
     beta: float = 2.0
     kappa: float = 0.0
@@ -155,11 +157,21 @@ class NavFilter:
                     noise_scale: float = 1.0) -> UpdateResult:
         """A USBL fix; ``noise_scale`` inflates R (see ``Fusion`` on correlated errors)."""
         r = noise_scale * models.usbl_noise(np.asarray(slant), np.asarray(azimuth), dz, self.params.usbl)
-        args = {"beacon_xy": np.asarray(beacon_xy, dtype=np.float64), "dz": dz}
-        if models.bearing_usable(slant, dz, self.params.max_bearing_elevation_rad):
+        beacon = np.asarray(beacon_xy, dtype=np.float64)
+        args = {"beacon_xy": beacon, "dz": dz}
+        if not models.bearing_usable(slant, dz, self.params.max_bearing_elevation_rad):
+            return self._update(np.array([slant]), r[:1, :1], models.usbl_range_h, np.subtract, models.RANGE_MEAN,
+                                args)
+        x = self._ukf.x
+        predicted = math.hypot(beacon[0] - x[models.X], beacon[1] - x[models.Y])
+        if models.polar_usable(models.horizontal_range(slant, dz), predicted, self._ukf.P[:2, :2],
+                               self.params.polar_min_sigmas):
             return self._update(np.array([slant, azimuth]), r, models.usbl_h, models.USBL_RESIDUAL,
                                 models.USBL_MEAN, args)
-        return self._update(np.array([slant]), r[:1, :1], models.usbl_range_h, np.subtract, models.RANGE_MEAN, args)
+        z, r_offset = models.usbl_offset(slant, azimuth, dz, r)
+        offset_args = {"beacon_xy": beacon, "theta_ref": float(x[models.THETA]), "offset_ref": z}
+        return self._update(z, r_offset, models.usbl_offset_h, np.subtract, models.OFFSET_MEAN, offset_args,
+                            progressive=False)
 
     def _update(  # type: ignore[no-untyped-def]
         self, z: FloatArray, r: FloatArray, hx, residual, mean, hx_args: dict[str, object],

@@ -189,6 +189,88 @@ def bearing_usable(slant: FloatArray | float, dz: FloatArray | float,
     return np.asarray(np.arctan2(np.abs(dz), horiz) <= max_elevation_rad, dtype=np.bool_)
 
 
+def largest_position_variance(p_xy: FloatArray) -> FloatArray:
+    """Largest eigenvalue of position covariances ``(..., 2, 2)``, in closed form."""
+    a, b, c = p_xy[..., 0, 0], p_xy[..., 0, 1], p_xy[..., 1, 1]
+    half = 0.5 * (a - c)
+    return np.asarray(0.5 * (a + c) + np.sqrt(half * half + b * b))
+
+
+def polar_usable(measured_horizontal: FloatArray | float, predicted_horizontal: FloatArray | float,
+                 p_xy: FloatArray, min_sigmas: float) -> npt.NDArray[np.bool_]:
+    """Whether a fix may be fused as ``[slant, azimuth]``: the beacon is far outside the position spread.
+
+    The azimuth (and the slant range) is near-linear in position only while
+    the position spread is small against the horizontal range. When the
+    beacon lies inside the spread, the sigma points straddle it: their
+    azimuths fan out over half a turn, the unscented mean and covariance
+    (with this filter's large negative central weight) stop meaning anything
+    (``S`` even lost positive definiteness, so the gate passed every such
+    fix), and the cross-covariance loaded the bearing innovation onto the
+    heading and compass bias: a first fix from 50 m of dead-reckoning error
+    at 50 m range turned the heading 22 deg with a reported sigma of 1 deg.
+    Fused as a range alone, the same fix collapsed the position across the
+    line of sight just as wrongly. Both the estimate's and the measurement's
+    horizontal range must clear ``min_sigmas`` times the largest position
+    sigma: the sigma points sit about the estimate, the posterior on the
+    measured range.
+    """
+    spread = min_sigmas * np.sqrt(largest_position_variance(p_xy))
+    nearest = np.minimum(measured_horizontal, predicted_horizontal)
+    return np.asarray(nearest > spread, dtype=np.bool_)
+
+
+def usbl_offset_h(s: FloatArray, beacon_xy: FloatArray, theta_ref: FloatArray | float,
+                  offset_ref: FloatArray) -> FloatArray:
+    """Predicted horizontal offset of the beacon in the body frame, ``[forward, starboard]``, ``(..., 2)``.
+
+    The form a fix takes when ``polar_usable`` says the polar one is not. The
+    offset ``R(theta)^T (beacon - p)`` is linear in position; its heading term
+    is linearised about ``theta_ref`` (the prior estimate) with the lever arm
+    of the measured offset ``offset_ref``, not of the estimate: from tens of
+    metres of position error the estimate's lever arm is anything from a few
+    metres to twice the range, and with it the filter's coupling of position
+    to heading (overconfident in position when the estimate lies near the
+    beacon). What is left out is second order: the measurement's metre of
+    error times a heading error of a few hundredths of a radian, and the
+    rotation's curvature over that heading error. Linear in the state, so one
+    update is exact (no progressive correction).
+    """
+    dx = beacon_xy[..., 0] - s[..., X]
+    dy = beacon_xy[..., 1] - s[..., Y]
+    c, sn = np.cos(theta_ref), np.sin(theta_ref)
+    turn = wrap_angle(s[..., THETA] - theta_ref)
+    out = np.empty((*s.shape[:-1], 2))
+    # d/dtheta of R(theta)^T d is [starboard, -forward] of d
+    out[..., 0] = c * dx + sn * dy + offset_ref[..., 1] * turn
+    out[..., 1] = c * dy - sn * dx - offset_ref[..., 0] * turn
+    return out
+
+
+def usbl_offset(slant: FloatArray | float, azimuth: FloatArray | float, dz: FloatArray | float,
+                r_polar: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """A ``[slant, azimuth]`` fix as the body-frame offset of ``usbl_offset_h`` and its covariance.
+
+    The covariance is eq. 9's polar one mapped through the conversion's
+    Jacobian at the fix: its errors (metres, against tens of metres of
+    range) are small enough for the linear map to be exact in practice.
+    Returns ``(z (..., 2), R (..., 2, 2))``.
+    """
+    slant = np.asarray(slant, dtype=np.float64)
+    azimuth = np.asarray(azimuth, dtype=np.float64)
+    horiz = horizontal_range(slant, dz)
+    c, sn = np.cos(azimuth), np.sin(azimuth)
+    z = np.stack([horiz * c, horiz * sn], axis=-1)
+    jac = np.empty((*horiz.shape, 2, 2))
+    stretch = slant / horiz  # d horizontal / d slant
+    jac[..., 0, 0] = stretch * c
+    jac[..., 0, 1] = -horiz * sn
+    jac[..., 1, 0] = stretch * sn
+    jac[..., 1, 1] = horiz * c
+    r = jac @ r_polar @ np.swapaxes(jac, -1, -2)
+    return z, np.asarray(0.5 * (r + np.swapaxes(r, -1, -2)))
+
+
 MAX_UPDATE_SPLITS = 8
 
 
@@ -271,9 +353,10 @@ def angle_aware_mean(angle_index: tuple[int, ...]):  # type: ignore[no-untyped-d
 
 
 # The measurement residuals and means of the filters: compass [heading], USBL
-# [slant, azimuth], USBL range alone [slant].
+# [slant, azimuth], USBL range alone [slant], USBL body-frame offset [forward, starboard].
 COMPASS_RESIDUAL = angle_aware_residual((0,))
 COMPASS_MEAN = angle_aware_mean((0,))
 USBL_RESIDUAL = angle_aware_residual((1,))
 USBL_MEAN = angle_aware_mean((1,))
 RANGE_MEAN = angle_aware_mean(())
+OFFSET_MEAN = angle_aware_mean(())

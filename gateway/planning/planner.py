@@ -15,7 +15,7 @@ from gateway.planning.concealment import concealment_score, naive_usv_route
 from gateway.planning.lanes import Coverage, keep_out, plan_lanes
 from gateway.planning.plan import Plan, PlannedBeacon, UsvWaypoint, Waypoint
 from gateway.planning.scenario import Scenario
-from gateway.planning.transit import shortest_path
+from gateway.planning.transit import Transits
 from gateway.planning.usv_route import plan_usv_route
 
 # Decimation of the stored predicted-error curve (the plan stays small).
@@ -28,10 +28,10 @@ def auv_route(scenario: Scenario, coverage: Coverage) -> list[tuple[float, float
     A lane is swept from a ``lane_start`` to the next ``lane_end``; chained
     lanes (a contour pass) continue through ``lane`` waypoints.
     """
-    obstacles, margin = scenario.obstacles, scenario.obstacle_margin_m
+    transits = Transits(scenario.obstacles, scenario.obstacle_margin_m)
     lanes = coverage.lanes
     route: list[tuple[float, float, str]] = []
-    for p in shortest_path(scenario.start, lanes[0].start, obstacles, margin)[:-1]:
+    for p in transits.path(scenario.start, lanes[0].start)[:-1]:
         route.append((p[0], p[1], "transit"))
     for i, lane in enumerate(lanes):
         chained = i > 0 and lanes[i - 1].end == lane.start
@@ -40,11 +40,11 @@ def auv_route(scenario: Scenario, coverage: Coverage) -> list[tuple[float, float
             route[-1] = (x, y, "lane")
         else:
             if i > 0:  # join lanes (and cells) without crossing obstacles
-                link = shortest_path(lanes[i - 1].end, lane.start, obstacles, margin)
+                link = transits.path(lanes[i - 1].end, lane.start)
                 route.extend((p[0], p[1], "transit") for p in link[1:-1])
             route.append((lane.start[0], lane.start[1], "lane_start"))
         route.append((lane.end[0], lane.end[1], "lane_end"))
-    for p in shortest_path(lanes[-1].end, scenario.end, obstacles, margin)[1:]:
+    for p in transits.path(lanes[-1].end, scenario.end)[1:]:
         route.append((p[0], p[1], "transit"))
     return route
 
@@ -91,8 +91,7 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     usv = plan_usv_route(scenario.usv_start, drops, auv_deadlines, scenario.obstacles,
                          scenario.obstacle_margin_m, scenario.usv_speed_mps, scenario.usv_turn_radius_m, rng,
                          decoys)
-    delay = max([0.0] + [usv.arrival_s[k] - auv_deadlines[k] for k in range(len(calib))])
-    delay = math.ceil(delay)
+    delay = math.ceil(usv.delay_s)  # whole seconds: the AUV waits this long after the USV
 
     beacons = []
     for k, c in enumerate(calib):

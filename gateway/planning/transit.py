@@ -51,42 +51,58 @@ class TransitError(ValueError):
 
 
 def shortest_path(start: Point2, goal: Point2, obstacles: tuple[Polygon, ...], margin: float) -> list[Point2]:
-    """Shortest path from start to goal that keeps ``margin`` from every obstacle.
+    """Shortest path from start to goal that keeps ``margin`` from every obstacle (one query:
+    for many among the same obstacles, build ``Transits`` once)."""
+    return Transits(obstacles, margin).path(start, goal)
 
-    Nodes are the start, the goal and the vertices of a polygon circumscribing
-    each obstacle's ``margin`` buffer (its edges are tangent to the rounded
-    buffer, so a path along them never cuts into it); edges join mutually
-    visible nodes. Points on the buffer's edge (where clipped lanes end) are
-    valid ends.
+
+class Transits:
+    """The visibility graph of the buffered obstacles, for shortest obstacle-free paths.
+
+    Nodes are the vertices of a polygon circumscribing each obstacle's
+    ``margin`` buffer (its edges are tangent to the rounded buffer, so a path
+    along them never cuts into it); edges join mutually visible nodes. A path
+    adds its two ends to the graph; points on the buffer's edge (where
+    clipped lanes end) are valid ends.
     """
-    # Visibility is tested against a fine polygon inscribed in the buffer
-    # shrunk by a centimetre, so that a path may run along the buffer's edge
-    # (its chords dip less than 0.02 % of the margin) but never into it.
-    keep_out = [o.buffer(max(margin - EDGE_TOLERANCE_M, 0.0), quad_segs=VISIBILITY_QUAD_SEGS) for o in obstacles]
-    prepared = [prep(k) for k in keep_out]
-    for label, p in (("start", start), ("goal", goal)):
-        if any(o.distance(Point(p)) < margin - EDGE_TOLERANCE_M for o in obstacles):
-            raise TransitError(f"transit {label} {p} lies within {margin} m of an obstacle")
 
-    def visible(a: Point2, b: Point2) -> bool:
+    def __init__(self, obstacles: tuple[Polygon, ...], margin: float) -> None:
+        self.obstacles, self.margin = obstacles, margin
+        # Visibility is tested against a fine polygon inscribed in the buffer
+        # shrunk by a centimetre, so that a path may run along the buffer's edge
+        # (its chords dip less than 0.02 % of the margin) but never into it.
+        self._keep_out = [o.buffer(max(margin - EDGE_TOLERANCE_M, 0.0), quad_segs=VISIBILITY_QUAD_SEGS)
+                          for o in obstacles]
+        self._prepared = [prep(k) for k in self._keep_out]
+        self.nodes: list[Point2] = [(float(x), float(y)) for o in obstacles
+                                    for x, y in transit_ring(o, margin).exterior.coords[:-1]]
+        self.graph = nx.Graph()
+        self.graph.add_nodes_from(range(len(self.nodes)))
+        for i, a in enumerate(self.nodes):
+            for j in range(i + 1, len(self.nodes)):
+                if self.visible(a, self.nodes[j]):
+                    self.graph.add_edge(i, j, weight=math.dist(a, self.nodes[j]))
+
+    def visible(self, a: Point2, b: Point2) -> bool:
         seg = LineString([a, b])
         return not any(p.intersects(seg) and k.intersection(seg).length > 1e-9
-                       for p, k in zip(prepared, keep_out, strict=True))
+                       for p, k in zip(self._prepared, self._keep_out, strict=True))
 
-    if visible(start, goal):
-        return [start, goal]
-    nodes: list[Point2] = [start, goal]
-    for o in obstacles:
-        ring = transit_ring(o, margin).exterior.coords[:-1]
-        nodes.extend((float(x), float(y)) for x, y in ring)
-    graph = nx.Graph()
-    for i, a in enumerate(nodes):
-        for j in range(i + 1, len(nodes)):
-            b = nodes[j]
-            if visible(a, b):
-                graph.add_edge(i, j, weight=math.dist(a, b))
-    try:
-        idx = nx.shortest_path(graph, 0, 1, weight="weight")
-    except (nx.NetworkXNoPath, nx.NodeNotFound):
-        raise TransitError(f"no obstacle-free transit from {start} to {goal}") from None
-    return [nodes[i] for i in idx]
+    def path(self, start: Point2, goal: Point2) -> list[Point2]:
+        for label, p in (("start", start), ("goal", goal)):
+            if any(o.distance(Point(p)) < self.margin - EDGE_TOLERANCE_M for o in self.obstacles):
+                raise TransitError(f"transit {label} {p} lies within {self.margin} m of an obstacle")
+        if self.visible(start, goal):
+            return [start, goal]
+        graph = self.graph.copy()
+        ends = {"start": start, "goal": goal}
+        for name, p in ends.items():
+            graph.add_node(name)
+            for i, node in enumerate(self.nodes):
+                if self.visible(p, node):
+                    graph.add_edge(name, i, weight=math.dist(p, node))
+        try:
+            idx = nx.shortest_path(graph, "start", "goal", weight="weight")
+        except nx.NetworkXNoPath:
+            raise TransitError(f"no obstacle-free transit from {start} to {goal}") from None
+        return [ends[i] if isinstance(i, str) else self.nodes[i] for i in idx]

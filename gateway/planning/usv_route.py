@@ -21,7 +21,8 @@ in four steps.
    orders are then built as smoothed routes; if the random one needs more
    than ``slack_s`` of extra delay on the smoothed route, the deadline
    order is used instead, so the returned route never costs the AUV more
-   than ``slack_s`` beyond the deadline order's delay.
+   than ``slack_s`` beyond the deadline order's delay (``inf`` when only
+   the random order could be smoothed).
 3. **Legs.** Consecutive stops are joined by ``shortest_path`` on the
    visibility graph of the obstacles buffered by the leg margin, ``margin``
    grown so that a corner cut keeps ``margin`` and fits the buffer's short
@@ -30,37 +31,61 @@ in four steps.
 4. **Smoothing.** Every corner of the resulting polyline becomes a cubic
    Bezier tangent to both edges (G1: the heading is continuous), its cut
    length along each edge chosen so that its curvature never exceeds
-   ``1 / turn_radius``. A stop is crossed on a short straight run
-   (``STOP_RUN_IN`` turn radii each side) along a heading ``psi``
-   (the bisector of the legs, or failing that the tangent to the nearest
-   obstacle or one leg's direction): each half of the stop is a virtual
-   triangle (leave the leg at P turning away, turn back at W onto the run
-   through the stop) whose corners are smoothed the same way, so the
-   route passes exactly through the stop whatever the turn, even a full
-   reversal. The first candidate that fits the edges and keeps ``margin``
-   from every obstacle (checked on the sampled curve) is used.
+   ``1 / turn_radius`` (the cubic's peak curvature scales as one over its
+   size, so the unit shape's peak, found once, gives the cut). A stop is
+   crossed on a short straight run (``STOP_RUN_IN`` turn radii each side)
+   along a heading ``psi`` (the legs' bisector, else the tangent to the
+   nearest obstacle or one leg's direction): each half of the stop is a
+   virtual triangle (leave the leg at P turning away, turn back at W onto
+   the run) whose corners are smoothed the same way, so the route passes
+   exactly through the stop whatever the turn, even a full reversal.
+   Where the edges are too short for that, the vertex gets a Dubins loop
+   from itself back to itself, or Dubins paths (arcs of ``1.01`` turn
+   radii drawn as cubics) from its incoming edge through the stop to its
+   outgoing edge, perhaps by a turning point beside it or taking in up to
+   ``MAX_SPAN`` neighbouring turns. Candidates are tried in that order;
+   the first that fits the edges and keeps ``margin`` from every obstacle
+   (checked on the sampled curve) is used. Stops closer together than a
+   few turn radii that are also squeezed against an obstacle may find
+   none: ``UsvRouteError`` says where.
 
 ``points`` samples the smoothed route for MAVLink waypoints: the ends of
 every straight and about every ``WAYPOINT_SPACING`` turn radii along the
-curves, each stop exactly once. Arrival times are the length of that
-polyline (the route as flown waypoint to waypoint) at the USV's speed.
+curves, each stop exactly (``drop_after`` is the first pass where a loop
+brings the USV back through it). Arrival times are the length of that
+polyline (the route as flown waypoint to waypoint) at the USV's speed;
+the curves themselves are a little longer.
 """
 
 from __future__ import annotations
 
-import functools
 import itertools
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import networkx as nx
 import numpy as np
-from shapely.geometry import LineString, Point, Polygon
-from shapely.ops import nearest_points, unary_union
+from shapely.geometry import LineString, Polygon
+from shapely.ops import unary_union
 from shapely.prepared import prep
 
 from gateway.planning.transit import EDGE_TOLERANCE_M, Point2, TransitError, shortest_path, transit_ring
+from gateway.planning.usv_curves import (
+    WAYPOINT_SPACING,
+    Cubic,
+    Segment,
+    UsvRouteError,
+    as_point,
+    clearance,
+    clearance_tolerance,
+    leg_margin,
+    segment_length,
+    segment_point,
+    smooth,
+    smooth_legs,
+    stop_reach,
+)
 
 # A random order may cost the AUV this much more start delay than the deadline order.
 DELAY_SLACK_S = 60.0
@@ -69,45 +94,6 @@ LENGTH_SLACK = 0.25
 MOVES_PER_STOP = 40
 DECOY_FRACTION = 0.5
 DECOY_TRIES = 200
-# Straight run through each stop, each side, in turn radii.
-STOP_RUN_IN = 0.25
-# Waypoint spacing along the curves, in turn radii (about 30 degrees of heading each).
-WAYPOINT_SPACING = 0.5
-# The curvature of each corner is found by sampling; this keeps it safely inside the bound.
-CURVATURE_SAFETY = 1.01
-# Corners sharper than this are not cut (they become a stop-like manoeuvre instead).
-MAX_CORNER_RAD = math.radians(170.0)
-# Curves shorter than this (m) are drawn as their chord: below it rounding noise in the control
-# points dwarfs the true curvature. The heading may jump there by less than 2 MIN_CURVE_M / radius.
-MIN_CURVE_M = 1e-3
-# Clearance checks sample the curves this finely (metres).
-CHECK_SPACING_M = 0.5
-# Loops are Dubins paths of arcs drawn as cubics of at most 45 degrees, whose curvature
-# exceeds the arc's by 0.05 %: drawn on a slightly larger circle they stay within the bound.
-LOOP_RADIUS_FACTOR = 1.01
-
-
-class UsvRouteError(ValueError):
-    pass
-
-
-@dataclass(frozen=True, slots=True)
-class Line:
-    p0: Point2
-    p1: Point2
-
-
-@dataclass(frozen=True, slots=True)
-class Cubic:
-    p0: Point2
-    p1: Point2
-    p2: Point2
-    p3: Point2
-
-
-Segment = Line | Cubic
-
-
 @dataclass(frozen=True, slots=True)
 class UsvRoute:
     points: tuple[Point2, ...]  # waypoints from the USV's start back to it
@@ -120,580 +106,6 @@ class UsvRoute:
     length_m: float  # length of the points' polyline
     delay_s: float  # AUV start delay this route needs: max(0, max_k(arrival_s[k] - deadline_k))
     deadline_order_delay_s: float  # the same for the deadline-ordered route with the same decoys
-
-
-# --------------------------------------------------------------------------
-# cubic Bezier evaluation
-
-
-def _control(seg: Segment) -> np.ndarray:
-    if isinstance(seg, Line):
-        a, b = np.asarray(seg.p0), np.asarray(seg.p1)
-        return np.array([a, a + (b - a) / 3.0, a + 2.0 * (b - a) / 3.0, b])
-    return np.array([seg.p0, seg.p1, seg.p2, seg.p3], dtype=float)
-
-
-def _derivatives(ctrl: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Point, first and second derivative at ``t`` of cubics ``ctrl`` (..., 4, 2): arrays (..., len(t), 2)."""
-    p0, p1, p2, p3 = (ctrl[..., i, None, :] for i in range(4))
-    s, u = 1.0 - t[:, None], t[:, None]
-    point = s**3 * p0 + 3.0 * s**2 * u * p1 + 3.0 * s * u**2 * p2 + u**3 * p3
-    d1 = 3.0 * (s**2 * (p1 - p0) + 2.0 * s * u * (p2 - p1) + u**2 * (p3 - p2))
-    d2 = 6.0 * (s * (p2 - 2.0 * p1 + p0) + u * (p3 - 2.0 * p2 + p1))
-    return point, d1, d2
-
-
-def _curvature(d1: np.ndarray, d2: np.ndarray) -> np.ndarray:
-    cross = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
-    speed = np.hypot(d1[..., 0], d1[..., 1])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(speed > 1e-12, cross / speed**3, np.inf)
-
-
-def segment_point(seg: Segment, t: np.ndarray) -> np.ndarray:
-    """Points (n, 2) at parameters ``t`` in [0, 1]."""
-    return _derivatives(_control(seg), np.asarray(t, dtype=float))[0]
-
-
-def segment_heading(seg: Segment, t: np.ndarray) -> np.ndarray:
-    """Heading (radians, atan2 of the tangent in the route's x, y) at ``t``."""
-    _, d1, _ = _derivatives(_control(seg), np.asarray(t, dtype=float))
-    return np.asarray(np.arctan2(d1[:, 1], d1[:, 0]))
-
-
-def segment_curvature(seg: Segment, t: np.ndarray) -> np.ndarray:
-    """Signed curvature (1/m, positive turning from x to y) at ``t``."""
-    _, d1, d2 = _derivatives(_control(seg), np.asarray(t, dtype=float))
-    return _curvature(d1, d2)
-
-
-def segment_length(seg: Segment) -> float:
-    if isinstance(seg, Line):
-        return math.dist(seg.p0, seg.p1)
-    p = segment_point(seg, np.linspace(0.0, 1.0, 257))
-    return float(np.hypot(*np.diff(p, axis=0).T).sum())
-
-
-# --------------------------------------------------------------------------
-# corner shapes (all in units of the turn radius; curvature scales as 1/size)
-
-_HANDLES = np.linspace(0.02, 1.0, 50)
-_T_COARSE = np.linspace(0.0, 1.0, 257)
-_T_FINE = np.linspace(0.0, 1.0, 4097)
-
-
-def _corner_control(delta: float, k: np.ndarray) -> np.ndarray:
-    """Symmetric corner of deflection ``delta`` cut 1 along each edge, handles at ``1 - k``: (len(k), 4, 2)."""
-    u_in = np.array([1.0, 0.0])
-    u_out = np.array([math.cos(delta), math.sin(delta)])
-    n = len(k)
-    return np.stack([np.broadcast_to(-u_in, (n, 2)), -(1.0 - k)[:, None] * u_in,
-                     (1.0 - k)[:, None] * u_out, np.broadcast_to(u_out, (n, 2))], axis=1)
-
-
-def _max_curvature(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
-    _, d1, d2 = _derivatives(ctrl, t)
-    return np.asarray(np.abs(_curvature(d1, d2)).max(axis=-1))
-
-
-@functools.cache
-def _corner_handle(degrees: int) -> float:
-    """The handle ratio that minimises the corner's peak curvature, for a whole number of degrees."""
-    delta = math.radians(degrees)
-    coarse = _max_curvature(_corner_control(delta, _HANDLES), _T_COARSE)
-    best = float(_HANDLES[int(np.argmin(coarse))])
-    fine = np.linspace(max(best - 0.02, 0.005), min(best + 0.02, 1.0), 41)
-    return float(fine[int(np.argmin(_max_curvature(_corner_control(delta, fine), _T_COARSE)))])
-
-
-@functools.lru_cache(maxsize=4096)
-def _corner(delta: float) -> tuple[float, float]:
-    """(cut length, handle ratio) of a corner of deflection ``|delta|`` for a unit turn radius.
-
-    The corner cut ``c`` along each edge has peak curvature ``kappa_1 / c``,
-    where ``kappa_1`` is that of the unit cut: ``c = kappa_1`` meets the bound.
-    """
-    delta = abs(delta)
-    if delta < 1e-12:
-        return 0.0, 0.0
-    k = _corner_handle(round(math.degrees(delta)))
-    kappa = float(_max_curvature(_corner_control(delta, np.array([k])), _T_FINE)[0])
-    return kappa * CURVATURE_SAFETY, k
-
-
-def corner_cut(delta: float, turn_radius: float) -> float:
-    """Cut length (m) along each edge of a corner of deflection ``delta`` (rad) within ``turn_radius``."""
-    return _corner(delta)[0] * turn_radius
-
-
-@functools.cache
-def _cut_table() -> np.ndarray:
-    """Unit corner cut at every whole degree 0..179, for choosing stop shapes quickly."""
-    return np.array([_corner(math.radians(d))[0] if d else 0.0 for d in range(180)])
-
-
-def _cut_approx(delta: np.ndarray) -> np.ndarray:
-    return np.asarray(np.interp(np.degrees(delta), np.arange(180.0), _cut_table()))
-
-
-def _stop_half(phi: float, turn_away: float) -> tuple[float, float, float, float]:
-    """(e, r, cut at P, cut at W) in turn radii for a stop half turning ``phi`` via ``turn_away`` at P.
-
-    Triangle S (the stop), P (on the leg, e before S), W (r before S on the
-    run): its angles are ``turn_away`` at P, ``phi`` at S and the rest at W,
-    so its sides follow the law of sines; it is scaled up until W's cut
-    leaves the straight run and the cuts at P and W fit on PW.
-    """
-    c_p, c_w = _corner(turn_away)[0], _corner(phi + turn_away)[0]
-    scale = max((c_w + STOP_RUN_IN) / math.sin(turn_away), (c_p + c_w) / math.sin(phi))
-    return scale * math.sin(phi + turn_away), scale * math.sin(turn_away), c_p, c_w
-
-
-def _turn_away(phi: float) -> float:
-    """The turn-away angle at P that keeps a stop half small (its claim on the leg plus its run).
-
-    For small turns the best angle goes as the square root of ``phi``, hence
-    the geometric grid.
-    """
-    away = np.geomspace(1e-4, math.pi - phi - math.radians(2.0), 400)
-    c_p, c_w = _cut_approx(away), _cut_approx(phi + away)
-    scale = np.maximum((c_w + STOP_RUN_IN) / np.sin(away), (c_p + c_w) / math.sin(phi))
-    size = scale * np.sin(phi + away) + c_p + scale * np.sin(away)
-    return float(away[int(np.argmin(size))])
-
-
-def stop_reach(turn_radius: float) -> tuple[float, float]:
-    """(claim along each leg, reach from the stop) of a stop where the route reverses, in metres."""
-    e, r, c_p, _ = _stop_half(math.pi / 2, _turn_away(math.pi / 2))
-    return (e + c_p) * turn_radius, (e + c_p + r) * turn_radius
-
-
-def leg_margin(margin: float, turn_radius: float) -> float:
-    """Margin for the straight legs, so that their smoothed corners keep ``margin``.
-
-    Round an obstacle the legs turn at most 45 degrees at each vertex of the
-    transit ring; such a corner leaves its edges by at most half its cut
-    times sin 45 degrees, and two such cuts fit on the ring's 45-degree
-    chords once the ring's radius is about one turn radius.
-    """
-    cut = corner_cut(math.pi / 4, turn_radius)
-    return max(margin + 0.5 * cut * math.sin(math.pi / 4) + EDGE_TOLERANCE_M, cut / math.tan(math.pi / 8))
-
-
-def clearance_tolerance(margin: float) -> float:
-    """How far inside ``margin`` the route may dip: shapely's polygonal buffers (16 chords a quarter turn)."""
-    return EDGE_TOLERANCE_M + margin * (1.0 - math.cos(math.pi / 64)) + 1e-6
-
-
-# --------------------------------------------------------------------------
-# geometry helpers
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return np.asarray(v / np.hypot(v[0], v[1]))
-
-
-def _rot90(v: np.ndarray) -> np.ndarray:
-    return np.array([-v[1], v[0]])
-
-
-def _angle(u: np.ndarray, v: np.ndarray) -> float:
-    """Signed angle from u to v."""
-    return math.atan2(float(u[0] * v[1] - u[1] * v[0]), float(u[0] * v[0] + u[1] * v[1]))
-
-
-def _p2(v: np.ndarray) -> Point2:
-    return (float(v[0]), float(v[1]))
-
-
-def _clearance(p: Point2, obstacles: tuple[Polygon, ...]) -> float:
-    return min((o.distance(Point(p)) for o in obstacles), default=math.inf)
-
-
-# --------------------------------------------------------------------------
-# smoothing a polyline whose corners carry their cut lengths
-
-
-def _corner_cubic(prev: np.ndarray, v: np.ndarray, nxt: np.ndarray, turn_radius: float) -> tuple[Cubic, float]:
-    u_in, u_out = _unit(v - prev), _unit(nxt - v)
-    unit_cut, k = _corner(_angle(u_in, u_out))
-    d = unit_cut * turn_radius
-    return Cubic(_p2(v - d * u_in), _p2(v - (1.0 - k) * d * u_in), _p2(v + (1.0 - k) * d * u_out),
-                 _p2(v + d * u_out)), d
-
-
-def _smooth(vertices: Sequence[Point2], turn_radius: float,
-            bridges: dict[int, tuple[Segment, ...]] | None = None) -> tuple[list[Segment], list[int]]:
-    """Lines and corner cubics along ``vertices``; for each vertex, the segment index ending at it (or -1).
-
-    ``bridges[i]`` flies the edge from vertex i to i + 1 by the given
-    segments instead (Dubins paths and loops; both ends are then kept
-    exactly). A vertex where the polyline goes straight on (stops on their
-    run) or that ends a bridge or a line into a bridge is reached exactly;
-    cut corners have no segment ending exactly at them.
-    """
-    bridges = {} if bridges is None else bridges
-    pinned = {i for i in bridges} | {i + 1 for i in bridges}
-    v = [np.asarray(p, dtype=float) for p in vertices]
-    cuts = [0.0] * len(v)
-    corners: dict[int, Cubic] = {}
-    for i in range(1, len(v) - 1):
-        if turn_radius > 0.0 and i not in pinned and abs(_angle(v[i] - v[i - 1], v[i + 1] - v[i])) > 1e-9:
-            corner, cut = _corner_cubic(v[i - 1], v[i], v[i + 1], turn_radius)
-            if cut >= MIN_CURVE_M:
-                corners[i], cuts[i] = corner, cut
-    segments: list[Segment] = []
-    ends = [-1] * len(v)
-    for i in range(len(v) - 1):
-        if i in corners:
-            segments.append(corners[i])
-        if i in bridges:
-            segments.extend(bridges[i])
-            ends[i + 1] = len(segments) - 1
-            continue
-        u = _unit(v[i + 1] - v[i])
-        a, b = v[i] + cuts[i] * u, v[i + 1] - cuts[i + 1] * u
-        if float((b - a) @ u) > 1e-9:
-            segments.append(Line(_p2(a) if cuts[i] else vertices[i], _p2(b) if cuts[i + 1] else vertices[i + 1]))
-        elif cuts[i + 1] == 0.0 and segments and isinstance(segments[-1], Cubic):
-            # the corner before runs right up to this vertex: end it there exactly
-            c = segments[-1]
-            segments[-1] = Cubic(c.p0, c.p1, c.p2, vertices[i + 1])
-        if cuts[i + 1] == 0.0:
-            ends[i + 1] = len(segments) - 1
-    return segments, ends
-
-
-def _keeps_clear(segments: Sequence[Segment], obstacles: tuple[Polygon, ...], floor: float,
-                 turn_radius: float) -> bool:
-    """Whether every point of ``segments`` is at least ``floor`` from every obstacle (curves sampled)."""
-    if not obstacles:
-        return True
-    sag = CHECK_SPACING_M**2 / (8.0 * turn_radius) if turn_radius > 0.0 else 0.0
-    for seg in segments:
-        if isinstance(seg, Line):
-            geom = LineString([seg.p0, seg.p1])
-            need = floor
-        else:
-            n = max(2, math.ceil(segment_length(seg) / CHECK_SPACING_M))
-            geom = LineString(segment_point(seg, np.linspace(0.0, 1.0, n + 1)))
-            need = floor + sag
-        if any(o.distance(geom) < need for o in obstacles):
-            return False
-    return True
-
-
-# --------------------------------------------------------------------------
-# loops: Dubins paths from a vertex back to itself (the last resort where the edges are short)
-
-TAU = 2.0 * math.pi
-
-
-def _dubins_words(alpha: float, beta: float, d: float) -> dict[str, tuple[float, float, float]]:
-    """The six Dubins words' (t, p, q) in the normalised frame (unit radius), those that exist.
-
-    Headings ``alpha``, ``beta`` are measured from the start-to-goal line,
-    ``d`` is the distance over the radius (Shkel and Lumelsky's formulas).
-    """
-    sa, sb, ca, cb = math.sin(alpha), math.sin(beta), math.cos(alpha), math.cos(beta)
-    cab = math.cos(alpha - beta)
-    out: dict[str, tuple[float, float, float]] = {}
-    p2 = 2.0 + d * d - 2.0 * cab + 2.0 * d * (sa - sb)
-    if p2 >= 0.0:
-        t1 = math.atan2(cb - ca, d + sa - sb)
-        out["LSL"] = ((t1 - alpha) % TAU, math.sqrt(p2), (beta - t1) % TAU)
-    p2 = 2.0 + d * d - 2.0 * cab + 2.0 * d * (sb - sa)
-    if p2 >= 0.0:
-        t1 = math.atan2(ca - cb, d - sa + sb)
-        out["RSR"] = ((alpha - t1) % TAU, math.sqrt(p2), (t1 - beta) % TAU)
-    p2 = -2.0 + d * d + 2.0 * cab + 2.0 * d * (sa + sb)
-    if p2 >= 0.0:
-        p = math.sqrt(p2)
-        t0 = math.atan2(-ca - cb, d + sa + sb) - math.atan2(-2.0, p)
-        out["LSR"] = ((t0 - alpha) % TAU, p, (t0 - beta) % TAU)
-    p2 = -2.0 + d * d + 2.0 * cab - 2.0 * d * (sa + sb)
-    if p2 >= 0.0:
-        p = math.sqrt(p2)
-        t0 = math.atan2(ca + cb, d - sa - sb) - math.atan2(2.0, p)
-        out["RSL"] = ((alpha - t0) % TAU, p, (beta - t0) % TAU)
-    c = (6.0 - d * d + 2.0 * cab + 2.0 * d * (sa - sb)) / 8.0
-    if abs(c) <= 1.0:
-        phi = math.atan2(ca - cb, d - sa + sb)
-        p = (TAU - math.acos(c)) % TAU
-        t = (alpha - phi + p / 2.0) % TAU
-        out["RLR"] = (t, p, (alpha - beta - t + p) % TAU)
-    c = (6.0 - d * d + 2.0 * cab + 2.0 * d * (sb - sa)) / 8.0
-    if abs(c) <= 1.0:
-        phi = math.atan2(ca - cb, d + sa - sb)
-        p = (TAU - math.acos(c)) % TAU
-        t = (-alpha - phi + p / 2.0) % TAU
-        out["LRL"] = (t, p, (beta - alpha - t + p) % TAU)
-    return out
-
-
-def _arc(x: float, y: float, heading: float, turn: float, rho: float) -> tuple[list[Segment], float, float, float]:
-    """An arc turning ``turn`` (signed, left positive) as cubics of at most 45 degrees; and its end pose."""
-    pieces = max(1, math.ceil(abs(turn) / (math.pi / 4) - 1e-9))
-    step = turn / pieces
-    handle = 4.0 / 3.0 * math.tan(abs(step) / 4.0) * rho
-    side = 1.0 if turn > 0.0 else -1.0
-    cx, cy = x - side * rho * math.sin(heading), y + side * rho * math.cos(heading)
-    out: list[Segment] = []
-    for _ in range(pieces):
-        end = heading + step
-        ex, ey = cx + side * rho * math.sin(end), cy - side * rho * math.cos(end)
-        out.append(Cubic((x, y), (x + handle * math.cos(heading), y + handle * math.sin(heading)),
-                         (ex - handle * math.cos(end), ey - handle * math.sin(end)), (ex, ey)))
-        x, y, heading = ex, ey, end
-    return out, x, y, heading
-
-
-def _dubins(p: Point2, h0: float, q: Point2, h1: float, turn_radius: float) -> list[tuple[Segment, ...]]:
-    """Dubins paths from ``p`` heading ``h0`` to ``q`` heading ``h1`` (one per word that exists), shortest first."""
-    rho = turn_radius * LOOP_RADIUS_FACTOR
-    dx, dy = q[0] - p[0], q[1] - p[1]
-    theta = math.atan2(dy, dx) if math.hypot(dx, dy) > 1e-12 else 0.0
-    paths: list[tuple[float, tuple[Segment, ...]]] = []
-    for word, params in _dubins_words((h0 - theta) % TAU, (h1 - theta) % TAU, math.hypot(dx, dy) / rho).items():
-        x, y, heading = p[0], p[1], h0
-        segments: list[Segment] = []
-        for letter, amount in zip(word, params, strict=True):
-            if amount < 1e-9:
-                continue
-            if letter != "S" and amount * rho < MIN_CURVE_M:  # too short to draw as a curve
-                _, ex, ey, heading = _arc(x, y, heading, amount if letter == "L" else -amount, rho)
-                segments.append(Line((x, y), (ex, ey)))
-                x, y = ex, ey
-            elif letter == "S":
-                end = (x + amount * rho * math.cos(heading), y + amount * rho * math.sin(heading))
-                segments.append(Line((x, y), end))
-                x, y = end
-            else:
-                arc, x, y, heading = _arc(x, y, heading, amount if letter == "L" else -amount, rho)
-                segments.extend(arc)
-        if not segments:
-            continue
-        last = segments[-1]  # end exactly on the goal
-        segments[-1] = Line(last.p0, q) if isinstance(last, Line) else Cubic(last.p0, last.p1, last.p2, q)
-        paths.append((sum(params), tuple(segments)))
-    return [segs for _, segs in sorted(paths, key=lambda item: item[0])]
-
-
-@dataclass(frozen=True, slots=True)
-class _Manoeuvre:
-    vertices: tuple[Point2, ...]  # replaces the vertex (a stop stays in it, exactly)
-    claim_in: float  # length of the incoming edge it uses, from the vertex back
-    claim_out: float  # length of the outgoing edge it uses
-    bridges: tuple[tuple[int, tuple[Segment, ...]], ...] = ()  # edges (by index in vertices) flown as given
-
-
-def _stop_manoeuvre(s: Point2, u_in: np.ndarray, u_out: np.ndarray, psi: np.ndarray,
-                    turn_radius: float) -> _Manoeuvre | None:
-    """Cross the stop ``s`` heading ``psi``: incoming half P, W then S, outgoing half S, W', P'."""
-    sv = np.asarray(s, dtype=float)
-    phi_in, phi_out = abs(_angle(u_in, psi)), abs(_angle(psi, u_out))
-    if max(phi_in, phi_out) > math.radians(170.0):
-        return None
-    before: list[Point2] = []
-    after: list[Point2] = []
-    claim_in = claim_out = 0.0
-    if phi_in > 1e-9:
-        e, r, c_p, _ = _stop_half(phi_in, _turn_away(phi_in))
-        before = [_p2(sv - e * turn_radius * u_in), _p2(sv - r * turn_radius * psi)]
-        claim_in = (e + c_p) * turn_radius
-    if phi_out > 1e-9:
-        e, r, c_p, _ = _stop_half(phi_out, _turn_away(phi_out))
-        after = [_p2(sv + r * turn_radius * psi), _p2(sv + e * turn_radius * u_out)]
-        claim_out = (e + c_p) * turn_radius
-    return _Manoeuvre((*before, s, *after), claim_in, claim_out)
-
-
-def _headings(s: Point2, u_in: np.ndarray, u_out: np.ndarray, obstacles: tuple[Polygon, ...]) -> list[np.ndarray]:
-    """Candidate headings through a stop, preferred first."""
-    bisector = u_in + u_out
-    out: list[np.ndarray] = []
-    if np.hypot(*bisector) > 1e-6:
-        out.append(_unit(bisector))
-    else:
-        out.extend([_rot90(u_in), -_rot90(u_in)])
-    if obstacles:
-        nearest = min(obstacles, key=lambda o: o.distance(Point(s)))
-        q = nearest_points(nearest, Point(s))[0]
-        normal = np.array([s[0] - q.x, s[1] - q.y])
-        if np.hypot(*normal) > 1e-9:
-            tangent = _rot90(_unit(normal))
-            out.extend(sorted([tangent, -tangent], key=lambda t: -float(t @ (u_in + u_out))))
-    out.extend([u_in, u_out, _rot90(u_in), -_rot90(u_in)])
-    return out
-
-
-def _heading(u: np.ndarray) -> float:
-    return math.atan2(float(u[1]), float(u[0]))
-
-
-@dataclass(frozen=True, slots=True)
-class _Edge:
-    """Where a manoeuvre joins the polyline: along ``u`` from (or back to) ``base``, at most ``room`` of it."""
-    base: Point2
-    u: np.ndarray
-    room: float
-
-
-def _candidates(vertex: Point2, is_stop: bool, entry: _Edge, exit: _Edge, obstacles: tuple[Polygon, ...],
-                floor: float, turn_radius: float) -> Iterator[_Manoeuvre | None]:
-    """Manoeuvres for a vertex, preferred first.
-
-    A corner cut (not at stops); a crossing on a straight run for each
-    candidate heading; a Dubins loop from the vertex back to it (which needs
-    no edge at all); Dubins paths from the incoming edge through the vertex
-    to the outgoing edge, for each heading, using most or half of the room,
-    directly or by way of a turning point beside the crossing (each path
-    the shortest that keeps clear). Where the edges are not the vertex's own
-    (the manoeuvre spans neighbouring turns) only the Dubins paths apply.
-    """
-    u_in, u_out, room_in, room_out = entry.u, exit.u, entry.room, exit.room
-    span = entry.base != vertex or exit.base != vertex
-    if turn_radius == 0.0:
-        yield _Manoeuvre((vertex,), 0.0, 0.0)
-        return
-    headings = _headings(vertex, u_in, u_out, obstacles)
-    if not span:
-        delta = abs(_angle(u_in, u_out))
-        if not is_stop and delta <= MAX_CORNER_RAD:
-            cut = corner_cut(delta, turn_radius)
-            yield _Manoeuvre((vertex,), cut, cut)
-        for psi in headings:
-            yield _stop_manoeuvre(vertex, u_in, u_out, psi, turn_radius)
-        for loop in _dubins(vertex, _heading(u_in), vertex, _heading(u_out), turn_radius):
-            yield _Manoeuvre((vertex, vertex), 0.0, 0.0, ((0, loop),))
-
-    Pose = tuple[Point2, float]
-    found: dict[tuple[Pose, Pose], tuple[Segment, ...] | None] = {}
-
-    def dubins(p: Pose, q: Pose) -> tuple[Segment, ...] | None:
-        """The shortest clear Dubins path from pose p to pose q, if any."""
-        if (p, q) not in found:
-            paths = _dubins(p[0], p[1], q[0], q[1], turn_radius)
-            found[(p, q)] = next((d for d in paths if _keeps_clear(d, obstacles, floor, turn_radius)), None)
-        return found[(p, q)]
-
-    v = np.asarray(vertex, dtype=float)
-    rho = turn_radius * LOOP_RADIUS_FACTOR
-    # turning points beside the crossing (ahead, aside, in turn radii; whether heading back): on
-    # its line to leave or reach it straight, or to one side to turn round where the route doubles back
-    vias = [(x, 0.0, False) for x in (1.0, 2.0, 3.0)] + [(x, y, True) for x in (1.0, 2.0, 3.0) for y in (2.0, -2.0)]
-    for fraction in (0.9, 0.45):  # never all of it, so that no edge is left of zero length
-        claim_in, claim_out = fraction * room_in, fraction * room_out
-        a: Pose = (_p2(np.asarray(entry.base) - claim_in * u_in), _heading(u_in))
-        b: Pose = (_p2(np.asarray(exit.base) + claim_out * u_out), _heading(u_out))
-        for psi in headings:
-            cross: Pose = (vertex, _heading(psi))
-            into = _chain(dubins, [a, cross], [[a, (_p2(v - x * rho * psi + y * rho * _rot90(psi)),
-                                                    _heading(-psi if back else psi)), cross] for x, y, back in vias])
-            away = _chain(dubins, [cross, b], [[cross, (_p2(v + x * rho * psi + y * rho * _rot90(psi)),
-                                                       _heading(-psi if back else psi)), b] for x, y, back in vias])
-            if into and away:
-                poses = [*into[0][:-1], *away[0]]
-                yield _Manoeuvre(tuple(q[0] for q in poses), claim_in, claim_out,
-                                 tuple(enumerate([*into[1], *away[1]])))
-
-
-def _chain(dubins: Callable[[tuple[Point2, float], tuple[Point2, float]], tuple[Segment, ...] | None],
-           direct: list[tuple[Point2, float]], detours: list[list[tuple[Point2, float]]]
-           ) -> tuple[list[tuple[Point2, float]], list[tuple[Segment, ...]]] | None:
-    """The first of ``direct`` and then ``detours`` (lists of poses) joined by clear Dubins paths."""
-    for poses in [direct, *detours]:
-        paths: list[tuple[Segment, ...]] = []
-        for p, q in itertools.pairwise(poses):
-            path = dubins(p, q)
-            if path is None:
-                break
-            paths.append(path)
-        else:
-            return poses, paths
-    return None
-
-
-# Manoeuvres may take in this many turns on either side of a vertex whose own edges are too short.
-MAX_SPAN = 2
-
-
-def _smooth_legs(vertices: list[Point2], is_stop: list[bool], edge_margins: list[float],
-                 obstacles: tuple[Polygon, ...], margin: float, turn_radius: float
-                 ) -> tuple[list[Point2], list[int], dict[int, tuple[Segment, ...]]]:
-    """Replace each interior vertex by the first manoeuvre that fits its edges and keeps clear.
-
-    Vertices are taken in route order; each may use what its predecessor left
-    of the incoming edge and half of the outgoing one (all of it before the
-    route's end). Where nothing fits, a Dubins manoeuvre may take in up to
-    ``MAX_SPAN`` turns (never stops) before and after the vertex, joining
-    the polyline on farther edges. Returns the expanded polyline, per input
-    vertex its index in it, and the bridged edges by index.
-    """
-    n = len(vertices)
-    out: list[Point2] = [vertices[0]]
-    bridges: dict[int, tuple[Segment, ...]] = {}
-    where = [0]
-    # per vertex placed on its own: len(out) before it and what its predecessor used of its incoming edge
-    placed: dict[int, tuple[int, float]] = {}
-    left_over = 0.0  # what the previous manoeuvre used of the current incoming edge
-    tol = clearance_tolerance(margin)
-    pts = [np.asarray(p, dtype=float) for p in vertices]
-    spans = sorted(itertools.product(range(MAX_SPAN + 1), repeat=2), key=lambda bf: (bf[0] + bf[1], bf[0]))
-    i = 1
-    while i < n - 1:
-        chosen: tuple[_Manoeuvre, int, int] | None = None
-        for back, ahead in spans:
-            k, j = i - back, i + ahead  # the manoeuvre joins edge k-1 -> k and leaves on edge j -> j+1
-            if k < 1 or j > n - 2 or any(is_stop[m] for m in [*range(k, i), *range(i + 1, j + 1)]):
-                continue
-            if back and any(m not in placed for m in range(k, i)):
-                continue
-            before = placed[k][1] if back else left_over
-            entry = _Edge(vertices[k], _unit(pts[k] - pts[k - 1]), math.dist(vertices[k - 1], vertices[k]) - before)
-            length = math.dist(vertices[j], vertices[j + 1])
-            exit = _Edge(vertices[j], _unit(pts[j + 1] - pts[j]), length if j + 1 == n - 1 else length / 2.0)
-            floor = min([margin, *edge_margins[k - 1:j + 1]]) - tol
-            for cand in _candidates(vertices[i], is_stop[i], entry, exit, obstacles, floor, turn_radius):
-                if cand is None or cand.claim_in > entry.room + 1e-9 or cand.claim_out > exit.room + 1e-9:
-                    continue
-                # the manoeuvre with what it uses of its edges (Dubins paths start and end there already)
-                first = _p2(pts[k] - cand.claim_in * entry.u) if cand.claim_in else vertices[k - 1]
-                last = _p2(pts[j] + cand.claim_out * exit.u) if cand.claim_out else vertices[j + 1]
-                head = [first] if math.dist(first, cand.vertices[0]) > 1e-9 else []
-                tail = [last] if math.dist(last, cand.vertices[-1]) > 1e-9 else []
-                segments, _ = _smooth([*head, *cand.vertices, *tail], turn_radius,
-                                      {m + len(head): path for m, path in cand.bridges})
-                if _keeps_clear(segments, obstacles, floor, turn_radius):
-                    chosen = (cand, k, j)
-                    break
-            if chosen:
-                break
-        if chosen is None:
-            v = vertices[i]
-            kind = "stop" if is_stop[i] else "turn"
-            raise UsvRouteError(
-                f"no room to smooth the USV's {kind} at ({v[0]:.1f}, {v[1]:.1f}) with a turn radius of "
-                f"{turn_radius} m keeping {margin} m from the obstacles (edges of "
-                f"{math.dist(vertices[i - 1], v):.1f} m and {math.dist(v, vertices[i + 1]):.1f} m); move the point "
-                "away from the obstacles or other stops, or lower the turn radius")
-        cand, k, j = chosen
-        if k < i:  # undo the turns it takes in
-            del out[placed[k][0]:]
-            del where[k:]
-            bridges = {m: path for m, path in bridges.items() if m < len(out)}
-        if k == i == j:  # a later manoeuvre may take this one in
-            placed[i] = (len(out), left_over)
-        bridges.update((len(out) + m, path) for m, path in cand.bridges)
-        here = len(out) + cand.vertices.index(vertices[i]) if is_stop[i] else len(out)
-        where.extend([here] * (j - k + 1))
-        out.extend(cand.vertices)
-        left_over = cand.claim_out
-        i = j + 1
-    if n > 1:
-        where.append(len(out))
-        out.append(vertices[-1])
-    return out, where, bridges
 
 
 # --------------------------------------------------------------------------
@@ -786,8 +198,8 @@ def _place_decoys(count: int, start: Point2, drops: list[Point2], obstacles: tup
     taken = [start, *drops]
     for _ in range(count):
         for _ in range(DECOY_TRIES):
-            p = _p2(rng.uniform(lo, hi))
-            if any(math.dist(p, q) < spacing for q in taken) or _clearance(p, obstacles) < clearance_needed:
+            p = as_point(rng.uniform(lo, hi))
+            if any(math.dist(p, q) < spacing for q in taken) or clearance(p, obstacles) < clearance_needed:
                 continue
             if obstacles:
                 try:
@@ -836,15 +248,15 @@ def _build(start: Point2, stops: list[Point2], seq: list[int], obstacles: tuple[
             stop_vertex[b] = len(vertices) - 1
             is_stop[-1] = True
     is_stop[0] = is_stop[-1] = False  # the ends are never smoothed
-    expanded, where, bridges = _smooth_legs(vertices, is_stop, edge_margins, obstacles, margin, turn_radius)
-    segments, ends = _smooth(expanded, turn_radius, bridges)
+    expanded, where, bridges = smooth_legs(vertices, is_stop, edge_margins, obstacles, margin, turn_radius)
+    segments, ends = smooth(expanded, turn_radius, bridges)
     points: list[Point2] = [start]
     seg_end: list[int] = []
     spacing = WAYPOINT_SPACING * turn_radius
     for seg in segments:
         if isinstance(seg, Cubic):
             n = max(2, math.ceil(segment_length(seg) / spacing))
-            points.extend(_p2(p) for p in segment_point(seg, np.linspace(0.0, 1.0, n + 1)[1:-1]))
+            points.extend(as_point(p) for p in segment_point(seg, np.linspace(0.0, 1.0, n + 1)[1:-1]))
             points.append(seg.p3)
         else:
             points.append(seg.p1)
@@ -879,36 +291,43 @@ def plan_usv_route(start: Point2, drops: list[Point2], deadlines_s: list[float],
         raise UsvRouteError(f"USV speed {speed} must be > 0, turn radius {turn_radius} and margin {margin} >= 0")
     floor = margin - clearance_tolerance(margin)
     for label, p in [("start", start), *((f"drop {k}", d) for k, d in enumerate(drops))]:
-        if _clearance(p, obstacles) < floor:
+        if clearance(p, obstacles) < floor:
             raise UsvRouteError(f"USV {label} {p} lies within {margin} m of an obstacle")
     n_decoys = (math.ceil(DECOY_FRACTION * len(drops)) if drops else 0) if decoys is None else decoys
     claim, reach = stop_reach(turn_radius)
     # room for a reversal at the decoy, and for a reversal at either end of a leg to it
-    decoy_points = _place_decoys(n_decoys, start, drops, obstacles, min(margin, _clearance(start, obstacles)),
+    decoy_points = _place_decoys(n_decoys, start, drops, obstacles, min(margin, clearance(start, obstacles)),
                                  leg_margin(margin, turn_radius) + reach, 2.0 * claim + turn_radius, rng)
     stops = [*drops, *decoy_points]
     deadlines = np.array([*deadlines_s, *([math.inf] * len(decoy_points))])
     dist = _travel_distances([start, *stops], obstacles, max(floor, 0.0))
     if not np.isfinite(dist[0]).all():
         raise TransitError(f"no obstacle-free USV transit from {start} to every drop point")
-    clearance = [_clearance(p, obstacles) for p in [start, *stops]]
+    clearances = [clearance(p, obstacles) for p in [start, *stops]]
     legs: dict[tuple[int, int], list[Point2]] = {}
 
     def build(seq: list[int]) -> _Built:
-        return _build(start, stops, seq, obstacles, margin, speed, turn_radius, clearance, legs)
+        return _build(start, stops, seq, obstacles, margin, speed, turn_radius, clearances, legs)
 
     base = _deadline_order(len(drops), len(stops), deadlines, dist)
-    reference = build(base)
-    reference_delay = _delay(reference, deadlines_s)
-    visit, built = base, reference
     shuffled = _random_order(base, dist, deadlines, speed, rng, slack_s)
+    try:
+        reference: _Built | None = build(base)
+    except UsvRouteError:
+        if shuffled == base:
+            raise
+        reference = None  # the other order may not squeeze through the same place
+    reference_delay = math.inf if reference is None else _delay(reference, deadlines_s)
+    visit, built = base, reference
     if shuffled != base:
         try:
             candidate = build(shuffled)
-        except UsvRouteError:  # a tighter squeeze than the deadline order's: keep that one
-            candidate = reference
-        if candidate is not reference and _delay(candidate, deadlines_s) <= reference_delay + slack_s:
-            visit, built = shuffled, candidate
+            if _delay(candidate, deadlines_s) <= reference_delay + slack_s:
+                visit, built = shuffled, candidate
+        except UsvRouteError:
+            if reference is None:
+                raise
+    assert built is not None
     decoy_ids = [s for s in visit if s > len(drops)]
     points = np.asarray(built.points)
     return UsvRoute(

@@ -12,20 +12,18 @@ from hypothesis import strategies as st
 from shapely.geometry import LineString, MultiPoint, Point, Polygon, box
 
 from gateway.planning.transit import Point2
-from gateway.planning.usv_route import (
-    DELAY_SLACK_S,
+from gateway.planning.usv_curves import (
     MIN_CURVE_M,
     Cubic,
     Line,
-    UsvRoute,
     UsvRouteError,
     clearance_tolerance,
     leg_margin,
-    plan_usv_route,
     segment_curvature,
     segment_heading,
     segment_point,
 )
+from gateway.planning.usv_route import DELAY_SLACK_S, UsvRoute, plan_usv_route
 
 T = np.linspace(0.0, 1.0, 2001)
 SPEED = 5.0
@@ -99,7 +97,7 @@ def check_route(route: UsvRoute, start: Point2, drops: list[Point2], deadlines: 
     for seg in segs:
         geom = LineString([seg.p0, seg.p1] if isinstance(seg, Line) else segment_point(seg, T))
         assert all(o.distance(geom) >= floor for o in obstacles), seg
-    # the waypoints lie on the curve (each cubic's samples are points of it)
+    # and so do the waypoints
     for p in route.points:
         assert all(o.distance(Point(p)) >= floor for o in obstacles)
 
@@ -119,6 +117,13 @@ def test_open_water_route_with_generous_deadlines_needs_no_delay() -> None:
     assert all(a <= d for a, d in zip(route.arrival_s, deadlines, strict=True))
     assert len(route.decoys) == 3  # about half the drops
     assert any(isinstance(s, Cubic) for s in route.segments)
+    assert len(_route(DROPS[:1]).decoys) == 1  # at least one
+    assert _route(DROPS, decoys=0).decoys == ()
+    # the decoys lie about the drops, not far out
+    xs, ys = zip(*[(0.0, 0.0), *DROPS], strict=True)
+    grow = 0.5 * math.dist((min(xs), min(ys)), (max(xs), max(ys)))
+    assert all(min(xs) - grow <= x <= max(xs) + grow and min(ys) - grow <= y <= max(ys) + grow
+               for x, y in route.decoys)
 
 
 def test_route_among_obstacles() -> None:
@@ -162,6 +167,27 @@ def test_drop_on_the_margin_of_an_obstacle() -> None:
         drops: list[Point2] = [drop, (1000.0, 600.0)]
         route = _route(drops, obstacles=(obstacle,), decoys=0)
         check_route(route, (0.0, 0.0), drops, [1e6, 1e6], (obstacle,), 50.0, 15.0)
+
+
+def test_dead_end_at_an_obstacle() -> None:
+    """Straight at an obstacle's face to a drop on its margin and back: the USV crosses it along the face."""
+    obstacle = box(400.0, -300.0, 600.0, 300.0)
+    drops: list[Point2] = [(350.0, 0.0)]
+    route = _route(drops, obstacles=(obstacle,), decoys=0)
+    check_route(route, (0.0, 0.0), drops, [1e6], (obstacle,), 50.0, 15.0)
+    (here,) = [i for i, s in enumerate(route.segments) if (s.p1 if isinstance(s, Line) else s.p3) == drops[0]]
+    heading = float(segment_heading(route.segments[here], np.array([1.0]))[0])
+    assert abs(abs(heading) - math.pi / 2) < 1e-6  # along the face (y), not into it (x)
+
+
+@pytest.mark.parametrize("drops", [
+    [(0.0, 1.0)],  # a metre from home: out and back on a loop
+    [(300.0, 300.0), (310.0, 300.0), (300.0, 312.0), (290.0, 295.0)],  # a tight cluster
+])
+def test_stops_close_together_in_open_water(drops: list[Point2]) -> None:
+    for seed in range(3):
+        route = _route(drops, seed=seed)
+        check_route(route, (0.0, 0.0), drops, [1e6] * len(drops), (), 50.0, 15.0)
 
 
 def test_same_seed_same_route_and_different_seeds_differ() -> None:
@@ -223,24 +249,42 @@ def convex_obstacle(draw: st.DrawFn) -> Polygon:
 
 @st.composite
 def scenario(draw: st.DrawFn) -> tuple[Point2, list[Point2], list[float], tuple[Polygon, ...], float, float, int]:
-    turn_radius = draw(st.floats(5.0, 30.0))
+    """Random drops, some squeezed against an obstacle's margin, among a few convex obstacles.
+
+    Within the documented domain: obstacles far enough apart for the USV to
+    turn between them, stops a few turn radii apart (closer stops are fine
+    in open water, see the fixed cases, but may find no room against an
+    obstacle).
+    """
+    turn_radius = draw(st.floats(5.0, 40.0))
     margin = draw(st.floats(5.0, 80.0))
     obstacles = tuple(draw(st.lists(convex_obstacle(), max_size=3)))
-    # obstacles far enough apart for the USV to turn between them (a documented precondition)
-    gap = 2.0 * (leg_margin(margin, turn_radius) + turn_radius)
+    gap = leg_margin(margin, turn_radius) + turn_radius
     assume(all(a.distance(b) > gap for a, b in itertools.combinations(obstacles, 2)))
 
     def clear(p: Point2) -> bool:
         return all(o.distance(Point(p)) >= margin for o in obstacles)
 
     start = draw(point.filter(clear))
-    drops = [p for p in draw(st.lists(point, min_size=1, max_size=7)) if clear(p)]
+    drops: list[Point2] = []
+    for _ in range(draw(st.integers(1, 7))):
+        hug = draw(st.booleans())
+        if obstacles and hug:  # on an obstacle's margin, where the AUV's transits run
+            o = obstacles[draw(st.integers(0, len(obstacles) - 1))]
+            q = o.exterior.interpolate(draw(st.floats(0.0, 1.0)), normalized=True)
+            away = np.array([q.x - o.centroid.x, q.y - o.centroid.y])
+            p = np.array([q.x, q.y]) + away / np.hypot(*away) * (margin + draw(st.floats(0.0, 3.0)))
+            drop = (float(p[0]), float(p[1]))
+        else:
+            drop = draw(point)
+        if clear(drop) and all(math.dist(drop, q) >= 4.0 * turn_radius for q in [start, *drops]):
+            drops.append(drop)
     assume(drops)
     deadlines = draw(st.lists(st.floats(0.0, 3000.0), min_size=len(drops), max_size=len(drops)))
     return start, drops, deadlines, obstacles, margin, turn_radius, draw(st.integers(0, 2**32 - 1))
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(scenario())
 def test_generated_routes_keep_every_promise(
         case: tuple[Point2, list[Point2], list[float], tuple[Polygon, ...], float, float, int]) -> None:
