@@ -155,7 +155,12 @@ class NavFilter:
 
     def update_usbl(self, slant: float, azimuth: float, beacon_xy: FloatArray, dz: float,
                     noise_scale: float = 1.0) -> UpdateResult:
-        """A USBL fix; ``noise_scale`` inflates R (see ``Fusion`` on correlated errors)."""
+        """A USBL fix; ``noise_scale`` inflates R (see ``Fusion`` on correlated errors).
+
+        Fused as ``[slant, azimuth]``; as the slant alone when steep
+        (``models.bearing_usable``); as the beacon's body-frame offset when the
+        beacon lies inside the position spread (``models.polar_usable``).
+        """
         r = noise_scale * models.usbl_noise(np.asarray(slant), np.asarray(azimuth), dz, self.params.usbl)
         beacon = np.asarray(beacon_xy, dtype=np.float64)
         args = {"beacon_xy": beacon, "dz": dz}

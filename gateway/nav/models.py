@@ -28,7 +28,10 @@ Conventions
 * USBL (passive, one-way travel time) from a beacon at local ``(bx, by)``,
   ``dz = beacon depth - AUV depth``: ``z = [slant range, azimuth]`` where
   azimuth is the bearing of the beacon clockwise from the bow,
-  ``atan2(by - y, bx - x) - theta``, wrapped.
+  ``atan2(by - y, bx - x) - theta``, wrapped. A fix is fused in that polar
+  form, as its range alone near the vertical (``bearing_usable``), or as the
+  beacon's body-frame offset when the beacon lies inside the position
+  spread (``polar_usable``, ``usbl_offset_h``).
 """
 
 from __future__ import annotations
@@ -205,15 +208,15 @@ def polar_usable(measured_horizontal: FloatArray | float, predicted_horizontal: 
     beacon lies inside the spread, the sigma points straddle it: their
     azimuths fan out over half a turn, the unscented mean and covariance
     (with this filter's large negative central weight) stop meaning anything
-    (``S`` even lost positive definiteness, so the gate passed every such
-    fix), and the cross-covariance loaded the bearing innovation onto the
-    heading and compass bias: a first fix from 50 m of dead-reckoning error
-    at 50 m range turned the heading 22 deg with a reported sigma of 1 deg.
-    Fused as a range alone, the same fix collapsed the position across the
-    line of sight just as wrongly. Both the estimate's and the measurement's
-    horizontal range must clear ``min_sigmas`` times the largest position
-    sigma: the sigma points sit about the estimate, the posterior on the
-    measured range.
+    (``S`` could lose positive definiteness: a negative Mahalanobis distance,
+    which no gate rejects), and the cross-covariance loaded the bearing
+    innovation onto the heading and compass bias: a first fix from 50 m of
+    dead-reckoning error at 50 m range turned the heading 22 deg with a
+    reported sigma of 1 deg. Fused as a range alone, the same fix collapsed
+    the position across the line of sight just as wrongly. Both the
+    estimate's and the measurement's horizontal range must clear
+    ``min_sigmas`` times the largest position sigma: the sigma points sit
+    about the estimate, the posterior on the measured range.
     """
     spread = min_sigmas * np.sqrt(largest_position_variance(p_xy))
     nearest = np.minimum(measured_horizontal, predicted_horizontal)

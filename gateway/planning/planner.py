@@ -82,8 +82,6 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     walk = place_calibration_points(path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
                                     rng=rng if irregular else None, allowed=allowed)
     calib = walk.points if use_beacons else ()
-    naive = walk if not irregular else place_calibration_points(
-        path, params, scenario.initial_covariance(), d_max, scenario.eta, dz)
 
     drops = [(c.x, c.y) for c in calib]
     # deadline in the AUV's clock; the USV's is shifted by the start delay found below
@@ -106,7 +104,8 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     lanes = [(lane.start, lane.end) for lane in coverage.lanes]
     stops = np.array([usv.points[i] for i in sorted(usv.drop_after + usv.decoy_after)]).reshape(-1, 2)
     concealment = concealment_score(lanes, stops, np.array(usv.points), coverage.spacing)
-    naive_points = np.array([(c.x, c.y) for c in naive.points if use_beacons]).reshape(-1, 2)
+    # the naive plan of the same beacons: each on the track where the error would reach V_max
+    naive_points = np.array([path.xy[c.threshold_step] for c in calib]).reshape(-1, 2)
     naive_concealment = concealment_score(lanes, naive_points, naive_usv_route(naive_points, scenario.usv_start),
                                           coverage.spacing)
 

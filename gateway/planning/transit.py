@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import networkx as nx
+import numpy as np
+import numpy.typing as npt
 from shapely.geometry import LineString, Point, Polygon
 from shapely.prepared import prep
 
@@ -87,6 +89,25 @@ class Transits:
         seg = LineString([a, b])
         return not any(p.intersects(seg) and k.intersection(seg).length > 1e-9
                        for p, k in zip(self._prepared, self._keep_out, strict=True))
+
+    def distances(self, points: list[Point2]) -> npt.NDArray[np.float64]:
+        """Shortest obstacle-free path lengths between all ``points`` (inf where none)."""
+        graph = self.graph.copy()
+        ends = [("point", i) for i in range(len(points))]
+        for (_, i), p in zip(ends, points, strict=True):
+            graph.add_node(("point", i))
+            for j, node in enumerate(self.nodes):
+                if self.visible(p, node):
+                    graph.add_edge(("point", i), j, weight=math.dist(p, node))
+            for k in range(i):
+                if math.dist(p, points[k]) < 1e-9 or self.visible(p, points[k]):
+                    graph.add_edge(("point", i), ("point", k), weight=math.dist(p, points[k]))
+        dist = np.full((len(points), len(points)), math.inf)
+        for i, end in enumerate(ends):
+            lengths = nx.single_source_dijkstra_path_length(graph, end, weight="weight")
+            for j, other in enumerate(ends):
+                dist[i, j] = lengths.get(other, math.inf)
+        return dist
 
     def path(self, start: Point2, goal: Point2) -> list[Point2]:
         for label, p in (("start", start), ("goal", goal)):

@@ -117,18 +117,22 @@ def segment_length(seg: Segment) -> float:
 # --------------------------------------------------------------------------
 # corner shapes (all in units of the turn radius; curvature scales as 1/size)
 
-_HANDLES = np.linspace(0.02, 1.0, 50)
-_T_COARSE = np.linspace(0.0, 1.0, 257)
+_HANDLES = np.linspace(0.02, 1.0, 25)
+_T_COARSE = np.linspace(0.0, 1.0, 129)
 _T_FINE = np.linspace(0.0, 1.0, 4097)
 
 
-def _corner_control(delta: float, k: np.ndarray) -> np.ndarray:
-    """Symmetric corner of deflection ``delta`` cut 1 along each edge, handles at ``1 - k``: (len(k), 4, 2)."""
-    u_in = np.array([1.0, 0.0])
-    u_out = np.array([math.cos(delta), math.sin(delta)])
-    n = len(k)
-    return np.stack([np.broadcast_to(-u_in, (n, 2)), -(1.0 - k)[:, None] * u_in,
-                     (1.0 - k)[:, None] * u_out, np.broadcast_to(u_out, (n, 2))], axis=1)
+def _corner_control(delta: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Symmetric corners of deflection ``delta`` (D,) cut 1 along each edge, handles at ``1 - k`` (D, K):
+    control points (D, K, 4, 2)."""
+    delta = np.asarray(delta, dtype=np.float64)[:, None, None]
+    k = np.asarray(k, dtype=np.float64)[..., None]
+    zero, one = np.zeros_like(delta), np.ones_like(delta)
+    u_in = np.concatenate([one, zero], axis=-1)
+    u_out = np.concatenate([np.cos(delta), np.sin(delta)], axis=-1)
+    shape = np.broadcast_shapes(u_out.shape, (*k.shape[:-1], 2))
+    return np.stack([np.broadcast_to(-u_in, shape), -(1.0 - k) * u_in, (1.0 - k) * u_out,
+                     np.broadcast_to(u_out, shape)], axis=-2)
 
 
 def _max_curvature(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -137,13 +141,22 @@ def _max_curvature(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 @functools.cache
-def _corner_handle(degrees: int) -> float:
-    """The handle ratio that minimises the corner's peak curvature, for a whole number of degrees."""
-    delta = math.radians(degrees)
-    coarse = _max_curvature(_corner_control(delta, _HANDLES), _T_COARSE)
-    best = float(_HANDLES[int(np.argmin(coarse))])
-    fine = np.linspace(max(best - 0.02, 0.005), min(best + 0.02, 1.0), 41)
-    return float(fine[int(np.argmin(_max_curvature(_corner_control(delta, fine), _T_COARSE)))])
+def _handle_table() -> np.ndarray:
+    """The handle ratio that minimises a corner's peak curvature, at every whole degree 0..179.
+
+    All degrees at once (a grid search, then a finer one about the best),
+    in a few blocks so the temporaries stay small.
+    """
+    out = np.zeros(180)
+    for first in range(1, 180, 30):
+        delta = np.radians(np.arange(first, min(first + 30, 180), dtype=np.float64))
+        coarse = _max_curvature(_corner_control(delta, np.broadcast_to(_HANDLES, (len(delta), len(_HANDLES)))),
+                                _T_COARSE)
+        best = _HANDLES[np.argmin(coarse, axis=1)]
+        fine = np.clip(best[:, None] + np.linspace(-0.04, 0.04, 41), 0.005, 1.0)
+        curv = _max_curvature(_corner_control(delta, fine), _T_COARSE)
+        out[first:first + len(delta)] = fine[np.arange(len(delta)), np.argmin(curv, axis=1)]
+    return out
 
 
 @functools.lru_cache(maxsize=4096)
@@ -156,8 +169,8 @@ def _corner(delta: float) -> tuple[float, float]:
     delta = abs(delta)
     if delta < 1e-12:
         return 0.0, 0.0
-    k = _corner_handle(round(math.degrees(delta)))
-    kappa = float(_max_curvature(_corner_control(delta, np.array([k])), _T_FINE)[0])
+    k = float(_handle_table()[min(round(math.degrees(delta)), 179)])
+    kappa = float(_max_curvature(_corner_control(np.array([delta]), np.array([[k]])), _T_FINE)[0, 0])
     return kappa * CURVATURE_SAFETY, k
 
 
@@ -169,7 +182,10 @@ def corner_cut(delta: float, turn_radius: float) -> float:
 @functools.cache
 def _cut_table() -> np.ndarray:
     """Unit corner cut at every whole degree 0..179, for choosing stop shapes quickly."""
-    return np.array([_corner(math.radians(d))[0] if d else 0.0 for d in range(180)])
+    delta = np.radians(np.arange(1, 180, dtype=np.float64))
+    handles = _handle_table()[1:, None]
+    cuts = _max_curvature(_corner_control(delta, handles), _T_FINE)[:, 0] * CURVATURE_SAFETY
+    return np.concatenate([[0.0], cuts])
 
 
 def _cut_approx(delta: np.ndarray) -> np.ndarray:

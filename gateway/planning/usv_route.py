@@ -64,13 +64,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import networkx as nx
 import numpy as np
-from shapely.geometry import LineString, Polygon
-from shapely.ops import unary_union
-from shapely.prepared import prep
+from shapely.geometry import Polygon
 
-from gateway.planning.transit import EDGE_TOLERANCE_M, Point2, TransitError, shortest_path, transit_ring
+from gateway.planning.transit import Point2, TransitError, Transits
 from gateway.planning.usv_curves import (
     WAYPOINT_SPACING,
     Cubic,
@@ -110,35 +107,6 @@ class UsvRoute:
 
 # --------------------------------------------------------------------------
 # order
-
-
-def _travel_distances(points: list[Point2], obstacles: tuple[Polygon, ...], margin: float) -> np.ndarray:
-    """Shortest obstacle-free path lengths between all points (the visibility graph of transit.py, once)."""
-    pts = np.asarray(points, dtype=float)
-    direct = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
-    if not obstacles:
-        return np.asarray(direct)
-    keep_out = unary_union([o.buffer(max(margin - EDGE_TOLERANCE_M, 0.0)) for o in obstacles])
-    blocked = prep(keep_out)
-
-    def visible(a: Point2, b: Point2) -> bool:
-        seg = LineString([a, b])
-        return not (blocked.intersects(seg) and keep_out.intersection(seg).length > 1e-9)
-
-    nodes = list(points)
-    for o in obstacles:
-        nodes.extend((float(x), float(y)) for x, y in transit_ring(o, margin).exterior.coords[:-1])
-    graph = nx.Graph()
-    graph.add_nodes_from(range(len(nodes)))
-    for i, j in itertools.combinations(range(len(nodes)), 2):
-        if (i < len(points) and j < len(points) and direct[i, j] < 1e-9) or visible(nodes[i], nodes[j]):
-            graph.add_edge(i, j, weight=math.dist(nodes[i], nodes[j]))
-    dist = np.full((len(points), len(points)), math.inf)
-    for i in range(len(points)):
-        lengths = nx.single_source_dijkstra_path_length(graph, i, weight="weight")
-        for j in range(len(points)):
-            dist[i, j] = lengths.get(j, math.inf)
-    return dist
 
 
 def _estimate(seq: list[int], dist: np.ndarray, deadlines: np.ndarray, speed: float) -> tuple[float, float]:
@@ -190,6 +158,7 @@ def _place_decoys(count: int, start: Point2, drops: list[Point2], obstacles: tup
                   margin: float, clearance_needed: float, spacing: float,
                   rng: np.random.Generator) -> list[Point2]:
     """Up to ``count`` random stops in the grown bounding box of start and drops, clear and reachable."""
+    transits = Transits(obstacles, margin)
     pts = np.asarray([start, *drops], dtype=float)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     grow = max(0.1 * float(np.hypot(*(hi - lo))), spacing)
@@ -203,7 +172,7 @@ def _place_decoys(count: int, start: Point2, drops: list[Point2], obstacles: tup
                 continue
             if obstacles:
                 try:
-                    shortest_path(start, p, obstacles, margin)
+                    transits.path(start, p)
                 except TransitError:
                     continue
             placed.append(p)
@@ -225,8 +194,8 @@ class _Built:
 
 
 def _build(start: Point2, stops: list[Point2], seq: list[int], obstacles: tuple[Polygon, ...], margin: float,
-           speed: float, turn_radius: float, clearance: list[float], legs: dict[tuple[int, int], list[Point2]]
-           ) -> _Built:
+           speed: float, turn_radius: float, clearance: list[float], legs: dict[tuple[int, int], list[Point2]],
+           graphs: dict[float, Transits]) -> _Built:
     """Legs, smoothing and waypoints for the stop ids ``seq`` (1-based; 0 is home)."""
     position = [start, *stops]
     wide = leg_margin(margin, turn_radius)
@@ -237,7 +206,9 @@ def _build(start: Point2, stops: list[Point2], seq: list[int], obstacles: tuple[
     for a, b in itertools.pairwise([0, *seq, 0]):
         m = min(wide, clearance[a], clearance[b])
         if (a, b) not in legs:
-            legs[(a, b)] = (shortest_path(position[a], position[b], obstacles, m)
+            if m not in graphs:
+                graphs[m] = Transits(obstacles, m)
+            legs[(a, b)] = (graphs[m].path(position[a], position[b])
                             if math.dist(position[a], position[b]) > 1e-9 else [position[a], position[b]])
         for p in legs[(a, b)][1:]:
             if math.dist(p, vertices[-1]) > 1e-9:
@@ -300,14 +271,15 @@ def plan_usv_route(start: Point2, drops: list[Point2], deadlines_s: list[float],
                                  leg_margin(margin, turn_radius) + reach, 2.0 * claim + turn_radius, rng)
     stops = [*drops, *decoy_points]
     deadlines = np.array([*deadlines_s, *([math.inf] * len(decoy_points))])
-    dist = _travel_distances([start, *stops], obstacles, max(floor, 0.0))
+    dist = Transits(obstacles, max(floor, 0.0)).distances([start, *stops])
     if not np.isfinite(dist[0]).all():
         raise TransitError(f"no obstacle-free USV transit from {start} to every drop point")
     clearances = [clearance(p, obstacles) for p in [start, *stops]]
     legs: dict[tuple[int, int], list[Point2]] = {}
+    graphs: dict[float, Transits] = {}  # visibility graphs by leg margin, built once
 
     def build(seq: list[int]) -> _Built:
-        return _build(start, stops, seq, obstacles, margin, speed, turn_radius, clearances, legs)
+        return _build(start, stops, seq, obstacles, margin, speed, turn_radius, clearances, legs, graphs)
 
     base = _deadline_order(len(drops), len(stops), deadlines, dist)
     shuffled = _random_order(base, dist, deadlines, speed, rng, slack_s)
