@@ -48,9 +48,16 @@ def without_current(item: object) -> tuple[int | float | str, ...]:
     return tuple(fields)
 
 
+# the shipped scenarios; the paper's at a d_max that gives it beacons
+SCENARIOS = [("quick", None), ("paper", 300.0)]
+
+
 @pytest.mark.asyncio
-async def test_qgc_plans_load_in_mavsdk_as_the_missions_we_upload(tmp_path: Path) -> None:
-    plan = make_plan(load_scenario("quick"))
+@pytest.mark.parametrize(("name", "d_max"), SCENARIOS)
+async def test_qgc_plans_load_in_mavsdk_as_the_missions_we_upload(tmp_path: Path, name: str,
+                                                                  d_max: float | None) -> None:
+    plan = make_plan(load_scenario(name), d_max=d_max)
+    assert plan.beacons
     paths = write_plan_outputs(plan, tmp_path)
     for name, expected in (("auv.plan", auv_mission(plan)), ("usv.plan", usv_mission(plan))):
         imported = await import_with_mavsdk(paths[name])
@@ -70,10 +77,11 @@ async def test_qgc_plans_load_in_mavsdk_as_the_missions_we_upload(tmp_path: Path
 
 
 @pytest.mark.asyncio
+@pytest.mark.parametrize(("name", "d_max"), SCENARIOS)
 async def test_wpl_files_upload_to_the_simulators_and_download_back_identical(
-        tmp_path: Path, isolated_netns: None) -> None:
-    scenario = load_scenario("quick")
-    plan = make_plan(scenario)
+        tmp_path: Path, isolated_netns: None, name: str, d_max: float | None) -> None:
+    scenario = load_scenario(name)
+    plan = make_plan(scenario, d_max=d_max)
     paths = write_plan_outputs(plan, tmp_path / "plan")
     auv_items = read_wpl(paths["auv.waypoints"].read_text())
     usv_items = read_wpl(paths["usv.waypoints"].read_text())

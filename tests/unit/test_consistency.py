@@ -6,12 +6,11 @@ and bias, compass white noise and Gauss-Markov bias, DVL white noise and
 scale factor) and USBL fixes with eq. 9's constant and random parts. NEES is
 taken over ``[x, y, theta, b]``, the states with a defined truth.
 
-Where this stands (see the navigation issue): without fixes the mean NEES
-stays at the 95 % chi-square band (median inside, peaks 5 % above its upper
-edge, from the unmodelled gyro bias); with fixes its median is 4 % above the
-band's upper edge and it peaks 70 % above it as a pass begins, because a
-pass's constant error is only approximated (``gateway.nav.fusion``). The bounds below hold those figures so that a
-change making the filter less consistent fails; they are not the band.
+The fixes of one pass share the beacon's constant error, and the filter
+weights them for it (``models.pass_inflation``): with fixes, the mean NEES
+keeps to the band at 99.5 % of the steps; without, at about 97 % (the
+gyro bias, which the filter does not model, shows as brief excursions a
+few per cent above the band's upper edge).
 """
 
 from __future__ import annotations

@@ -11,6 +11,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LineString, MultiPoint, Point, Polygon, box
 
+from gateway.planning.planner import make_plan
+from gateway.planning.scenario import load_scenario
 from gateway.planning.transit import Point2
 from gateway.planning.usv_curves import (
     MIN_CURVE_M,
@@ -294,3 +296,15 @@ def test_generated_routes_keep_every_promise(
     check_route(route, start, drops, deadlines, obstacles, margin, turn_radius)
     assert route == plan_usv_route(start, drops, deadlines, obstacles, margin, SPEED, turn_radius,
                                    np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize(("name", "d_max"), [("quick", 60.0), ("paper", 300.0)])
+def test_routes_of_the_shipped_scenarios_keep_every_promise(name: str, d_max: float) -> None:
+    sc = load_scenario(name)
+    plan = make_plan(sc, seed=0, d_max=d_max)
+    assert len(plan.beacons) >= 2
+    drops = [(b.x, b.y) for b in plan.beacons]
+    deadlines = [b.planned_time_s - sc.deadline_margin_s for b in plan.beacons]
+    route = plan_usv_route(sc.usv_start, drops, deadlines, sc.obstacles, sc.obstacle_margin_m, SPEED,
+                           sc.usv_turn_radius_m, np.random.default_rng(0))
+    check_route(route, sc.usv_start, drops, deadlines, sc.obstacles, sc.obstacle_margin_m, sc.usv_turn_radius_m)
