@@ -24,7 +24,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.scenario)
         overrides = {name: value for name, value in (
-            ("eta", args.eta), ("lane_overlap", args.overlap), ("obstacle_margin_m", args.margin))
+            ("eta", args.eta), ("lane_overlap", args.overlap), ("obstacle_margin_m", args.margin),
+            ("max_error_m", args.max_error))
             if value is not None}
         scenario = dataclasses.replace(scenario, **overrides)
         plan = make_plan(scenario, seed=args.seed, d_max=args.d_max, use_beacons=not args.no_beacons,
@@ -151,6 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="share of the swath adjacent lanes overlap (overrides the scenario)")
     p.add_argument("--margin", type=_fraction(0.0, 10_000.0), default=None,
                    help="obstacle safety margin (m) (overrides the scenario)")
+    p.add_argument("--max-error", type=_fraction(1.0, 20_000.0), default=None,
+                   help="calibrate before the predicted error passes this (m), even within the USBL's reach")
     p.add_argument("--on-track", action="store_true",
                    help="leave the drop points on the track (the naive, unconcealed plan)")
     p.add_argument("--decoys", type=int, default=None, help="decoy stops on the USV route (default: about half "

@@ -557,7 +557,7 @@ def calibration_window_s(plan: Plan) -> float:
     """
     dz = max((b.depth - plan.auv_depth_m for b in plan.beacons), default=0.0, key=abs)
     reach = math.sqrt(max(plan.d_max_m**2 - dz**2, 0.0))
-    return (reach + plan.eta * plan.d_max_m) / plan.auv_speed_mps
+    return (reach + plan.calibration_threshold_m) / plan.auv_speed_mps
 
 
 def calibration_hits(result: MonteCarloResult, window_s: float) -> metrics.CalibrationSuccess:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -136,6 +136,13 @@ def claims(ev: Evaluation) -> list[dict[str, Any]]:
         proposed, baseline = ev.row("proposed", d), ev.row("ukf_only", d)
         if proposed is None or baseline is None:
             continue
+        if not ev.plans[d].beacons:
+            out.append({"d_max_m": d, "claim": "the proposed method calibrates where the error would pass "
+                        "eta * d_max", "paper": "beacons at every d_max (figure 5)",
+                        "ours": f"no beacon: the predicted 95 % error never reaches "
+                                f"{ev.plans[d].calibration_threshold_m:g} m, so the plan is the UKF alone",
+                        "holds": None})
+            continue
         p_std = coverage_std(proposed["curves"]["coverage_histogram"])
         b_std = coverage_std(baseline["curves"]["coverage_histogram"])
         p_first, p_last = error_growth(proposed)
@@ -156,8 +163,8 @@ def claims(ev: Evaluation) -> list[dict[str, Any]]:
              "paper": "RMSE of the proposed method confined by the beacons (figure 10)",
              "ours": {"proposed_rmse_first_fifth_m": p_first, "proposed_rmse_last_fifth_m": p_last,
                       "ukf_only_rmse_first_fifth_m": b_first, "ukf_only_rmse_last_fifth_m": b_last,
-                      "bound_eta_d_max_m": ev.plans[d].eta * d},
-             "holds": p_last <= ev.plans[d].eta * d and p_last < b_last},
+                      "calibration_threshold_m": ev.plans[d].calibration_threshold_m},
+             "holds": p_last <= ev.plans[d].calibration_threshold_m and p_last < b_last},
         ]
     return out
 
@@ -183,7 +190,7 @@ def markdown(ev: Evaluation) -> str:
                      f"naive plan {p.naive_concealment_score:.3f}")
     lines += ["", "## Against the paper's claims", ""]
     for c in claims(ev):
-        verdict = "holds" if c["holds"] else "does not hold"
+        verdict = {True: "holds", False: "does not hold", None: "not applicable"}[c["holds"]]
         lines.append(f"* d_max {c['d_max_m']:g} m, *{c['claim']}*: {verdict}; ours: {_brief(c['ours'])}")
     lines += [""]
     titles = {"beacons": "Beacons and their range per d_max (paper figure 5)",
@@ -263,43 +270,47 @@ def _maps_figure(ev: Evaluation, path: Path) -> None:
     plt.close(fig)
 
 
-def _histogram_figure(ev: Evaluation, path: Path) -> None:
+def _per_d_max(ev: Evaluation, path: Path, draw: Callable[[Any, int, str, dict[str, Any]], None],
+               xlabel: str, ylabel: str, after: Callable[[Any, float], None] | None = None) -> None:
+    """One panel per d_max; ``draw(ax, k, method, row)`` adds each method's row to it."""
     fig, axes = _grid_axes(len(ev.d_max))
-    width = 0.8 / max(len(ev.methods), 1)
     for ax, d in zip(axes, ev.d_max, strict=False):
         for k, m in enumerate(ev.methods):
             row = ev.row(m, d)
-            if row is None:
-                continue
-            h = np.asarray(row["curves"]["coverage_histogram"], dtype=np.float64)
-            share = h / max(h.sum(), 1e-12)
-            ax.bar(np.arange(len(h)) + (k - (len(ev.methods) - 1) / 2) * width, share, width,
-                   color=METHOD_COLOURS[m], label=METHOD_LABELS[m])
-        ax.set_xlabel("coverage count")
-        ax.set_ylabel("share of the target")
-        ax.set_title(f"d_max {d:g} m")
-        ax.legend(fontsize=8)
-    _save(fig, path)
-
-
-def _error_figure(ev: Evaluation, path: Path) -> None:
-    fig, axes = _grid_axes(len(ev.d_max))
-    for ax, d in zip(axes, ev.d_max, strict=False):
-        for m in ev.methods:
-            row = ev.row(m, d)
-            if row is None:
-                continue
-            c = row["curves"]
-            t = np.asarray(c["time_s"]) / 3600.0
-            ax.fill_between(t, c["error_p05_m"], c["error_p95_m"], color=METHOD_COLOURS[m], alpha=0.18)
-            ax.plot(t, c["error_p50_m"], color=METHOD_COLOURS[m], label=f"{METHOD_LABELS[m]} median")
-            ax.plot(t, c["rmse_m"], color=METHOD_COLOURS[m], ls=":", lw=1, label=f"{METHOD_LABELS[m]} RMSE")
-        ax.axhline(ev.plans[d].eta * d, color="k", ls="--", lw=0.8, label="eta d_max")
-        ax.set_xlabel("mission time (h)")
-        ax.set_ylabel("horizontal position error (m)")
+            if row is not None:
+                draw(ax, k, m, row)
+        if after is not None:
+            after(ax, d)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
         ax.set_title(f"d_max {d:g} m")
         ax.legend(fontsize=7)
     _save(fig, path)
+
+
+def _histogram_figure(ev: Evaluation, path: Path) -> None:
+    width = 0.8 / max(len(ev.methods), 1)
+
+    def draw(ax: Any, k: int, m: str, row: dict[str, Any]) -> None:
+        h = np.asarray(row["curves"]["coverage_histogram"], dtype=np.float64)
+        ax.bar(np.arange(len(h)) + (k - (len(ev.methods) - 1) / 2) * width, h / max(h.sum(), 1e-12), width,
+               color=METHOD_COLOURS[m], label=METHOD_LABELS[m])
+
+    _per_d_max(ev, path, draw, "coverage count", "share of the target")
+
+
+def _error_figure(ev: Evaluation, path: Path) -> None:
+    def draw(ax: Any, k: int, m: str, row: dict[str, Any]) -> None:
+        c = row["curves"]
+        t = np.asarray(c["time_s"]) / 3600.0
+        ax.fill_between(t, c["error_p05_m"], c["error_p95_m"], color=METHOD_COLOURS[m], alpha=0.18)
+        ax.plot(t, c["error_p50_m"], color=METHOD_COLOURS[m], label=f"{METHOD_LABELS[m]} median")
+        ax.plot(t, c["rmse_m"], color=METHOD_COLOURS[m], ls=":", lw=1, label=f"{METHOD_LABELS[m]} RMSE")
+
+    def bound(ax: Any, d: float) -> None:
+        ax.axhline(ev.plans[d].calibration_threshold_m, color="k", ls="--", lw=0.8, label="V_max")
+
+    _per_d_max(ev, path, draw, "mission time (h)", "horizontal position error (m)", bound)
 
 
 def _rmse_figure(ev: Evaluation, path: Path) -> None:
@@ -320,17 +331,9 @@ def _rmse_figure(ev: Evaluation, path: Path) -> None:
 
 
 def _endpoint_figure(ev: Evaluation, path: Path) -> None:
-    fig, axes = _grid_axes(len(ev.d_max))
-    for ax, d in zip(axes, ev.d_max, strict=False):
-        for m in ev.methods:
-            row = ev.row(m, d)
-            if row is None:
-                continue
-            errors = np.asarray(row["curves"]["endpoint_errors_m"], dtype=np.float64)
-            ax.hist(errors, bins=30, density=True, histtype="step", lw=1.5, color=METHOD_COLOURS[m],
-                    label=METHOD_LABELS[m])
-        ax.set_xlabel("end-point error (m)")
-        ax.set_ylabel("density")
-        ax.set_title(f"d_max {d:g} m")
-        ax.legend(fontsize=8)
-    _save(fig, path)
+    def draw(ax: Any, k: int, m: str, row: dict[str, Any]) -> None:
+        errors = np.asarray(row["curves"]["endpoint_errors_m"], dtype=np.float64)
+        ax.hist(errors, bins=30, density=True, histtype="step", lw=1.5, color=METHOD_COLOURS[m],
+                label=METHOD_LABELS[m])
+
+    _per_d_max(ev, path, draw, "end-point error (m)", "density")

@@ -2,7 +2,8 @@
 
 Walk the path at the filter step and grow the predicted error (covariance
 with compass updates plus the eq. 4 bias). Where its 95 % radius reaches
-``V_max = eta * d_max`` a calibration point is due: the predicted error is
+``V_max = eta * d_max`` (or a lower ``max_error`` that the coverage asks
+for, when given) a calibration point is due: the predicted error is
 reset to what a USBL fix at that geometry leaves, and the walk goes on from
 there.
 
@@ -60,12 +61,17 @@ class ErrorWalk:
     radius: FloatArray  # predicted 95 % error radius per step, with the planned fixes
 
 
+def calibration_threshold(d_max: float, eta: float, max_error: float | None) -> float:
+    """The predicted error at which a fix is due: what a beacon can still correct, or less."""
+    return eta * d_max if max_error is None else min(eta * d_max, max_error)
+
+
 def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatArray,
                              d_max: float, eta: float, dz: float, use_compass: bool = True,
                              rng: np.random.Generator | None = None,
                              allowed: Callable[[float, float], bool] | None = None,
-                             max_advance: float = MAX_ADVANCE) -> ErrorWalk:
-    v_max = eta * d_max
+                             max_advance: float = MAX_ADVANCE, max_error: float | None = None) -> ErrorWalk:
+    v_max = calibration_threshold(d_max, eta, max_error)
     reach = math.sqrt(max(d_max**2 - dz**2, 0.0))  # horizontal range at which a beacon is heard
     n = len(path.u)
     prop = ErrorPropagator(params, p0, path, use_compass)

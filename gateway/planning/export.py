@@ -157,7 +157,7 @@ def plot_plan(plan: Plan, path: Path) -> None:
     t = [v / 60 for v in plan.predicted_time_s]
     err.plot(t, plan.predicted_radius_no_fix_m, color="#d62728", label="without beacons")
     err.plot(t, plan.predicted_radius_m, color="#1f77b4", label="with the planned beacons")
-    err.axhline(plan.eta * plan.d_max_m, color="k", ls=":", label=f"V_max = {plan.eta:g} d_max")
+    err.axhline(plan.calibration_threshold_m, color="k", ls=":", label=f"V_max = {plan.calibration_threshold_m:.0f} m")
     for b in plan.beacons:
         err.axvline(b.planned_time_s / 60, color="#999999", lw=0.6)
     err.set_xlabel("AUV mission time (min)")

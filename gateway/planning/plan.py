@@ -89,6 +89,8 @@ class Plan:
     concealment_by_reconstruction: dict[str, float] = field(default_factory=dict)
     # the scenario's sensor grades (planning.scenario.SensorGrades), for simulations of the plan
     sensor_grades: dict[str, float] = field(default_factory=dict)
+    # the predicted error at which the plan calibrates: eta * d_max, or less when the coverage asks
+    calibration_threshold_m: float = 0.0
 
     @property
     def path_length_m(self) -> float:

@@ -10,7 +10,7 @@ from shapely.geometry import Point
 from shapely.prepared import prep
 
 from gateway.nav.prediction import predict_error, sample_path
-from gateway.planning.beacons import place_calibration_points
+from gateway.planning.beacons import calibration_threshold, place_calibration_points
 from gateway.planning.concealment import concealment_score, naive_usv_route
 from gateway.planning.lanes import Coverage, keep_out, plan_lanes
 from gateway.planning.plan import Plan, PlannedBeacon, UsvWaypoint, Waypoint
@@ -80,7 +80,8 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
         return blocked is None or not blocked.contains(Point(x, y))
 
     walk = place_calibration_points(path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
-                                    rng=rng if irregular else None, allowed=allowed)
+                                    rng=rng if irregular else None, allowed=allowed,
+                                    max_error=scenario.max_error_m)
     calib = walk.points if use_beacons else ()
 
     drops = [(c.x, c.y) for c in calib]
@@ -114,7 +115,8 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     radius = walk.radius if use_beacons else radius_no_fix
     return Plan(
         scenario=scenario.name, origin=(frame.lat0, frame.lon0), seed=seed, d_max_m=d_max,
-        eta=scenario.eta, auv_speed_mps=scenario.auv_speed_mps, auv_depth_m=scenario.auv_depth_m,
+        eta=scenario.eta, calibration_threshold_m=calibration_threshold(d_max, scenario.eta, scenario.max_error_m),
+        auv_speed_mps=scenario.auv_speed_mps, auv_depth_m=scenario.auv_depth_m,
         auv_start_heading_deg=scenario.start_heading_deg, usv_speed_mps=scenario.usv_speed_mps,
         auv_start_delay_s=float(delay), sweep_direction_deg=math.degrees(coverage.direction),
         lane_spacing_m=scenario.lane_spacing_m, swath_each_side_m=scenario.swath_each_side_m,

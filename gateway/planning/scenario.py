@@ -75,6 +75,7 @@ class Scenario:
     usv_start: tuple[float, float]
     deadline_margin_s: float
     obstacle_margin_m: float
+    max_error_m: float | None = None  # calibrate before the error passes this too (coverage), not only eta d_max
 
     @property
     def lane_spacing_m(self) -> float:
@@ -321,6 +322,7 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
     step = plan_t.number("filter_step_s", 1.0, lo=0.05, hi=10.0)
     margin_s = plan_t.number("deadline_margin_s", 120.0, lo=0.0)
     obstacle_margin = plan_t.number("obstacle_margin_m", 50.0, lo=0.0)
+    max_error = plan_t.number("max_error_m", lo=0.0, lo_open=True) if "max_error_m" in plan_t.data else None
     plan_t.check_unknown()
 
     usv = root.table("usv")
@@ -341,5 +343,5 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
         initial_heading_sigma_deg=init_heading, auv_speed_mps=speed, auv_depth_m=depth, water_depth_m=water_depth,
         swath_each_side_m=swath, lane_overlap=overlap, d_max_m=d_max, eta=eta, usbl=usbl,
         sensors=grades, filter_step_s=step, usv_speed_mps=usv_speed, usv_turn_radius_m=turn_radius,
-        usv_start=usv_start, deadline_margin_s=margin_s, obstacle_margin_m=obstacle_margin,
+        usv_start=usv_start, deadline_margin_s=margin_s, obstacle_margin_m=obstacle_margin, max_error_m=max_error,
     )

@@ -286,3 +286,19 @@ def test_geojson_and_metric_geometry_together_is_an_error() -> None:
     data["area"]["geojson"] = "zone.geojson"
     with pytest.raises(ScenarioError, match=r"'area\.geojson'.*one way"):
         parse_scenario(data, "bad.toml")
+
+
+def test_a_coverage_error_cap_calibrates_sooner(paper: Scenario, paper_plans: dict[float, Plan]) -> None:
+    data = _paper_dict()
+    data["planner"]["max_error_m"] = 150.0
+    capped = parse_scenario(data, "capped")
+    assert capped.max_error_m == 150.0 and paper.max_error_m is None
+    for d in (300.0, 1000.0):
+        plan = make_plan(capped, seed=7, d_max=d)
+        assert plan.calibration_threshold_m == 150.0
+        assert max(plan.predicted_radius_m) <= 150.0 + 1e-9
+        assert len(plan.beacons) > len(paper_plans[d].beacons)
+    assert paper_plans[300.0].calibration_threshold_m == pytest.approx(0.9 * 300.0)
+    data["planner"]["max_error_m"] = -5.0
+    with pytest.raises(ScenarioError, match="'planner.max_error_m'"):
+        parse_scenario(data, "bad.toml")
