@@ -300,5 +300,5 @@ def test_a_coverage_error_cap_calibrates_sooner(paper: Scenario, paper_plans: di
         assert len(plan.beacons) > len(paper_plans[d].beacons)
     assert paper_plans[300.0].calibration_threshold_m == pytest.approx(0.9 * 300.0)
     data["planner"]["max_error_m"] = -5.0
-    with pytest.raises(ScenarioError, match="'planner.max_error_m'"):
+    with pytest.raises(ScenarioError, match=r"'planner\.max_error_m'"):
         parse_scenario(data, "bad.toml")
