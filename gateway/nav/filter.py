@@ -59,6 +59,12 @@ class FilterParams:
     def bias_process_var(self) -> float:
         return self.sigma_compass_bias**2 * (1.0 - self.bias_decay**2)
 
+    def initial_covariance(self, position_sigma_m: float, heading_sigma_rad: float) -> FloatArray:
+        """What the AUV knows as it dives, over (x, y, theta, compass bias, scale): the gateway's,
+        the planner's and the Monte Carlo's prior alike."""
+        return np.diag([position_sigma_m**2, position_sigma_m**2, heading_sigma_rad**2,
+                        self.sigma_compass_bias**2, self.sigma_scale**2])
+
 
 def nearest_positive_definite(a: FloatArray, floor: float = 1e-12) -> FloatArray:
     """Symmetrise and clip the eigenvalues to a small positive floor (broadcasting)."""

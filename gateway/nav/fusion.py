@@ -78,9 +78,8 @@ class StepRecord:
 class Fusion:
     def __init__(self, x0: float, y0: float, theta0: float, params: FilterParams, t0: float,
                  sigma_xy0: float = 1.0, sigma_theta0: float = math.radians(1.0)) -> None:
-        p0 = np.diag([sigma_xy0**2, sigma_xy0**2, sigma_theta0**2, params.sigma_compass_bias**2,
-                      params.sigma_scale**2])
-        self.filter = NavFilter(np.array([x0, y0, theta0, 0.0, 0.0]), p0, params, time=t0)
+        self.filter = NavFilter(np.array([x0, y0, theta0, 0.0, 0.0]),
+                                params.initial_covariance(sigma_xy0, sigma_theta0), params, time=t0)
         self.params = params
         self.counters: Counter[str] = Counter()
         self.depth = 0.0

@@ -16,7 +16,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from shapely.geometry import Point, Polygon
 
 from gateway.nav.filter import FilterParams
@@ -88,10 +87,8 @@ class Scenario:
 
     def initial_covariance(self) -> FloatArray:
         """What the AUV knows as it dives, over (x, y, theta, compass bias, scale)."""
-        return np.diag([self.initial_position_sigma_m**2, self.initial_position_sigma_m**2,
-                        math.radians(self.initial_heading_sigma_deg) ** 2,
-                        math.radians(self.sensors.compass_bias_sigma_deg) ** 2,
-                        self.filter_params().sigma_scale ** 2])
+        return self.filter_params().initial_covariance(self.initial_position_sigma_m,
+                                                       math.radians(self.initial_heading_sigma_deg))
 
     def filter_params(self) -> FilterParams:
         """The noise model the gateway's filter and the planner assume for these sensors."""
