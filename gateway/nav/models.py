@@ -290,11 +290,12 @@ def pass_inflation(k: FloatArray | float, random_to_constant: float) -> FloatArr
     ``R_k = k (k + 1) / 2``. Exact for a fixed geometry; along a pass the
     geometry turns, so it errs on the cautious side.
     """
+    if not random_to_constant > 0.0:
+        # no random part: a pass would hold one fix's information, and R_k be infinite
+        raise ValueError(f"random_to_constant must be positive, got {random_to_constant}")
     rho2 = random_to_constant**2
     a, b = 1.0 / (1.0 + rho2), rho2 / (1.0 + rho2)
     k = np.maximum(np.asarray(k, dtype=np.float64), 1.0)
-    if b == 0.0:  # no random part: only the first fix of a pass informs
-        return np.where(k <= 1.0, 1.0, np.inf)
     previous = np.maximum(k - 1.0, 1.0)
     later = k * (k - 1.0) * (a + b / k) * (a + b / previous) / b
     return np.asarray(np.where(k <= 1.0, 1.0, later))

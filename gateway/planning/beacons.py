@@ -78,6 +78,7 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
     radius = np.zeros(n + 1)
     radius[0] = prop.radius()
     # the propagator's state at every step since the last fix, to move a fix earlier
+    keep_history = rng is not None
     history = [prop.snapshot()]
     last_fix = 0
     points: list[CalibrationPoint] = []
@@ -86,7 +87,8 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
         r = prop.step(k)
         k += 1
         radius[k] = r
-        history.append(prop.snapshot())
+        if keep_history:
+            history.append(prop.snapshot())
         if r < v_max:
             continue
         j, x, y, offset = k, float(path.xy[k, 0]), float(path.xy[k, 1]), 0.0

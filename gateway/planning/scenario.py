@@ -301,7 +301,7 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
         rel_sound_speed_error=usbl_t.number("rel_sound_speed_error", 0.001, lo=0.0, hi=0.1),
         timing_error_s=usbl_t.number("timing_error_s", 5e-4, lo=0.0, hi=0.1),
         rel_phase_error=usbl_t.number("rel_phase_error", 0.01, lo=0.0, hi=0.5),
-        random_to_constant=usbl_t.number("random_to_constant", 1.0, lo=0.0, hi=10.0),
+        random_to_constant=usbl_t.number("random_to_constant", 1.0, lo=0.0, hi=10.0, lo_open=True),
         angle_floor_rad=math.radians(usbl_t.number("angle_floor_deg", 0.1, lo=0.0, hi=10.0)),
     )
     usbl_t.check_unknown()

@@ -440,3 +440,9 @@ def test_usv_mission_releases_each_beacon_after_its_drop_waypoint(beacon_plan: P
     navs = [it for it in items[1:] if it.command == mavlink.MAV_CMD_NAV_WAYPOINT]
     assert len(navs) == len(beacon_plan.usv_route) - 1
     assert all(it.z == 0.0 for it in navs)  # on the surface
+
+
+def test_error_usbl_without_random_error() -> None:
+    data = copy.deepcopy(QUICK)
+    data["usbl"]["random_to_constant"] = 0.0
+    assert "'usbl.random_to_constant'" in _error(data)

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import unary_union
@@ -187,12 +187,11 @@ def _generated(target: Polygon, obstacles: tuple[Polygon, ...], margin: float) -
 @given(_areas())
 def test_generated_plans_stay_clear_and_cover(area: tuple[Polygon, tuple[Polygon, ...], float]) -> None:
     target, obstacles, margin = area
-    if not target.is_valid or (obstacles and unary_union(obstacles).intersects(Point(0.0, 0.0).buffer(600.0))):
-        return
+    assume(target.is_valid)
+    assume(not (obstacles and unary_union(obstacles).intersects(Point(0.0, 0.0).buffer(600.0))))
     sc = _generated(target, obstacles, margin)
     free = free_area(sc.target, sc.obstacles, margin)
-    if free.area < 0.2 * sc.target.area:
-        return
+    assume(free.area >= 0.2 * sc.target.area)
     coverage = plan_lanes(sc.target, sc.obstacles, sc.lane_spacing_m, margin, sc.start, sc.end)
     route = auv_route(sc, coverage)
     _assert_clear([(x, y) for x, y, _ in route], sc.obstacles, margin)
