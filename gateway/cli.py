@@ -11,7 +11,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from gateway.links import netns
+from links import netns
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
@@ -92,19 +92,22 @@ def _fraction(low: float, high: float) -> Callable[[str], float]:
 
 
 def _cmd_gateway(args: argparse.Namespace) -> int:
-    from gateway.config import ConfigError, load_config
-    from gateway.links.clock import MissionClock
+    from gateway.config import load_config
+    from gateway.planning.plan import Plan
     from gateway.service import run_gateway
+    from links.clock import MissionClock
+    from protocols.settings import SettingsError
 
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(asctime)s gateway %(levelname)s %(name)s: %(message)s")
     try:
         config = load_config(args.config)
-    except ConfigError as exc:
+        plan = Plan.read(config.plan)
+    except SettingsError as exc:
         print(f"auvgw gateway: {exc}", file=sys.stderr)
         return 2
     t0 = args.t0 if args.t0 is not None else __import__("time").time()
-    return run_gateway(config, MissionClock(t0, args.scale))
+    return run_gateway(config, plan, MissionClock(t0, args.scale))
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:

@@ -12,18 +12,19 @@ by publishing the same CAN frames (``protocols/auv_nav.dbc``) and the same
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gateway.links.can_port import CanConfig
-from gateway.links.zenoh_port import ZenohConfig
+from links.can_port import CanConfig
+from links.zenoh_port import ZenohConfig
+from protocols.can_frames import FRAME_NAMES
+from protocols.settings import Reader, SettingsError, read_toml
 
 CONFIG_VERSION = 1
 
 
-class ConfigError(ValueError):
+class ConfigError(SettingsError):
     pass
 
 
@@ -36,6 +37,9 @@ class MavlinkConfig:
     usv_url: str = "udpout:127.0.0.1:14560"
     usv_system: int = 2
     nav_feed: bool = True
+
+
+MAVLINK_LIMITS = {name: (1.0, 255.0, False) for name in ("system_id", "component_id", "auv_system", "usv_system")}
 
 
 @dataclass(frozen=True)
@@ -56,41 +60,31 @@ class GatewayConfig:
 
 
 def load_config(path: Path) -> GatewayConfig:
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"cannot read gateway config {path}: {exc}") from None
-    return parse_config(data, base=Path(path).parent)
+    return parse_config(read_toml(path, "gateway config", ConfigError), base=Path(path).parent,
+                        source=f"gateway config {path}")
 
 
-def parse_config(data: dict[str, Any], base: Path = Path(".")) -> GatewayConfig:
-    def need(table: dict[str, Any], key: str, kind: type, where: str) -> Any:
-        if key not in table:
-            raise ConfigError(f"gateway config: field '{where}{key}' is missing")
-        if not isinstance(table[key], kind) or (isinstance(table[key], bool) and kind is not bool):
-            raise ConfigError(f"gateway config: field '{where}{key}' must be {kind.__name__}")
-        return table[key]
-
-    if data.get("version") != CONFIG_VERSION:
-        raise ConfigError(f"gateway config: field 'version' must be {CONFIG_VERSION}")
-    try:
-        can = CanConfig.from_dict(data.get("can", {}))
-        zenoh = ZenohConfig.from_dict(data.get("zenoh", {}))
-        mav = MavlinkConfig(**data.get("mavlink", {}))
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"gateway config: {exc}") from None
-    plan = base / need(data, "plan", str, "")
-    summary = data.get("summary")
-    latency = data.get("sensor_latency_s", {})
-    if not isinstance(latency, dict) or not all(isinstance(v, int | float) for v in latency.values()):
-        raise ConfigError("gateway config: field 'sensor_latency_s' must map frame names to seconds")
-    return GatewayConfig(
-        vehicle_id=need(data, "vehicle_id", str, ""), usv_id=data.get("usv_id", "usv1"), plan=plan,
-        summary=base / summary if isinstance(summary, str) else None, can=can, zenoh=zenoh, mavlink=mav,
-        sensor_latency_s={k: float(v) for k, v in latency.items()},
-        heartbeat_timeout_s=float(data.get("heartbeat_timeout_s", 60.0)),
-        upload_attempts=int(data.get("upload_attempts", 5)),
-        start_vehicles=bool(data.get("start_vehicles", True)),
-        start_at_s=float(data["start_at_s"]) if "start_at_s" in data else None,
-        status_period_s=float(data.get("status_period_s", 0.5)),
+def parse_config(data: dict[str, Any], base: Path = Path("."), source: str = "gateway config") -> GatewayConfig:
+    r = Reader(data, source, error=ConfigError)
+    version = r.integer("version")
+    if version != CONFIG_VERSION:
+        raise r.fail("version", f"is {version}, this gateway reads version {CONFIG_VERSION}")
+    mavlink = r.table("mavlink", required=False).dataclass(MavlinkConfig, MAVLINK_LIMITS)
+    if mavlink.auv_system == mavlink.usv_system:
+        raise r.fail("mavlink.usv_system", f"is {mavlink.usv_system}, the same as mavlink.auv_system: each "
+                     "autopilot needs its own system id (ArduPilot ships with 1: set SYSID_THISMAV on one)")
+    summary = r.text("summary", "")
+    config = GatewayConfig(
+        vehicle_id=r.text("vehicle_id"), usv_id=r.text("usv_id", "usv1"), plan=base / r.text("plan"),
+        summary=base / summary if summary else None,
+        can=CanConfig.read(r.table("can", required=False)),
+        zenoh=ZenohConfig.read(r.table("zenoh", required=False)), mavlink=mavlink,
+        sensor_latency_s=r.numbers_by_name("sensor_latency_s", tuple(FRAME_NAMES.values()), 0.0, 10.0),
+        heartbeat_timeout_s=r.number("heartbeat_timeout_s", 60.0, lo=0.0, hi=3600.0, lo_open=True),
+        upload_attempts=r.integer("upload_attempts", 5, lo=1, hi=100),
+        start_vehicles=r.flag("start_vehicles", True),
+        start_at_s=r.optional_number("start_at_s", lo=0.0),
+        status_period_s=r.number("status_period_s", 0.5, lo=0.01, hi=60.0),
     )
+    r.check_unknown()
+    return config

@@ -23,11 +23,11 @@ import numpy as np
 from shapely.geometry import Polygon
 from tqdm import tqdm
 
-from gateway.evaluation.run_report import Track, coverage_fraction, plot_run, position_errors
+from gateway.evaluation.run_report import Track, coverage_fraction, plot_run, plural, position_errors
 from gateway.launcher import System, SystemConfig, endpoint
-from gateway.links.zenoh_port import ZenohConfig, ZenohPort
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
+from links.zenoh_port import ZenohConfig, ZenohPort
 from protocols import payloads
 from protocols.acoustic import ACOUSTIC_ALL, BEACON_DEPLOYED_ALL, BeaconDeployed
 from protocols.geodesy import LocalFrame
@@ -199,7 +199,7 @@ async def run_demo(opts: DemoOptions) -> dict[str, Any]:
     beacon_xy = [frame.to_local(lat, lon) for lat, lon in beacons]
     plot_run(opts.out / "map.png", plan, truth, estimate, Track.from_samples(obs.usv_truth), beacon_xy,
              f"{plan.scenario}: coverage {report['coverage_fraction']:.1%}, "
-             f"max error {report['max_error_m']:.1f} m, {len(beacons)} beacons")
+             f"max error {report['max_error_m']:.1f} m, {plural(len(beacons), 'beacon')}")
     return report
 
 

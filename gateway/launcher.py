@@ -24,9 +24,10 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from gateway.links.zenoh_port import free_tcp_port
 from gateway.planning.plan import Plan
 from gateway.planning.scenario import Scenario
+from links.zenoh_port import free_tcp_port
+from protocols.settings import dumps_toml
 
 log = logging.getLogger(__name__)
 
@@ -162,44 +163,43 @@ class SystemConfig:
         sensors = {k: getattr(s.sensors, k) for k in s.sensors.__dataclass_fields__}
         can = {"interface": self.can_interface, "channel": self.can_channel}
         auv = {
-            "vehicle_id": self.vehicle_id, "system_id": 1, "mavlink_url": f"udpin:127.0.0.1:{p.mavlink_auv}",
-            "zenoh": {"listen": [endpoint(p.zenoh_auv)], "connect": [endpoint(p.zenoh_gateway)]},
-            "can": can, "origin": [s.frame.lat0, s.frame.lon0], "start": list(s.start),
+            "version": 1, "vehicle_id": self.vehicle_id, "system_id": 1,
+            "mavlink_url": f"udpin:127.0.0.1:{p.mavlink_auv}",
+            "origin": [s.frame.lat0, s.frame.lon0], "start": list(s.start),
             "start_heading_deg": s.start_heading_deg, "depth_m": s.auv_depth_m,
             "speed_mps": s.auv_speed_mps, "max_turn_rate_dps": 6.0, "lookahead_m": 25.0,
-            "sensors": sensors,
+            "seed": self.seed, "initial_position_sigma_m": s.initial_position_sigma_m,
+            "initial_heading_sigma_deg": 0.0,
+            "zenoh": {"listen": [endpoint(p.zenoh_auv)], "connect": [endpoint(p.zenoh_gateway)]},
+            "can": can, "sensors": sensors,
             "usbl": {"d_max_m": self.plan.d_max_m, "sound_speed": s.usbl.sound_speed,
                      "rel_sound_speed_error": s.usbl.rel_sound_speed_error,
                      "timing_error_s": s.usbl.timing_error_s, "rel_phase_error": s.usbl.rel_phase_error,
                      "random_to_constant": s.usbl.random_to_constant,
                      "angle_floor_rad": s.usbl.angle_floor_rad},
-            "seed": self.seed, "initial_position_sigma_m": s.initial_position_sigma_m,
-            "initial_heading_sigma_deg": 0.0,
         }
         usv = {
-            "vehicle_id": self.usv_id, "system_id": 2, "mavlink_url": f"udpin:127.0.0.1:{p.mavlink_usv}",
-            "zenoh": {"listen": [endpoint(p.zenoh_usv)], "connect": [endpoint(p.zenoh_gateway)]},
+            "version": 1, "vehicle_id": self.usv_id, "system_id": 2,
+            "mavlink_url": f"udpin:127.0.0.1:{p.mavlink_usv}",
             "origin": [s.frame.lat0, s.frame.lon0], "start": list(s.usv_start),
             "speed_mps": s.usv_speed_mps,
             "max_turn_rate_dps": max(math.degrees(s.usv_speed_mps / max(s.usv_turn_radius_m, 1.0)), 1.0),
             "lookahead_m": max(2.0 * s.usv_turn_radius_m, 10.0), "water_depth_m": s.water_depth_m,
             "beacon_slots": max(len(self.plan.beacons), 1),
+            "zenoh": {"listen": [endpoint(p.zenoh_usv)], "connect": [endpoint(p.zenoh_gateway)]},
         }
-        gateway = "\n".join([
-            "version = 1", f'vehicle_id = "{self.vehicle_id}"', f'usv_id = "{self.usv_id}"',
-            'plan = "plan.json"', 'summary = "gateway_summary.json"',
-            f"start_vehicles = {'true' if self.start_vehicles else 'false'}",
-            *([f"start_at_s = {self.start_at_s}"] if self.start_at_s is not None else []),
-            "[can]", f'interface = "{self.can_interface}"', f'channel = "{self.can_channel}"',
-            "[zenoh]", f'listen = ["{endpoint(p.zenoh_gateway)}"]', "connect = []",
-            "[mavlink]", f'auv_url = "udpout:127.0.0.1:{p.mavlink_auv}"',
-            f'usv_url = "udpout:127.0.0.1:{p.mavlink_usv}"', "",
-        ])
-        paths = {"plan": plan_path, "auv": self.out / "sim_auv.json", "usv": self.out / "sim_usv.json",
+        gateway = {
+            "version": 1, "vehicle_id": self.vehicle_id, "usv_id": self.usv_id, "plan": "plan.json",
+            "summary": "gateway_summary.json", "start_vehicles": self.start_vehicles,
+            "start_at_s": self.start_at_s, "can": can,
+            "zenoh": {"listen": [endpoint(p.zenoh_gateway)], "connect": []},
+            "mavlink": {"auv_url": f"udpout:127.0.0.1:{p.mavlink_auv}",
+                        "usv_url": f"udpout:127.0.0.1:{p.mavlink_usv}"},
+        }
+        paths = {"plan": plan_path, "auv": self.out / "sim_auv.toml", "usv": self.out / "sim_usv.toml",
                  "gateway": self.out / "gateway.toml"}
-        paths["auv"].write_text(json.dumps(auv, indent=1))
-        paths["usv"].write_text(json.dumps(usv, indent=1))
-        paths["gateway"].write_text(gateway)
+        for name, table in (("auv", auv), ("usv", usv), ("gateway", gateway)):
+            paths[name].write_text(dumps_toml(table))
         return paths
 
 

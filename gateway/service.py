@@ -20,28 +20,25 @@ from collections import Counter
 from typing import Any
 
 from gateway.config import GatewayConfig
-from gateway.links.can_port import CanPort
-from gateway.links.clock import MissionClock
-from gateway.links.mavlink_link import MavlinkLink
-from gateway.links.process import ready_line, run_until_signalled
-from gateway.links.vehicle_client import CommandError, VehicleClient, heartbeat_message
-from gateway.links.zenoh_port import Subscription, ZenohPort
 from gateway.nav.filter import FilterParams, NavState
 from gateway.nav.fusion import Beacon, Fusion
 from gateway.planning.missions import auv_mission, usv_mission
 from gateway.planning.plan import Plan
+from links.can_port import CanPort
+from links.clock import MissionClock
+from links.mavlink_link import MavlinkLink
+from links.process import ready_line, run_until_signalled
+from links.vehicle_client import CommandError, VehicleClient, heartbeat_message
+from links.zenoh_port import Subscription, ZenohPort
 from protocols import can_frames, payloads
 from protocols.acoustic import UsblPing, usbl_ping_key
 from protocols.geodesy import LocalFrame
-from protocols.mavlink_codec import MavlinkCodec, mavlink
+from protocols.mavlink_codec import AUTO_MODE, MavlinkCodec, mavlink
 from protocols.mission import MissionError, MissionItem
 from protocols.telemetry import STATUS_KEY, GatewayStatus, NavEstimate, nav_key
 
 log = logging.getLogger("gateway")
 
-ARDUSUB_AUTO = 3
-ROVER_AUTO = 10
-MISSION_STATE_COMPLETE = 5
 GPS_INPUT_IGNORE = (mavlink.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ | mavlink.GPS_INPUT_IGNORE_FLAG_VEL_VERT
                     | mavlink.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY | mavlink.GPS_INPUT_IGNORE_FLAG_VDOP
                     | mavlink.GPS_INPUT_IGNORE_FLAG_VERTICAL_ACCURACY)
@@ -152,11 +149,11 @@ class Gateway:
                 await self.clock.sleep_until(self.config.start_at_s)
             t_usv = self.clock.now()
             if len(usv_items) > 1:  # item 0 is home: a route of only home has nothing to fly
-                await self._start(usv, ROVER_AUTO)
+                await self._start(usv, AUTO_MODE[mavlink.MAV_TYPE_SURFACE_BOAT])
                 self.mission["usv_started"] = True
                 log.info("USV started at t=%.1f; AUV follows after %.0f s", t_usv, self.plan.auv_start_delay_s)
             await self.clock.sleep_until(t_usv + self.plan.auv_start_delay_s)
-            await self._start(auv, ARDUSUB_AUTO)
+            await self._start(auv, AUTO_MODE[mavlink.MAV_TYPE_SUBMARINE])
             self.mission["auv_started"] = True
             log.info("AUV started at t=%.1f", self.clock.now())
         except CommandError as exc:
@@ -202,7 +199,7 @@ class Gateway:
                 self.mission[f"{name}_seq"] = msg.seq
                 self.mission[f"{name}_total"] = msg.total
                 self.mission[f"{name}_state"] = msg.mission_state
-                if msg.mission_state == MISSION_STATE_COMPLETE and self.mission[f"{name}_started"]:
+                if msg.mission_state == mavlink.MISSION_STATE_COMPLETE and self.mission[f"{name}_started"]:
                     if not self.mission[f"{name}_complete"]:
                         log.info("%s mission complete", name.upper())
                     self.mission[f"{name}_complete"] = True
@@ -297,5 +294,5 @@ class Gateway:
             await asyncio.sleep(self.config.status_period_s)
 
 
-def run_gateway(config: GatewayConfig, clock: MissionClock) -> int:
-    return run_until_signalled(Gateway(config, Plan.read(config.plan), clock).run)
+def run_gateway(config: GatewayConfig, plan: Plan, clock: MissionClock) -> int:
+    return run_until_signalled(Gateway(config, plan, clock).run)

@@ -2,7 +2,7 @@
 
 This module is a pure codec in the style of h11: bytes in, frozen dataclasses
 out, and back. It opens no bus, imports no python-can and reads no clock; the
-CAN link adapter in ``gateway.links`` owns the bus and stamps each decoded
+CAN link adapter in ``links`` owns the bus and stamps each decoded
 frame with its receive time mapped onto mission time.
 
 The byte layout is written with :mod:`struct` rather than read from the DBC at

@@ -27,7 +27,14 @@ from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # type: ignore[import-untyped,unused-ignore]
 
-__all__ = ["MavMessage", "MavlinkCodec", "mavlink"]
+__all__ = ["AUTO_MODE", "MavMessage", "MavlinkCodec", "mavlink"]
+
+#: ArduPilot's AUTO flight mode (``custom_mode``) per vehicle type: ArduSub for the
+#: AUV, Rover for the boat. Every mode number of the system comes from here.
+AUTO_MODE: dict[int, int] = {
+    mavlink.MAV_TYPE_SUBMARINE: mavlink.SUB_MODE_AUTO,
+    mavlink.MAV_TYPE_SURFACE_BOAT: mavlink.ROVER_MODE_AUTO,
+}
 
 #: A pymavlink message object (``mavlink.MAVLink_message`` or a subclass).
 #: pymavlink ships no type information, so this is deliberately ``Any``.

@@ -1,16 +1,38 @@
-"""``python -m sim_usv --config sim_usv.json --t0 T0 --scale S``: the simulated USV.
+"""``python -m sim_usv --config sim_usv.toml --t0 T0 --scale S``: the simulated USV.
 
-Follows its uploaded route on its own GNSS (truth), and at every
+A boat that ArduPilot Rover's clients accept (MAVLink on ``mavlink_url``).
+It follows its uploaded route on its own GNSS (truth), and at every
 MAV_CMD_DO_GRIPPER release (param1 = beacon slot, param2 = 0) deploys a
-beacon on the seabed below it, which from then on transmits once a second
-on ``acoustic/beacon/{id}/tx``. Readiness and summary lines as sim_vehicle.
+beacon on the seabed below it, announces it on
+``usv/{vehicle_id}/beacon/deployed`` and from then on lets it transmit once
+a second on ``acoustic/beacon/{id}/tx`` (Zenoh).
+
+The configuration file (TOML; every field but the four marked required has
+the default shown):
+
+    version = 1                            # required
+    mavlink_url = "udpin:127.0.0.1:14560"  # required
+    origin = [43.2, 5.3]                   # required: lat, lon of the local frame's origin
+    water_depth_m = 60.0                   # required: beacons rest on the seabed
+    vehicle_id = "usv1"
+    system_id = 2
+    start = [0.0, 0.0]                     # north, east metres about the origin
+    speed_mps = 4.0
+    max_turn_rate_dps = 10.0
+    lookahead_m = 40.0
+    beacon_slots = 8                       # release slots 1..beacon_slots
+    [zenoh]
+    listen = []
+    connect = ["tcp/127.0.0.1:7447"]
+
+Readiness and summary lines as sim_vehicle; a bad file exits 2 with one
+line naming the field.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import logging
 import math
 import sys
@@ -18,24 +40,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gateway.links.clock import MissionClock
-from gateway.links.mavlink_link import MavlinkLink
-from gateway.links.process import ready_line, run_until_signalled
-from gateway.links.zenoh_port import ZenohConfig, ZenohPort
+from links.clock import MissionClock
+from links.mavlink_link import MavlinkLink
+from links.process import ready_line, run_until_signalled
+from links.zenoh_port import ZenohConfig, ZenohPort
 from protocols import payloads
 from protocols.acoustic import BeaconDeployed, BeaconTx, beacon_deployed_key, beacon_tx_key
 from protocols.geodesy import LocalFrame
 from protocols.mavlink_codec import MavlinkCodec, mavlink
 from protocols.mission import MissionItem
+from protocols.settings import Reader, SettingsError, read_toml
 from protocols.telemetry import Truth, truth_key
 from sim_vehicle.autopilot import MavlinkVehicle
 from sim_vehicle.dynamics import Body, line_of_sight_heading
 
 log = logging.getLogger("sim_usv")
 
+CONFIG_VERSION = 1
 PHYSICS_HZ = 10.0
 PING_PERIOD_S = 1.0
-GRIPPER_RELEASE = 0
 
 
 @dataclass(frozen=True)
@@ -54,14 +77,23 @@ class UsvSimConfig:
 
     @classmethod
     def read(cls, path: Path) -> UsvSimConfig:
-        d = json.loads(Path(path).read_text())
-        return cls(
-            vehicle_id=d["vehicle_id"], system_id=int(d["system_id"]), mavlink_url=d["mavlink_url"],
-            zenoh=ZenohConfig.from_dict(d["zenoh"]), origin=tuple(d["origin"]), start=tuple(d["start"]),
-            speed_mps=d["speed_mps"], max_turn_rate_dps=d["max_turn_rate_dps"],
-            lookahead_m=d["lookahead_m"], water_depth_m=d["water_depth_m"],
-            beacon_slots=int(d["beacon_slots"]),
+        r = Reader(read_toml(path, "sim_usv config"), f"sim_usv config {path}")
+        version = r.integer("version")
+        if version != CONFIG_VERSION:
+            raise r.fail("version", f"is {version}, this simulator reads version {CONFIG_VERSION}")
+        config = cls(
+            vehicle_id=r.text("vehicle_id", "usv1"), system_id=r.integer("system_id", 2, lo=1, hi=255),
+            mavlink_url=r.text("mavlink_url"), zenoh=ZenohConfig.read(r.table("zenoh", required=False)),
+            origin=r.pair("origin", what="[lat, lon] in degrees"),
+            start=r.pair("start", (0.0, 0.0), what="[north, east] in metres"),
+            speed_mps=r.number("speed_mps", 4.0, lo=0.0, hi=20.0, lo_open=True),
+            max_turn_rate_dps=r.number("max_turn_rate_dps", 10.0, lo=0.0, hi=180.0, lo_open=True),
+            lookahead_m=r.number("lookahead_m", 40.0, lo=0.0, hi=1000.0, lo_open=True),
+            water_depth_m=r.number("water_depth_m", lo=0.0, hi=11000.0, lo_open=True),
+            beacon_slots=r.integer("beacon_slots", 8, lo=1, hi=255),
         )
+        r.check_unknown()
+        return config
 
 
 class UsvSim:
@@ -81,7 +113,8 @@ class UsvSim:
         if item.command != mavlink.MAV_CMD_DO_GRIPPER:
             return
         slot = int(item.param1)
-        if int(item.param2) != GRIPPER_RELEASE or not 1 <= slot <= self.c.beacon_slots or slot in self.deployed:
+        released = int(item.param2) == mavlink.GRIPPER_ACTION_RELEASE
+        if not released or not 1 <= slot <= self.c.beacon_slots or slot in self.deployed:
             self.rejected_releases += 1
             log.warning("ignoring gripper command slot=%s action=%s", item.param1, item.param2)
             return
@@ -138,14 +171,20 @@ class UsvSim:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="sim_usv", description=__doc__)
+    parser = argparse.ArgumentParser(prog="sim_usv", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", type=Path, required=True)
     parser.add_argument("--t0", type=float, required=True)
     parser.add_argument("--scale", type=float, default=1.0)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s sim_usv %(levelname)s %(message)s")
-    return run_until_signalled(UsvSim(UsvSimConfig.read(args.config), MissionClock(args.t0, args.scale)).run)
+    try:
+        config = UsvSimConfig.read(args.config)
+    except SettingsError as exc:
+        print(f"sim_usv: {exc}", file=sys.stderr)
+        return 2
+    return run_until_signalled(UsvSim(config, MissionClock(args.t0, args.scale)).run)
 
 
 if __name__ == "__main__":

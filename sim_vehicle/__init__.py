@@ -2,5 +2,5 @@
 
 Never imports the gateway's estimator or planner: its noise must not be the
 estimator's assumption by construction. It shares only the I/O adapters
-(``gateway.links``) and the wire formats (``protocols``).
+(``links``) and the wire formats (``protocols``).
 """

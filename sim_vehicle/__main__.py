@@ -1,15 +1,52 @@
-"""``python -m sim_vehicle --config sim_auv.json --t0 T0 --scale S``: the simulated AUV.
+"""``python -m sim_vehicle --config sim_auv.toml --t0 T0 --scale S``: the simulated AUV.
+
+A vehicle that ArduSub's clients accept (MAVLink on ``mavlink_url``: point
+QGroundControl or MAVSDK at it), with truth dynamics steered on the
+navigation feed it receives (GPS_INPUT), its DVL, IMU and depth sensor on the
+CAN bus (``[can]``, frames of ``protocols/auv_nav.dbc``) and a passive USBL
+receiver that hears the beacons on Zenoh (``[zenoh]``) and publishes
+``auv/{vehicle_id}/usbl/ping``. ``--t0`` is the mission epoch (wall-clock
+seconds) and ``--scale`` the mission seconds per wall second, the same for
+every process of a run.
+
+The configuration file (TOML; every field but the four marked required has
+the default shown):
+
+    version = 1                            # required
+    mavlink_url = "udpin:127.0.0.1:14550"  # required: where it listens for a GCS
+    origin = [43.2, 5.3]                   # required: lat, lon of the local frame's origin
+    depth_m = 30.0                         # required: depth the AUV holds
+    vehicle_id = "auv1"
+    system_id = 1
+    start = [0.0, 0.0]                     # north, east metres about the origin
+    start_heading_deg = 0.0
+    speed_mps = 2.0
+    max_turn_rate_dps = 6.0
+    lookahead_m = 25.0
+    seed = 0                               # every sensor error is drawn from it
+    initial_position_sigma_m = 0.0         # the launch fix's error
+    initial_heading_sigma_deg = 0.0
+    [zenoh]
+    listen = []
+    connect = ["tcp/127.0.0.1:7447"]       # the gateway's endpoint
+    [can]                                  # any python-can interface
+    interface = "udp_multicast"            # needs `auvgw netns`; or "socketcan" with channel "vcan0"
+    channel = "239.74.163.2"
+    [sensors]                              # error terms: sim_vehicle.sensors.SensorConfig
+    dvl_sigma_mps = 0.02
+    [usbl]                                 # eq. 9's budget: sim_vehicle.usbl_receiver.UsblConfig
+    d_max_m = 120.0                        # required
 
 Prints one JSON line ``{"ready": true, "mavlink_port": N}`` on stdout once
 its links are up (the launcher's readiness signal), runs until SIGINT or
-SIGTERM, then prints ``{"summary": {...}}`` and exits 0.
+SIGTERM, then prints ``{"summary": {...}}`` and exits 0. A bad file exits 2
+with one line naming the field.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import logging
 import math
 import sys
@@ -19,15 +56,16 @@ from typing import Any
 
 import numpy as np
 
-from gateway.links.can_port import CanConfig, CanPort
-from gateway.links.clock import MissionClock
-from gateway.links.mavlink_link import MavlinkLink
-from gateway.links.process import ready_line, run_until_signalled
-from gateway.links.zenoh_port import ZenohConfig, ZenohPort
+from links.can_port import CanConfig, CanPort
+from links.clock import MissionClock
+from links.mavlink_link import MavlinkLink
+from links.process import ready_line, run_until_signalled
+from links.zenoh_port import ZenohConfig, ZenohPort
 from protocols import can_frames, payloads
 from protocols.acoustic import BEACON_TX_ALL, BeaconTx, usbl_ping_key
 from protocols.geodesy import LocalFrame
 from protocols.mavlink_codec import MavlinkCodec, MavMessage, mavlink
+from protocols.settings import Limits, Reader, SettingsError, read_toml
 from protocols.telemetry import Truth, truth_key
 from sim_vehicle.autopilot import MavlinkVehicle
 from sim_vehicle.dynamics import Body, line_of_sight_heading
@@ -38,6 +76,19 @@ log = logging.getLogger("sim_vehicle")
 
 PHYSICS_HZ = 20.0
 TRUTH_HZ = 2.0
+
+
+CONFIG_VERSION = 1
+SENSOR_LIMITS: Limits = {
+    "dvl_rate_hz": (0.0, 1000.0, True), "imu_rate_hz": (0.0, 1000.0, True),
+    "compass_bias_tau_s": (0.0, math.inf, True), "dvl_dropout_s": (0.0, 86400.0, False),
+    "d_max_m": (0.0, 20000.0, True), "sound_speed": (1300.0, 1700.0, False),
+    "latency_s": (0.0, 60.0, False), "random_to_constant": (0.0, 10.0, False),
+    **{name: (0.0, math.inf, False) for name in (
+        "dvl_sigma_mps", "dvl_scale_factor_sigma", "dvl_dropout_per_hour", "gyro_arw_deg_rt_s",
+        "gyro_bias_deg_s", "compass_sigma_deg", "compass_bias_sigma_deg", "depth_sigma_m",
+        "rel_sound_speed_error", "timing_error_s", "rel_phase_error", "angle_floor_rad")},
+}
 
 
 @dataclass(frozen=True)
@@ -62,17 +113,30 @@ class AuvSimConfig:
 
     @classmethod
     def read(cls, path: Path) -> AuvSimConfig:
-        d = json.loads(Path(path).read_text())
-        return cls(
-            vehicle_id=d["vehicle_id"], system_id=int(d["system_id"]), mavlink_url=d["mavlink_url"],
-            zenoh=ZenohConfig.from_dict(d["zenoh"]), can=CanConfig.from_dict(d["can"]),
-            origin=tuple(d["origin"]), start=tuple(d["start"]), start_heading_deg=d["start_heading_deg"],
-            depth_m=d["depth_m"], speed_mps=d["speed_mps"], max_turn_rate_dps=d["max_turn_rate_dps"],
-            lookahead_m=d["lookahead_m"], sensors=SensorConfig(**d["sensors"]),
-            usbl=UsblConfig(**d["usbl"]), seed=int(d["seed"]),
-            initial_position_sigma_m=d.get("initial_position_sigma_m", 0.0),
-            initial_heading_sigma_deg=d.get("initial_heading_sigma_deg", 0.0),
+        r = Reader(read_toml(path, "sim_vehicle config"), f"sim_vehicle config {path}")
+        version = r.integer("version")
+        if version != CONFIG_VERSION:
+            raise r.fail("version", f"is {version}, this simulator reads version {CONFIG_VERSION}")
+        config = cls(
+            vehicle_id=r.text("vehicle_id", "auv1"), system_id=r.integer("system_id", 1, lo=1, hi=255),
+            mavlink_url=r.text("mavlink_url"),
+            zenoh=ZenohConfig.read(r.table("zenoh", required=False)),
+            can=CanConfig.read(r.table("can", required=False)),
+            origin=r.pair("origin", what="[lat, lon] in degrees"),
+            start=r.pair("start", (0.0, 0.0), what="[north, east] in metres"),
+            start_heading_deg=r.number("start_heading_deg", 0.0, lo=-360.0, hi=360.0),
+            depth_m=r.number("depth_m", lo=0.0, hi=6000.0),
+            speed_mps=r.number("speed_mps", 2.0, lo=0.0, hi=10.0, lo_open=True),
+            max_turn_rate_dps=r.number("max_turn_rate_dps", 6.0, lo=0.0, hi=90.0, lo_open=True),
+            lookahead_m=r.number("lookahead_m", 25.0, lo=0.0, hi=1000.0, lo_open=True),
+            sensors=r.table("sensors", required=False).dataclass(SensorConfig, SENSOR_LIMITS),
+            usbl=r.table("usbl").dataclass(UsblConfig, SENSOR_LIMITS),
+            seed=r.integer("seed", 0, lo=0),
+            initial_position_sigma_m=r.number("initial_position_sigma_m", 0.0, lo=0.0, hi=1000.0),
+            initial_heading_sigma_deg=r.number("initial_heading_sigma_deg", 0.0, lo=0.0, hi=180.0),
         )
+        r.check_unknown()
+        return config
 
 
 class AuvSim:
@@ -190,15 +254,20 @@ class AuvSim:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="sim_vehicle", description=__doc__)
+    parser = argparse.ArgumentParser(prog="sim_vehicle", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", type=Path, required=True)
     parser.add_argument("--t0", type=float, required=True, help="mission epoch, wall-clock seconds")
     parser.add_argument("--scale", type=float, default=1.0, help="mission seconds per wall second")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s sim_vehicle %(levelname)s %(message)s")
-    sim = AuvSim(AuvSimConfig.read(args.config), MissionClock(args.t0, args.scale))
-    return run_until_signalled(sim.run)
+    try:
+        config = AuvSimConfig.read(args.config)
+    except SettingsError as exc:
+        print(f"sim_vehicle: {exc}", file=sys.stderr)
+        return 2
+    return run_until_signalled(AuvSim(config, MissionClock(args.t0, args.scale)).run)
 
 
 if __name__ == "__main__":

@@ -17,19 +17,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from gateway.links.mavlink_link import MavlinkLink
+from links.mavlink_link import MavlinkLink
 from protocols.geodesy import LocalFrame
-from protocols.mavlink_codec import MavMessage, mavlink
+from protocols.mavlink_codec import AUTO_MODE, MavMessage, mavlink
 from protocols.mission import MissionItem, MissionReceiver, MissionStored
 
 log = logging.getLogger(__name__)
 
-MISSION_STATE_NO_MISSION = 1
-MISSION_STATE_NOT_STARTED = 2
-MISSION_STATE_ACTIVE = 3
-MISSION_STATE_COMPLETE = 5
-
-AUTO_MODE = {mavlink.MAV_TYPE_SUBMARINE: 3, mavlink.MAV_TYPE_SURFACE_BOAT: 10}  # ArduSub, Rover
 NAV_COMMANDS = {mavlink.MAV_CMD_NAV_WAYPOINT}
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
@@ -168,13 +162,13 @@ class MavlinkVehicle:
     def send_mission_current(self) -> None:
         nav = len(self.mission)
         if nav < 2:
-            state = MISSION_STATE_NO_MISSION
+            state = mavlink.MISSION_STATE_NO_MISSION
         elif self.completed:
-            state = MISSION_STATE_COMPLETE
+            state = mavlink.MISSION_STATE_COMPLETE
         elif self.running:
-            state = MISSION_STATE_ACTIVE
+            state = mavlink.MISSION_STATE_ACTIVE
         else:
-            state = MISSION_STATE_NOT_STARTED
+            state = mavlink.MISSION_STATE_NOT_STARTED
         self.link.send(mavlink.MAVLink_mission_current_message(self.current, max(nav - 1, 0), state, 0))
 
     # -- mission execution ------------------------------------------------------------

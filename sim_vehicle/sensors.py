@@ -19,17 +19,19 @@ from protocols.can_frames import Depth, DvlVelocity, ImuAttitude, ImuRate
 
 @dataclass(frozen=True)
 class SensorConfig:
-    dvl_sigma_mps: float
-    dvl_scale_factor_sigma: float
-    dvl_rate_hz: float
-    dvl_dropout_per_hour: float
-    gyro_arw_deg_rt_s: float
-    gyro_bias_deg_s: float
-    imu_rate_hz: float
-    compass_sigma_deg: float
-    compass_bias_sigma_deg: float
-    compass_bias_tau_s: float
-    depth_sigma_m: float
+    """Error terms of the simulated sensors (a small AUV's DVL, fibre-optic gyro and compass)."""
+
+    dvl_sigma_mps: float = 0.02
+    dvl_scale_factor_sigma: float = 0.001
+    dvl_rate_hz: float = 5.0
+    dvl_dropout_per_hour: float = 0.0
+    gyro_arw_deg_rt_s: float = 0.05
+    gyro_bias_deg_s: float = 0.0005
+    imu_rate_hz: float = 10.0
+    compass_sigma_deg: float = 1.0
+    compass_bias_sigma_deg: float = 1.5
+    compass_bias_tau_s: float = 1800.0
+    depth_sigma_m: float = 0.05
     dvl_dropout_s: float = 60.0
 
 

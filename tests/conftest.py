@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from gateway.links import netns
+from links import netns
 
 
 def _children() -> list[str]:

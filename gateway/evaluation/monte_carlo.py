@@ -81,7 +81,7 @@ from gateway.nav.filter import FilterParams, NavFilter
 from gateway.nav.fusion import PASS_GAP_S
 from gateway.nav.models import FloatArray
 from gateway.planning.missions import AUV_ACCEPTANCE_M
-from gateway.planning.plan import Plan
+from gateway.planning.plan import Plan, is_swept
 from sim_vehicle.batch import StepSensors, usbl_axis_sigma
 from sim_vehicle.sensors import SensorConfig
 
@@ -182,9 +182,7 @@ class NominalTrack:
 
 def swept_legs(plan: Plan) -> BoolArray:
     """Per leg ``route[j] -> route[j + 1]``: whether the sonar sweeps it (``Plan.swept_legs``' rule)."""
-    kinds = [w.kind for w in plan.auv_route]
-    return np.array([a in ("lane_start", "lane") and b in ("lane", "lane_end")
-                     for a, b in itertools.pairwise(kinds)], dtype=bool)
+    return np.array([is_swept(a.kind, b.kind) for a, b in itertools.pairwise(plan.auv_route)], dtype=bool)
 
 
 def nominal_track(plan: Plan, step_s: float) -> NominalTrack:
@@ -556,8 +554,7 @@ def calibration_window_s(plan: Plan) -> float:
     point, at the plan's speed.
     """
     dz = max((b.depth - plan.auv_depth_m for b in plan.beacons), default=0.0, key=abs)
-    reach = math.sqrt(max(plan.d_max_m**2 - dz**2, 0.0))
-    return (reach + plan.calibration_threshold_m) / plan.auv_speed_mps
+    return (models.horizontal_reach(plan.d_max_m, dz) + plan.calibration_threshold_m) / plan.auv_speed_mps
 
 
 def calibration_hits(result: MonteCarloResult, window_s: float) -> metrics.CalibrationSuccess:

@@ -9,7 +9,9 @@ rejection counted, and a covariance kept symmetric.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -18,6 +20,7 @@ from scipy.stats import chi2
 
 from gateway.nav import models
 from gateway.nav.models import STATE_DIM, FloatArray, UsblConstants
+from protocols.settings import Limits, Reader, SettingsError
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,11 +44,10 @@ class FilterParams:
     kappa: float = 0.0
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> FilterParams:
-        values = dict(data)
-        usbl = values.pop("usbl", {})
-        assert isinstance(usbl, dict)
-        return cls(**values, usbl=UsblConstants(**usbl))  # type: ignore[arg-type]
+    def from_dict(cls, data: Mapping[str, Any], source: str = "filter parameters", where: str = "",
+                  error: type[SettingsError] = SettingsError) -> FilterParams:
+        """Read and check the parameters (``plan.json``'s ``filter_params``, a replay's overrides)."""
+        return Reader(data, source, where, error).dataclass(cls, FILTER_LIMITS)
 
     def decay(self, dt: float) -> float:
         """Gauss-Markov decay of the compass bias over ``dt`` seconds."""
@@ -64,6 +66,21 @@ class FilterParams:
         the planner's and the Monte Carlo's prior alike."""
         return np.diag([position_sigma_m**2, position_sigma_m**2, heading_sigma_rad**2,
                         self.sigma_compass_bias**2, self.sigma_scale**2])
+
+
+_POSITIVE = (0.0, math.inf, True)
+_NON_NEGATIVE = (0.0, math.inf, False)
+FILTER_LIMITS: Limits = {
+    "step_s": (0.01, 10.0, False), "sigma_d": _NON_NEGATIVE, "sigma_omega": _NON_NEGATIVE,
+    "sigma_compass": _POSITIVE, "sigma_compass_bias": _NON_NEGATIVE, "sigma_scale": _NON_NEGATIVE,
+    "compass_bias_tau_s": _POSITIVE, "gate_probability": (0.5, 1.0 - 1e-12, False),
+    "max_bearing_elevation_rad": (0.0, math.pi / 2, False), "polar_min_sigmas": _NON_NEGATIVE,
+    "alpha": (0.0, 1.0, True), "beta": _NON_NEGATIVE, "kappa": (-4.0, 10.0, False),
+    # UsblConstants
+    "sound_speed": (1300.0, 1700.0, False), "rel_sound_speed_error": (0.0, 0.1, False),
+    "timing_error_s": (0.0, 0.1, False), "rel_phase_error": (0.0, 0.5, False),
+    "random_to_constant": (0.0, 10.0, True), "angle_floor_rad": (0.0, 0.2, False),
+}
 
 
 def nearest_positive_definite(a: FloatArray, floor: float = 1e-12) -> FloatArray:

@@ -36,6 +36,7 @@ Conventions
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,6 +143,12 @@ def usbl_axis_sigma(slant: FloatArray, direction_cos: FloatArray, k: UsblConstan
 def horizontal_range(slant: FloatArray | float, dz: FloatArray | float) -> FloatArray:
     """Horizontal range from slant range and depth difference (a millimetre at least)."""
     return np.asarray(np.sqrt(np.maximum(np.square(slant) - np.square(dz), 1e-6)))
+
+
+def horizontal_reach(d_max: float, dz: float) -> float:
+    """Horizontal distance within which a beacon ``dz`` below (or above) the receiver is heard
+    at slant range ``d_max``: 0 when it cannot be heard at all."""
+    return math.sqrt(max(d_max**2 - dz**2, 0.0))
 
 
 def usbl_noise(slant: FloatArray, azimuth: FloatArray, dz: float | FloatArray, k: UsblConstants) -> FloatArray:

@@ -159,7 +159,7 @@ def pass_heading_variance(fix_cov: FloatArray, d_max: float, dz: float) -> float
     two independent fixes that far apart fix the track direction to
     ``sqrt(2) sigma_fix / chord`` (a conservative reading of many fixes).
     """
-    chord = 2.0 * math.sqrt(max(d_max**2 - dz**2, 1.0))
+    chord = max(2.0 * models.horizontal_reach(d_max, dz), 2.0)  # a beacon heard from overhead only: 2 m
     return 2.0 * float(np.max(np.diag(fix_cov))) / chord**2
 
 

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gateway.nav import models
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 from gateway.nav.prediction import (
@@ -72,7 +73,7 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
                              allowed: Callable[[float, float], bool] | None = None,
                              max_advance: float = MAX_ADVANCE, max_error: float | None = None) -> ErrorWalk:
     v_max = calibration_threshold(d_max, eta, max_error)
-    reach = math.sqrt(max(d_max**2 - dz**2, 0.0))  # horizontal range at which a beacon is heard
+    reach = models.horizontal_reach(d_max, dz)
     n = len(path.u)
     prop = ErrorPropagator(params, p0, path, use_compass)
     radius = np.zeros(n + 1)

@@ -17,7 +17,6 @@ from protocols.mission import MissionItem
 
 AUV_ACCEPTANCE_M = 10.0
 USV_ACCEPTANCE_M = 5.0
-GRIPPER_RELEASE = 0.0
 
 
 def _nav(seq: int, lat: float, lon: float, alt: float, acceptance: float, frame: int) -> MissionItem:
@@ -48,6 +47,6 @@ def usv_mission(plan: Plan) -> list[MissionItem]:
         if w.release_beacon is not None:
             items.append(MissionItem(
                 seq=len(items), frame=mavlink.MAV_FRAME_MISSION, command=mavlink.MAV_CMD_DO_GRIPPER,
-                current=0, autocontinue=1, param1=float(w.release_beacon), param2=GRIPPER_RELEASE,
+                current=0, autocontinue=1, param1=float(w.release_beacon), param2=float(mavlink.GRIPPER_ACTION_RELEASE),
                 param3=0.0, param4=0.0, x=0, y=0, z=0.0))
     return items

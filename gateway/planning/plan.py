@@ -16,13 +16,26 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gateway.nav.filter import FilterParams
+from protocols.settings import SettingsError
+
 PLAN_SCHEMA = "auvgw.plan/1"
 
 Point2 = tuple[float, float]
 
 
-class PlanError(ValueError):
+class PlanError(SettingsError):
     pass
+
+
+SWEEP_FROM = ("lane_start", "lane")
+SWEEP_TO = ("lane", "lane_end")
+
+
+def is_swept(from_kind: str, to_kind: str) -> bool:
+    """Whether the sonar sweeps the leg between waypoints of these kinds: from a lane's
+    start (or a point inside it) to a point inside it (or its end). The one rule."""
+    return from_kind in SWEEP_FROM and to_kind in SWEEP_TO
 
 
 @dataclass(frozen=True)
@@ -102,7 +115,7 @@ class Plan:
         ``lane_start`` to its ``lane_end``, ``("transit", ...)`` between them."""
         runs: list[tuple[str, list[Waypoint]]] = []
         for a, b in itertools.pairwise(self.auv_route):
-            kind = "lane" if a.kind in ("lane_start", "lane") and b.kind in ("lane", "lane_end") else "transit"
+            kind = "lane" if is_swept(a.kind, b.kind) else "transit"
             if runs and runs[-1][0] == kind:
                 runs[-1][1].append(b)
             else:
@@ -111,8 +124,7 @@ class Plan:
 
     def swept_legs(self) -> list[tuple[Waypoint, Waypoint]]:
         """The legs of the AUV route with the sonar sweeping (lanes and contour passes)."""
-        return [(a, b) for a, b in itertools.pairwise(self.auv_route)
-                if a.kind in ("lane_start", "lane") and b.kind in ("lane", "lane_end")]
+        return [(a, b) for a, b in itertools.pairwise(self.auv_route) if is_swept(a.kind, b.kind)]
 
     @property
     def duration_s(self) -> float:
@@ -130,8 +142,11 @@ class Plan:
             data = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise PlanError(f"cannot read plan {path}: {exc}") from None
-        if data.pop("schema", None) != PLAN_SCHEMA:
+        if not isinstance(data, dict) or data.pop("schema", None) != PLAN_SCHEMA:
             raise PlanError(f"{path}: not a {PLAN_SCHEMA} document")
+        if not isinstance(data.get("filter_params"), dict):
+            raise PlanError(f"{path}: field 'filter_params' is missing or not an object")
+        FilterParams.from_dict(data["filter_params"], str(path), "filter_params", PlanError)
         try:
             return cls(
                 **{k: v for k, v in data.items() if k not in {

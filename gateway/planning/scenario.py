@@ -22,12 +22,13 @@ from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray, UsblConstants
 from gateway.planning.scenario_geojson import geometry_from_geojson
 from protocols.geodesy import LocalFrame
+from protocols.settings import Reader, SettingsError
 
 SCHEMA_VERSION = 1
 KNOT = 1852.0 / 3600.0
 
 
-class ScenarioError(ValueError):
+class ScenarioError(SettingsError):
     """A scenario file with a missing or invalid field; the message names it."""
 
 
@@ -135,47 +136,15 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     return parse_scenario(data, source, base_dir)
 
 
-class _Reader:
-    """Typed access to a TOML table that names the dotted field in every error."""
+class _Reader(Reader):
+    """The settings reader, with the scenario's geometry (points and polygons in metres)."""
 
     def __init__(self, data: dict[str, Any], where: str, source: str) -> None:
-        self.data, self.where, self.source = data, where, source
-        self.used: set[str] = set()
-
-    def _path(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
-
-    def fail(self, key: str, problem: str) -> ScenarioError:
-        return ScenarioError(f"{self.source}: field '{self._path(key)}' {problem}")
+        super().__init__(data, source, where, ScenarioError)
 
     def table(self, key: str, required: bool = True) -> _Reader:
-        self.used.add(key)
-        value = self.data.get(key)
-        if value is None and not required:
-            return _Reader({}, self._path(key), self.source)
-        if not isinstance(value, dict):
-            raise self.fail(key, "is missing" if value is None else "must be a table")
-        return _Reader(value, self._path(key), self.source)
-
-    def number(self, key: str, default: float | None = None, lo: float = -math.inf,
-               hi: float = math.inf, lo_open: bool = False) -> float:
-        self.used.add(key)
-        value = self.data.get(key, default)
-        if value is None:
-            raise self.fail(key, "is missing")
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise self.fail(key, f"must be a finite number, got {value!r}")
-        if value < lo or value > hi or (lo_open and value == lo):
-            bound = f"({lo}, {hi}]" if lo_open else f"[{lo}, {hi}]"
-            raise self.fail(key, f"is {value}, must be in {bound}")
-        return float(value)
-
-    def text(self, key: str, default: str | None = None) -> str:
-        self.used.add(key)
-        value = self.data.get(key, default)
-        if not isinstance(value, str):
-            raise self.fail(key, "is missing" if value is None else "must be a string")
-        return value
+        inner = super().table(key, required)
+        return _Reader(dict(inner.data), inner.where, self.source)
 
     def point(self, key: str, default: tuple[float, float] | None = None) -> tuple[float, float]:
         self.used.add(key)
@@ -187,12 +156,6 @@ class _Reader:
     def polygon(self, key: str) -> Polygon:
         self.used.add(key)
         return _polygon(self.data.get(key), lambda p: self.fail(key, p))
-
-    def check_unknown(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            raise ScenarioError(f"{self.source}: unknown field(s) "
-                                f"{', '.join(self._path(k) for k in unknown)}")
 
 
 def _point(value: Any, fail: Any) -> tuple[float, float]:
@@ -240,9 +203,9 @@ def _point_once(table: _Reader, key: str, from_geojson: tuple[float, float] | No
 
 def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Path | None = None) -> Scenario:
     root = _Reader(data, "", source)
-    version = root.number("version", lo=1)
-    if int(version) != SCHEMA_VERSION:
-        raise root.fail("version", f"is {int(version)}, this planner reads version {SCHEMA_VERSION}")
+    version = root.integer("version")
+    if version != SCHEMA_VERSION:
+        raise root.fail("version", f"is {version}, this planner reads version {SCHEMA_VERSION}")
     name = root.text("name")
     origin = root.table("origin")
     try:
@@ -319,7 +282,7 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
     step = plan_t.number("filter_step_s", 1.0, lo=0.05, hi=10.0)
     margin_s = plan_t.number("deadline_margin_s", 120.0, lo=0.0)
     obstacle_margin = plan_t.number("obstacle_margin_m", 50.0, lo=0.0)
-    max_error = plan_t.number("max_error_m", lo=0.0, lo_open=True) if "max_error_m" in plan_t.data else None
+    max_error = plan_t.optional_number("max_error_m", lo=0.0, lo_open=True)
     plan_t.check_unknown()
 
     usv = root.table("usv")

@@ -12,13 +12,13 @@ from pathlib import Path
 from typing import Any
 
 from gateway.launcher import ManagedProcess, SystemConfig, endpoint, spawn
-from gateway.links.can_port import CanConfig, CanPort
-from gateway.links.clock import MissionClock
-from gateway.links.mavlink_link import MavlinkLink
-from gateway.links.zenoh_port import Subscription, ZenohConfig, ZenohPort
 from gateway.planning.plan import Plan
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
+from links.can_port import CanConfig, CanPort
+from links.clock import MissionClock
+from links.mavlink_link import MavlinkLink
+from links.zenoh_port import Subscription, ZenohConfig, ZenohPort
 from protocols import payloads
 from protocols.geodesy import LocalFrame
 from protocols.mavlink_codec import MavlinkCodec, mavlink

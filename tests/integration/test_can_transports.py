@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from gateway.links import netns
-from gateway.links.can_port import CanConfig, CanPort
+from links import netns
+from links.can_port import CanConfig, CanPort
 from protocols import can_frames
 from protocols.can_frames import Depth, DvlVelocity, ImuAttitude, ImuRate
 

@@ -12,12 +12,12 @@ from typing import Any
 import pytest
 
 from gateway.launcher import System, SystemConfig, endpoint
-from gateway.links.mavlink_link import MavlinkLink
-from gateway.links.vehicle_client import VehicleClient, heartbeat_message
-from gateway.links.zenoh_port import ZenohConfig, ZenohPort
 from gateway.planning.missions import auv_mission, usv_mission
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
+from links.mavlink_link import MavlinkLink
+from links.vehicle_client import VehicleClient, heartbeat_message
+from links.zenoh_port import ZenohConfig, ZenohPort
 from protocols import payloads
 from protocols.mavlink_codec import MavlinkCodec, mavlink
 from protocols.telemetry import STATUS_KEY, GatewayStatus

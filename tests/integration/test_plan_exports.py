@@ -12,12 +12,12 @@ from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk_helpers import FIELDS, assert_same_items, route_mavsdk_logs, wire_fields
 
 from gateway.launcher import System, SystemConfig
-from gateway.links.mavlink_link import MavlinkLink
-from gateway.links.vehicle_client import VehicleClient, heartbeat_message
 from gateway.planning.export import read_wpl, write_plan_outputs
 from gateway.planning.missions import auv_mission, usv_mission
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
+from links.mavlink_link import MavlinkLink
+from links.vehicle_client import VehicleClient, heartbeat_message
 from protocols.mavlink_codec import MavlinkCodec, mavlink
 
 pytestmark = pytest.mark.integration

@@ -17,8 +17,9 @@ from typing import Any
 
 import can
 
-from gateway.links.bridge import ThreadBridge
-from gateway.links.netns import require_isolated
+from links.bridge import ThreadBridge
+from links.netns import require_isolated
+from protocols.settings import Reader
 
 log = logging.getLogger(__name__)
 
@@ -30,14 +31,12 @@ class CanConfig:
     options: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> CanConfig:
-        unknown = set(data) - {"interface", "channel", "options"}
-        if unknown:
-            raise ValueError(f"can: unknown field(s) {sorted(unknown)}")
-        if not isinstance(data.get("interface", ""), str) or not isinstance(data.get("channel", ""), str):
-            raise ValueError("can.interface and can.channel must be strings")
-        return cls(data.get("interface", cls.interface), data.get("channel", cls.channel),
-                   dict(data.get("options", {})))
+    def read(cls, table: Reader) -> CanConfig:
+        """``[can]``: python-can's own ``interface`` and ``channel``, and its extra ``options``."""
+        config = cls(table.text("interface", cls.interface), table.text("channel", cls.channel),
+                     table.raw_table("options"))
+        table.check_unknown()
+        return config
 
 
 class CanPort:

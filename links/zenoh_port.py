@@ -19,7 +19,8 @@ from typing import Any
 
 import zenoh
 
-from gateway.links.bridge import ThreadBridge
+from links.bridge import ThreadBridge
+from protocols.settings import Reader
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
@@ -35,15 +36,16 @@ class ZenohConfig:
     connect: tuple[str, ...] = ()
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> ZenohConfig:
-        unknown = set(data) - {"listen", "connect"}
-        if unknown:
-            raise ValueError(f"zenoh: unknown field(s) {sorted(unknown)}")
-        listen, connect = data.get("listen", []), data.get("connect", [])
-        for name, eps in (("listen", listen), ("connect", connect)):
-            if not isinstance(eps, list) or not all(isinstance(e, str) and "/" in e for e in eps):
-                raise ValueError(f"zenoh.{name} must be a list of endpoints like 'tcp/127.0.0.1:7447'")
-        return cls(tuple(listen), tuple(connect))
+    def read(cls, table: Reader) -> ZenohConfig:
+        """``[zenoh]``: ``listen`` and ``connect`` endpoint lists, e.g. ``["tcp/127.0.0.1:7447"]``."""
+        endpoints = {}
+        for name in ("listen", "connect"):
+            endpoints[name] = table.texts(name, ())
+            bad = [e for e in endpoints[name] if "/" not in e]
+            if bad:
+                raise table.fail(name, f"holds {bad[0]!r}; endpoints look like 'tcp/127.0.0.1:7447'")
+        table.check_unknown()
+        return cls(endpoints["listen"], endpoints["connect"])
 
     def to_zenoh(self) -> zenoh.Config:
         conf = zenoh.Config()

@@ -3,7 +3,7 @@
 Request/response pairs are awaited on the link's listeners under
 ``asyncio.timeout``; the mission protocol is the sans-IO ``MissionSender``
 driven by its own deadlines. Link-level timing is wall time (see
-``gateway.links.clock``).
+``links.clock``).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import logging
 import time
 from collections.abc import Sequence
 
-from gateway.links.mavlink_link import MavlinkLink
+from links.mavlink_link import MavlinkLink
 from protocols.mavlink_codec import MavMessage, mavlink
 from protocols.mission import MissionError, MissionItem, MissionOutcome, MissionSender
 
