@@ -1,4 +1,4 @@
-"""Conformance against a MAVLink peer nobody here wrote: MAVSDK (DESIGN.md section 6).
+"""Conformance against a MAVLink peer nobody here wrote: MAVSDK (docs/architecture.md, "MAVLink").
 
 1. MAVSDK's ``mission_raw`` client uploads to and downloads from the real
    simulator processes (sim_vehicle as the AUV, sim_usv as the USV), and

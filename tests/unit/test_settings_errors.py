@@ -154,3 +154,20 @@ def test_the_documented_example_is_a_valid_file(module: str, cls: Any, tmp_path:
     path.write_text(example)
     config = cls.read(path)
     assert config.origin == (43.2, 5.3)
+
+
+def test_the_readmes_configuration_examples_are_valid(tmp_path: Path) -> None:
+    from gateway.config import load_config
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    blocks = [b.split("```", 1)[0] for b in readme.split("```toml\n")[1:]]
+    readers = {"plan = ": load_config, "water_depth_m": UsvSimConfig.read, "depth_m": AuvSimConfig.read}
+    checked = 0
+    for i, block in enumerate(blocks):
+        path = tmp_path / f"block{i}.toml"
+        path.write_text(block)
+        for marker, read in readers.items():
+            if marker in block:
+                read(path)  # type: ignore[operator]
+                checked += 1
+                break
+    assert checked == 3
