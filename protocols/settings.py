@@ -16,15 +16,18 @@ operator and every process, as the wire formats are between the processes.
 
 from __future__ import annotations
 
+import argparse
+import copy
 import math
 import tomllib
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import MISSING, fields, is_dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["Limits", "Reader", "SettingsError", "dumps_toml", "read_toml"]
+__all__ = ["Limits", "Reader", "SettingsError", "dumps_toml", "flag_integer", "flag_number", "read_toml",
+           "with_values"]
 
 T = TypeVar("T")
 
@@ -50,19 +53,51 @@ def read_toml(path: Path, what: str, error: type[SettingsError] = SettingsError)
         raise error(f"{what} {path}: not valid TOML: {exc}") from None
 
 
+def with_values(data: Mapping[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of a parsed document with the dotted fields of ``values`` set (sub-tables made as needed).
+
+    This is how the command line overrides a file: its values are put into
+    the document before it is read, so that each goes through exactly the
+    checks of the field it replaces, in the context of the rest of the file.
+    """
+    out = copy.deepcopy(dict(data))
+    for dotted, value in values.items():
+        *tables, key = dotted.split(".")
+        node = out
+        for name in tables:
+            inner = node.get(name)
+            node[name] = inner = dict(inner) if isinstance(inner, Mapping) else {}
+            node = inner
+        node[key] = value
+    return out
+
+
 class Reader:
-    """Typed access to one table that names the dotted field in every error."""
+    """Typed access to one table that names the dotted field in every error.
+
+    ``given_as`` maps a dotted field to where its value came from when not
+    from the file (a command-line flag): its errors name both.
+    """
 
     def __init__(self, data: Mapping[str, Any], source: str, where: str = "",
-                 error: type[SettingsError] = SettingsError) -> None:
+                 error: type[SettingsError] = SettingsError, given_as: Mapping[str, str] | None = None) -> None:
         self.data, self.source, self.where, self.error = data, source, where, error
+        self.given_as: Mapping[str, str] = given_as or {}
         self.used: set[str] = set()
 
     def path(self, key: str) -> str:
+        if key.startswith("["):  # an element of the list this reader holds (``elements``)
+            return f"{self.where}{key}"
         return f"{self.where}.{key}" if self.where else key
 
+    def label(self, key: str) -> str:
+        """The field as errors name it: ``'usbl.d_max_m'``, or ``'usbl.d_max_m' (--d-max)``."""
+        path = self.path(key)
+        origin = self.given_as.get(path)
+        return f"'{path}'" + (f" ({origin})" if origin else "")
+
     def fail(self, key: str, problem: str) -> SettingsError:
-        return self.error(f"{self.source}: field '{self.path(key)}' {problem}")
+        return self.error(f"{self.source}: field {self.label(key)} {problem}")
 
     def has(self, key: str) -> bool:
         return key in self.data
@@ -78,7 +113,53 @@ class Reader:
         value = self._get(key, _REQUIRED if required else {})
         if not isinstance(value, Mapping):
             raise self.fail(key, f"must be a table, got {_short(value)}")
-        return Reader(value, self.source, self.path(key), self.error)
+        return Reader(value, self.source, self.path(key), self.error, self.given_as)
+
+    def elements(self, key: str, min_count: int = 0, max_count: int | None = None) -> Reader:
+        """A list, as a reader whose keys are ``[0]``, ``[1]``, ...: errors name ``key[i]``."""
+        value = self._get(key, _REQUIRED)
+        if not isinstance(value, list | tuple):
+            raise self.fail(key, f"must be a list, got {_short(value)}")
+        self._check_count(key, len(value), min_count, max_count, "entries")
+        return Reader({f"[{i}]": v for i, v in enumerate(value)}, self.source, self.path(key), self.error,
+                      self.given_as)
+
+    def items(self, key: str, min_count: int = 0, max_count: int | None = None) -> list[Reader]:
+        """A list of tables, one reader each, named ``key[i]`` in errors."""
+        elements = self.elements(key, min_count, max_count)
+        return [elements.table(k) for k in elements.data]
+
+    def numbers(self, key: str, lo: float = -math.inf, hi: float = math.inf, min_count: int = 0) -> tuple[float, ...]:
+        """A list of finite numbers within [lo, hi]."""
+        value = self._get(key, _REQUIRED)
+        if not isinstance(value, list | tuple):
+            raise self.fail(key, f"must be a list of numbers, got {_short(value)}")
+        self._check_count(key, len(value), min_count, None, "numbers")
+        out = []
+        for i, v in enumerate(value):
+            if not _finite(v) or not lo <= float(v) <= hi:
+                raise self.fail(key, f"entry {i} is {_short(v)}, must be a finite number in [{lo:g}, {hi:g}]")
+            out.append(float(v))
+        return tuple(out)
+
+    def pairs(self, key: str, min_count: int = 0, max_count: int | None = None,
+              what: str = "[x, y]") -> tuple[tuple[float, float], ...]:
+        """A list of pairs of finite numbers (points)."""
+        value = self._get(key, _REQUIRED)
+        if not isinstance(value, list | tuple):
+            raise self.fail(key, f"must be a list of {what} pairs, got {_short(value)}")
+        self._check_count(key, len(value), min_count, max_count, "points")
+        for i, v in enumerate(value):
+            if not isinstance(v, list | tuple) or len(v) != 2 or not all(_finite(c) for c in v):
+                raise self.fail(key, f"point {i} must be a pair {what} of finite numbers, got {_short(v)}")
+        return tuple((float(v[0]), float(v[1])) for v in value)
+
+    def _check_count(self, key: str, count: int, lo: int, hi: int | None, what: str) -> None:
+        if count < lo:
+            one = {"entries": "entry"}.get(what, what[:-1])
+            raise self.fail(key, f"has {count} {one if count == 1 else what}, needs at least {lo}")
+        if hi is not None and count > hi:
+            raise self.fail(key, f"has {count} {what}, at most {hi} are allowed")
 
     def number(self, key: str, default: float = _REQUIRED, lo: float = -math.inf, hi: float = math.inf,
                lo_open: bool = False) -> float:
@@ -109,6 +190,13 @@ class Reader:
                                  f"{hi if hi is not None else 'inf'}]")
         return value
 
+    def optional_integer(self, key: str, lo: int | None = None, hi: int | None = None) -> int | None:
+        """An integer, or None where the field is absent or null (JSON's ``null``)."""
+        if self.data.get(key) is None:
+            self.used.add(key)
+            return None
+        return self.integer(key, lo=lo, hi=hi)
+
     def flag(self, key: str, default: bool = _REQUIRED) -> bool:
         value = self._get(key, default)
         if not isinstance(value, bool):
@@ -131,9 +219,7 @@ class Reader:
 
     def pair(self, key: str, default: tuple[float, float] = _REQUIRED, what: str = "[a, b]") -> tuple[float, float]:
         value = self._get(key, default)
-        if (not isinstance(value, list | tuple) or len(value) != 2
-                or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-                           for v in value)):
+        if not isinstance(value, list | tuple) or len(value) != 2 or not all(_finite(v) for v in value):
             raise self.fail(key, f"must be a pair {what} of finite numbers, got {_short(value)}")
         return float(value[0]), float(value[1])
 
@@ -187,6 +273,60 @@ class Reader:
             suffix = f" ({hint})" if hint else ""
             raise self.error(f"{self.source}: unknown field(s) "
                              f"{', '.join(repr(self.path(k)) for k in unknown)}{suffix}")
+
+
+class _FlagValue(Reader):
+    """The reader's checks on one command-line value: the problem alone, argparse names the flag."""
+
+    def __init__(self, value: Any) -> None:
+        super().__init__({"value": value}, "command line")
+
+    def fail(self, key: str, problem: str) -> SettingsError:
+        return self.error(problem)
+
+
+def flag_number(lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False) -> Callable[[str], float]:
+    """An argparse ``type`` that reads a finite number within the bounds, as ``Reader.number`` does.
+
+    For a flag that stands for no file field; one that overrides a field is put
+    into the document and read with it instead (``with_values``).
+    """
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        try:
+            return _FlagValue(value).number("value", lo=lo, hi=hi, lo_open=lo_open)
+        except SettingsError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    parse.__name__ = "number"  # what argparse calls the type in its own messages
+    return parse
+
+
+def flag_integer(lo: int | None = None, hi: int | None = None) -> Callable[[str], int]:
+    """An argparse ``type`` that reads an integer within the bounds, as ``Reader.integer`` does."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        try:
+            return _FlagValue(value).integer("value", lo=lo, hi=hi)
+        except SettingsError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    parse.__name__ = "integer"
+    return parse
+
+
+def _finite(value: Any) -> bool:
+    """A JSON or TOML number (not a bool) that is a finite float (a huge int overflows: not finite)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 def _short(value: Any) -> str:

@@ -5,6 +5,15 @@ gateway: the AUV route (lanes and transits, local metres and WGS84), the
 obstacles, the beacons with their planned time and deadline, the USV route
 with its drop points, the predicted error along the path and the timing
 (how long the USV leads the AUV).
+
+Every command that loads a plan (the gateway, the evaluation, the demo)
+loads it through ``Plan.read``, which checks it as the scenario reader checks
+a scenario: the schema version, every field's type, finiteness and range
+(the ranges are the scenario's own), at least two route points, each
+beacon released once by the USV and lying within the USBL's horizontal
+reach of the AUV's route (a beacon beyond it can never be heard), every
+point within ``bounds.MAP_RADIUS_M`` of the target; unknown fields are
+refused. Each error names the field (``beacons[2].depth``).
 """
 
 from __future__ import annotations
@@ -16,10 +25,18 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gateway.nav.filter import FilterParams
-from protocols.settings import SettingsError
+from shapely.geometry import LineString, Point, Polygon
+
+from gateway.nav.filter import FILTER_LIMITS, FilterParams
+from gateway.nav.models import horizontal_reach
+from gateway.planning import scenario as sc
+from gateway.planning.bounds import MAX_POLYGON_POINTS
+from gateway.planning.scenario_geojson import checked_polygon, far_problem
+from protocols.settings import Limits, Reader, SettingsError
 
 PLAN_SCHEMA = "auvgw.plan/1"
+SEED_MAX = 2**63 - 1  # TOML's largest integer: the seed goes on to the simulators' files
+WAYPOINT_KINDS = ("transit", "lane_start", "lane", "lane_end")
 
 Point2 = tuple[float, float]
 
@@ -138,29 +155,141 @@ class Plan:
 
     @classmethod
     def read(cls, path: Path) -> Plan:
+        """Load and check a ``plan.json`` (see the module's docstring); a bad one raises ``PlanError``."""
         try:
             data = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
             raise PlanError(f"cannot read plan {path}: {exc}") from None
-        if not isinstance(data, dict) or data.pop("schema", None) != PLAN_SCHEMA:
-            raise PlanError(f"{path}: not a {PLAN_SCHEMA} document")
-        if not isinstance(data.get("filter_params"), dict):
-            raise PlanError(f"{path}: field 'filter_params' is missing or not an object")
-        FilterParams.from_dict(data["filter_params"], str(path), "filter_params", PlanError)
-        try:
-            return cls(
-                **{k: v for k, v in data.items() if k not in {
-                    "target", "obstacles", "auv_route", "beacons", "usv_route", "origin",
-                    "predicted_time_s", "predicted_radius_m", "predicted_radius_no_fix_m"}},
-                origin=tuple(data["origin"]),
-                target=tuple(tuple(p) for p in data["target"]),
-                obstacles=tuple(tuple(tuple(p) for p in o) for o in data["obstacles"]),
-                auv_route=tuple(Waypoint(**w) for w in data["auv_route"]),
-                beacons=tuple(PlannedBeacon(**b) for b in data["beacons"]),
-                usv_route=tuple(UsvWaypoint(**w) for w in data["usv_route"]),
-                predicted_time_s=tuple(data["predicted_time_s"]),
-                predicted_radius_m=tuple(data["predicted_radius_m"]),
-                predicted_radius_no_fix_m=tuple(data["predicted_radius_no_fix_m"]),
-            )
-        except (KeyError, TypeError) as exc:
-            raise PlanError(f"{path}: malformed plan ({exc})") from None
+        return cls.from_dict(data, f"plan {path}")
+
+    @classmethod
+    def from_dict(cls, data: Any, source: str = "plan") -> Plan:
+        """The plan of a parsed ``plan.json`` document, checked; ``source`` names it in errors."""
+        if not isinstance(data, dict):
+            raise PlanError(f"{source}: not a {PLAN_SCHEMA} document (a JSON object)")
+        return _read_plan(Reader(data, source, error=PlanError))
+
+
+# Ranges of the plan's numbers: the scenario's own, in the plan's units.
+_ANY = (-math.inf, math.inf, False)
+_NON_NEGATIVE = (0.0, math.inf, False)
+_LAT, _LON = (-90.0, 90.0, False), (-180.0, 180.0, False)
+_POINT_LIMITS: Limits = {"x": _ANY, "y": _ANY, "lat": _LAT, "lon": _LON}
+_BEACON_LIMITS: Limits = {**_POINT_LIMITS, "beacon_id": (1.0, math.inf, False), "depth": (0.0, 11000.0, False),
+                          "planned_time_s": _NON_NEGATIVE, "deadline_s": _ANY, "usv_arrival_s": _NON_NEGATIVE}
+_SHARE = (0.0, 1.0, False)
+
+
+def _number(r: Reader, key: str, limits: tuple[float, float, bool], scale: float = 1.0) -> float:
+    lo, hi, lo_open = limits
+    return r.number(key, lo=lo * scale, hi=hi * scale, lo_open=lo_open)
+
+
+def _polygon(r: Reader, key: str) -> tuple[Point2, ...]:
+    ring = r.pairs(key, min_count=3, max_count=MAX_POLYGON_POINTS)
+    checked_polygon(ring, lambda problem: r.fail(key, problem))
+    return ring
+
+
+def _read_plan(r: Reader) -> Plan:
+    schema = r.text("schema")
+    if schema != PLAN_SCHEMA:
+        raise r.fail("schema", f"is {schema!r}, this version reads {PLAN_SCHEMA!r} (is it an auvgw plan.json?)")
+    origin = r.pair("origin", what="[lat, lon]")
+    if not (abs(origin[0]) <= 89.9 and abs(origin[1]) <= 180.0):
+        raise r.fail("origin", f"is {list(origin)}, must be [lat, lon] within [-89.9, 89.9] x [-180, 180]")
+    d_max = _number(r, "d_max_m", sc.D_MAX_LIMITS)
+    auv_depth = _number(r, "auv_depth_m", sc.AUV_DEPTH_LIMITS)
+    target = _polygon(r, "target")
+    obstacles_r = r.elements("obstacles")
+    obstacles = tuple(_polygon(obstacles_r, k) for k in obstacles_r.data)
+    auv_route = tuple(_read_waypoint(w) for w in r.items("auv_route", min_count=2))
+    beacons = tuple(w.dataclass(PlannedBeacon, _BEACON_LIMITS) for w in r.items("beacons"))
+    usv_items = r.items("usv_route", min_count=1)
+    usv_route = tuple(_read_usv_waypoint(w) for w in usv_items)
+    times = r.numbers("predicted_time_s", lo=0.0)
+    radius = r.numbers("predicted_radius_m", lo=0.0)
+    radius_no_fix = r.numbers("predicted_radius_no_fix_m", lo=0.0)
+    if not len(times) == len(radius) == len(radius_no_fix):
+        raise r.fail("predicted_radius_m", f"has {len(radius)} entries and predicted_radius_no_fix_m "
+                     f"{len(radius_no_fix)}, predicted_time_s {len(times)}: they must match")
+    params = r.table("filter_params").dataclass(FilterParams, FILTER_LIMITS)
+    grades_r = r.table("sensor_grades", required=False)
+    grades = grades_r.dataclass(sc.SensorGrades, sc.SENSOR_LIMITS)
+    conceal_r = r.table("concealment_by_reconstruction", required=False)
+    plan = Plan(
+        scenario=r.text("scenario"), origin=origin, seed=r.integer("seed", lo=0, hi=SEED_MAX),
+        d_max_m=d_max, eta=_number(r, "eta", sc.ETA_LIMITS),
+        auv_speed_mps=_number(r, "auv_speed_mps", sc.AUV_SPEED_KN_LIMITS, sc.KNOT), auv_depth_m=auv_depth,
+        auv_start_heading_deg=_number(r, "auv_start_heading_deg", sc.HEADING_LIMITS),
+        usv_speed_mps=_number(r, "usv_speed_mps", sc.USV_SPEED_KN_LIMITS, sc.KNOT),
+        auv_start_delay_s=_number(r, "auv_start_delay_s", _NON_NEGATIVE),
+        sweep_direction_deg=_number(r, "sweep_direction_deg", sc.HEADING_LIMITS),
+        lane_spacing_m=_number(r, "lane_spacing_m", sc.SWATH_LIMITS, 2.0),
+        swath_each_side_m=_number(r, "swath_each_side_m", sc.SWATH_LIMITS),
+        target=target, obstacles=obstacles, auv_route=auv_route, beacons=beacons, usv_route=usv_route,
+        predicted_time_s=times, predicted_radius_m=radius, predicted_radius_no_fix_m=radius_no_fix,
+        filter_params=asdict(params),
+        initial_position_sigma_m=r.number("initial_position_sigma_m", 2.0, lo=0.0, lo_open=True),
+        initial_heading_sigma_deg=_number(r, "initial_heading_sigma_deg", sc.INITIAL_HEADING_SIGMA_LIMITS),
+        concealment_score=_number(r, "concealment_score", _SHARE),
+        naive_concealment_score=_number(r, "naive_concealment_score", _SHARE),
+        concealment_by_reconstruction={k: conceal_r.number(k, lo=0.0, hi=1.0) for k in conceal_r.data},
+        sensor_grades={k: getattr(grades, k) for k in grades_r.data},
+        calibration_threshold_m=r.number("calibration_threshold_m", 0.0, lo=0.0),
+    )
+    r.check_unknown()
+    _check_consistency(r, plan, usv_items)
+    return plan
+
+
+def _read_waypoint(w: Reader) -> Waypoint:
+    point = w.dataclass(Waypoint, _POINT_LIMITS)
+    if point.kind not in WAYPOINT_KINDS:
+        raise w.fail("kind", f"is {point.kind!r}, must be one of {', '.join(map(repr, WAYPOINT_KINDS))}")
+    return point
+
+
+def _read_usv_waypoint(w: Reader) -> UsvWaypoint:
+    x, y, lat, lon = (_number(w, k, _POINT_LIMITS[k]) for k in ("x", "y", "lat", "lon"))
+    point = UsvWaypoint(x, y, lat, lon, release_beacon=w.optional_integer("release_beacon", lo=1))
+    w.check_unknown()
+    return point
+
+
+def _check_consistency(r: Reader, plan: Plan, usv_items: list[Reader]) -> None:
+    """What no single field shows: the geometry in one map, every beacon heard and released once."""
+    c = Polygon(plan.target).centroid
+    for key, points in [("auv_route", [(w.x, w.y) for w in plan.auv_route]),
+                        ("usv_route", [(w.x, w.y) for w in plan.usv_route]),
+                        *((f"obstacles[{i}]", list(o)) for i, o in enumerate(plan.obstacles))]:
+        problem = far_problem(points, (c.x, c.y))
+        if problem:
+            raise r.fail(key, problem)
+    route = LineString([(w.x, w.y) for w in plan.auv_route]) if len(set(
+        (w.x, w.y) for w in plan.auv_route)) > 1 else Point(plan.auv_route[0].x, plan.auv_route[0].y)
+    ids = [b.beacon_id for b in plan.beacons]
+    for i, b in enumerate(plan.beacons):
+        if ids.index(b.beacon_id) != i:
+            raise r.fail(f"beacons[{i}].beacon_id",
+                         f"is {b.beacon_id}, the same as beacons[{ids.index(b.beacon_id)}]'s")
+        reach = horizontal_reach(plan.d_max_m, b.depth - plan.auv_depth_m)
+        off = route.distance(Point(b.x, b.y))
+        if off > reach + 0.01 + 1e-9 * reach:  # a centimetre for the JSON's rounding
+            raise r.fail(f"beacons[{i}]", f"at ({b.x:.1f}, {b.y:.1f}) lies {off:.1f} m from the AUV route, beyond "
+                         f"the USBL's horizontal reach of {reach:.1f} m (d_max_m {plan.d_max_m:g} at "
+                         f"{b.depth - plan.auv_depth_m:g} m below the AUV): the AUV can never hear it")
+    released: dict[int, int] = {}
+    for j, w in enumerate(plan.usv_route):
+        if w.release_beacon is None:
+            continue
+        if w.release_beacon not in ids:
+            raise usv_items[j].fail("release_beacon", f"is {w.release_beacon}, which is no beacon's id")
+        if w.release_beacon in released:
+            raise usv_items[j].fail("release_beacon", f"is {w.release_beacon}, already released at "
+                                    f"usv_route[{released[w.release_beacon]}]")
+        released[w.release_beacon] = j
+    missing = [b for b in ids if b not in released]
+    if missing:
+        raise r.fail("usv_route", f"releases no beacon {missing[0]} (of beacons 1 to {len(ids)}): no waypoint "
+                     "has it as release_beacon")

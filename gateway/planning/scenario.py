@@ -4,6 +4,16 @@ Geometry is in local NED metres about ``[origin]`` (x north, y east):
 polygons are lists of ``[x, y]`` points; or ``area.geojson`` gives it as a
 WGS84 GeoJSON FeatureCollection (see ``scenario_geojson``). Two scenarios ship in
 ``gateway/planning/scenarios/``; ``load_scenario`` accepts their name or a path.
+
+Command-line values that stand for a scenario field (``auvgw plan --d-max``
+and the like) are not checked here and there: ``load_scenario`` puts them
+into the parsed TOML document (``Override``, ``protocols.settings.with_values``)
+and reads the document again, so each goes through exactly the checks of the
+field it replaces, range and consistency with the rest of the file alike
+(a USBL range that cannot reach the seabed from the AUV's depth, a margin
+whose obstacles leave nothing to sweep), and its errors name the field and
+the flag. The alternative, checking each flag with its own rule, would
+write each rule twice and miss the cross-field ones.
 """
 
 from __future__ import annotations
@@ -11,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -19,10 +30,12 @@ from typing import Any
 from shapely.geometry import Point, Polygon
 
 from gateway.nav.filter import FilterParams
-from gateway.nav.models import FloatArray, UsblConstants
-from gateway.planning.scenario_geojson import geometry_from_geojson
+from gateway.nav.models import FloatArray, UsblConstants, horizontal_reach
+from gateway.planning.bounds import MAX_OBSTACLES, MAX_POLYGON_POINTS, lane_bound_problem
+from gateway.planning.lanes import free_area
+from gateway.planning.scenario_geojson import checked_polygon, far_problem, geometry_from_geojson
 from protocols.geodesy import LocalFrame
-from protocols.settings import Reader, SettingsError
+from protocols.settings import Limits, Reader, SettingsError, with_values
 
 SCHEMA_VERSION = 1
 KNOT = 1852.0 / 3600.0
@@ -30,6 +43,37 @@ KNOT = 1852.0 / 3600.0
 
 class ScenarioError(SettingsError):
     """A scenario file with a missing or invalid field; the message names it."""
+
+
+# Ranges of the fields a plan file repeats (``plan.Plan.read`` checks them by these too).
+D_MAX_LIMITS = (0.0, 20000.0, True)
+ETA_LIMITS = (0.0, 1.0, True)
+AUV_SPEED_KN_LIMITS = (0.0, 20.0, True)
+AUV_DEPTH_LIMITS = (0.0, 6000.0, False)
+USV_SPEED_KN_LIMITS = (0.0, 40.0, True)
+SWATH_LIMITS = (0.0, 1000.0, True)
+HEADING_LIMITS = (-360.0, 360.0, False)
+INITIAL_HEADING_SIGMA_LIMITS = (0.0, 180.0, True)
+# every grade is >= 0; a rate or a time constant is > 0 (it divides)
+SENSOR_LIMITS: Limits = {name: (0.0, math.inf, name.endswith(("rate_hz", "tau_s")))
+                         for name in ("dvl_sigma_mps", "dvl_scale_factor_sigma", "dvl_rate_hz",
+                                      "dvl_dropout_per_hour", "gyro_arw_deg_rt_s", "gyro_bias_deg_s",
+                                      "imu_rate_hz", "compass_sigma_deg", "compass_bias_sigma_deg",
+                                      "compass_bias_tau_s", "depth_sigma_m")}
+
+
+def _within(limits: tuple[float, float, bool]) -> dict[str, Any]:
+    lo, hi, lo_open = limits
+    return {"lo": lo, "hi": hi, "lo_open": lo_open}
+
+
+@dataclass(frozen=True)
+class Override:
+    """A value for a scenario field from elsewhere than the file: ``Override("usbl.d_max_m", 300.0, "--d-max")``."""
+
+    field: str  # dotted, as in the file
+    value: Any
+    given_as: str  # where it came from, named in its errors
 
 
 @dataclass(frozen=True)
@@ -109,8 +153,20 @@ class Scenario:
         )
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a shipped scenario by name (``quick``, ``paper``) or a TOML file by path."""
+def usbl_reach_problem(d_max: float, water_depth: float, auv_depth: float) -> str | None:
+    """Why a USBL of slant range ``d_max`` at ``auv_depth`` hears no beacon on the seabed, or None."""
+    dz = water_depth - auv_depth  # the beacons lie on the seabed
+    if math.isfinite(d_max) and horizontal_reach(d_max, dz) > 0.0:
+        return None
+    return (f"is {d_max:g} m: it cannot reach a beacon on the seabed {dz:g} m below the AUV "
+            f"(environment.water_depth_m {water_depth:g} less auv.depth_m {auv_depth:g}); it must exceed {dz:g} m")
+
+
+def load_scenario(name_or_path: str | Path, overrides: Sequence[Override] = ()) -> Scenario:
+    """Load a shipped scenario by name (``quick``, ``paper``) or a TOML file by path.
+
+    ``overrides`` replace fields of the file before it is read (see the module's docstring).
+    """
     path = Path(name_or_path)
     if path.suffix != ".toml" and not path.exists():
         shipped = resources.files("gateway.planning") / "scenarios" / f"{name_or_path}.toml"
@@ -133,18 +189,20 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
-    return parse_scenario(data, source, base_dir)
+    data = with_values(data, {o.field: o.value for o in overrides})
+    return parse_scenario(data, source, base_dir, {o.field: o.given_as for o in overrides})
 
 
 class _Reader(Reader):
     """The settings reader, with the scenario's geometry (points and polygons in metres)."""
 
-    def __init__(self, data: dict[str, Any], where: str, source: str) -> None:
-        super().__init__(data, source, where, ScenarioError)
+    def __init__(self, data: dict[str, Any], where: str, source: str,
+                 given_as: dict[str, str] | None = None) -> None:
+        super().__init__(data, source, where, ScenarioError, given_as)
 
     def table(self, key: str, required: bool = True) -> _Reader:
         inner = super().table(key, required)
-        return _Reader(dict(inner.data), inner.where, self.source)
+        return _Reader(dict(inner.data), inner.where, self.source, dict(self.given_as))
 
     def point(self, key: str, default: tuple[float, float] | None = None) -> tuple[float, float]:
         self.used.add(key)
@@ -159,20 +217,21 @@ class _Reader(Reader):
 
 
 def _point(value: Any, fail: Any) -> tuple[float, float]:
+    # TOML has nan and inf: a point must be finite too (shapely would take it, then fail far away)
     if (not isinstance(value, list) or len(value) != 2
-            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
-        raise fail(f"must be a point [x, y] in metres, got {value!r}")
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                       for v in value)):
+        raise fail(f"must be a point [x, y] of finite numbers in metres, got {value!r}")
     return float(value[0]), float(value[1])
 
 
 def _polygon(value: Any, fail: Any) -> Polygon:
     if not isinstance(value, list) or len(value) < 3:
         raise fail("must be a list of at least 3 points [x, y]")
+    if len(value) > MAX_POLYGON_POINTS:
+        raise fail(f"has {len(value)} points, more than the planner's {MAX_POLYGON_POINTS}: simplify it")
     points = [_point(v, lambda p, i=i: fail(f"point {i} {p}")) for i, v in enumerate(value)]
-    poly = Polygon(points)
-    if not poly.is_valid or poly.area <= 0.0:
-        raise fail("is not a valid simple polygon (self-intersecting or zero area)")
-    return poly
+    return checked_polygon(points, fail)
 
 
 def _geojson_document(area: _Reader, base_dir: Path | None) -> Any:
@@ -201,8 +260,10 @@ def _point_once(table: _Reader, key: str, from_geojson: tuple[float, float] | No
     return from_geojson
 
 
-def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Path | None = None) -> Scenario:
-    root = _Reader(data, "", source)
+def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Path | None = None,
+                   given_as: dict[str, str] | None = None) -> Scenario:
+    """The scenario of a parsed TOML document; ``given_as`` names the fields set from elsewhere (flags)."""
+    root = _Reader(data, "", source, given_as)
     version = root.integer("version")
     if version != SCHEMA_VERSION:
         raise root.fail("version", f"is {version}, this planner reads version {SCHEMA_VERSION}")
@@ -231,18 +292,31 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
             raise area.fail("obstacles", "must be a list of polygons")
         for i, raw in enumerate(raw_obstacles):
             obstacles.append(_polygon(raw, lambda p, i=i: area.fail(f"obstacles[{i}]", p)))
+    geometry_field = "geojson" if "geojson" in area.data else "obstacles"
+    if len(obstacles) > MAX_OBSTACLES:
+        raise area.fail(geometry_field, f"has {len(obstacles)} obstacles, more than the planner's {MAX_OBSTACLES}")
+    corners = sum(len(o.exterior.coords) - 1 for o in obstacles)
+    if corners > MAX_POLYGON_POINTS or len(target.exterior.coords) - 1 > MAX_POLYGON_POINTS:
+        raise area.fail("geojson" if "geojson" in area.data else "obstacles" if corners > MAX_POLYGON_POINTS
+                        else "target", f"has polygons of more than the planner's {MAX_POLYGON_POINTS} points "
+                        "(the target's, or the obstacles' together): simplify them")
+    centroid = (target.centroid.x, target.centroid.y)
+    for i, o in enumerate(obstacles if geometry_field == "obstacles" else ()):
+        problem = far_problem(list(o.exterior.coords), centroid)
+        if problem:
+            raise area.fail(f"obstacles[{i}]", problem)
     area.check_unknown()
 
     auv = root.table("auv")
     start = _point_once(auv, "start", geo_points.get("auv_start"))
     end = _point_once(auv, "end", geo_points.get("auv_end")) if (
         "end" in auv.data or "auv_end" in geo_points) else start
-    speed = auv.number("speed_kn", 5.0, lo=0.0, hi=20.0, lo_open=True) * KNOT
-    depth = auv.number("depth_m", lo=0.0, hi=6000.0)
-    heading = auv.number("start_heading_deg", 0.0, lo=-360, hi=360)
+    speed = auv.number("speed_kn", 5.0, **_within(AUV_SPEED_KN_LIMITS)) * KNOT
+    depth = auv.number("depth_m", **_within(AUV_DEPTH_LIMITS))
+    heading = auv.number("start_heading_deg", 0.0, **_within(HEADING_LIMITS))
     # A GNSS fix before the dive; the heading only from the (biased) compass itself.
     init_pos = auv.number("initial_position_sigma_m", 2.0, lo=0.0, lo_open=True)
-    init_heading = auv.number("initial_heading_sigma_deg", 10.0, lo=0.0, hi=180.0, lo_open=True)
+    init_heading = auv.number("initial_heading_sigma_deg", 10.0, **_within(INITIAL_HEADING_SIGMA_LIMITS))
     auv.check_unknown()
 
     env = root.table("environment")
@@ -252,13 +326,20 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
     env.check_unknown()
 
     sonar = root.table("sonar")
-    swath = sonar.number("swath_each_side_m", 75.0, lo=0.0, hi=1000.0, lo_open=True)
+    swath = sonar.number("swath_each_side_m", 75.0, **_within(SWATH_LIMITS))
     overlap = sonar.number("lane_overlap", 0.1, lo=0.0, hi=0.9)
+    problem = lane_bound_problem(target, 2.0 * swath * (1.0 - overlap))
+    if problem:
+        raise sonar.fail("swath_each_side_m", f"with {sonar.label('lane_overlap')} {overlap:g} {problem}: "
+                         "widen the swath or lower the overlap")
     sonar.check_unknown()
 
     usbl_t = root.table("usbl")
-    d_max = usbl_t.number("d_max_m", lo=0.0, hi=20000.0, lo_open=True)
-    eta = usbl_t.number("eta", 0.9, lo=0.0, hi=1.0, lo_open=True)
+    d_max = usbl_t.number("d_max_m", **_within(D_MAX_LIMITS))
+    problem = usbl_reach_problem(d_max, water_depth, depth)
+    if problem:
+        raise usbl_t.fail("d_max_m", problem)
+    eta = usbl_t.number("eta", 0.9, **_within(ETA_LIMITS))
     usbl = UsblConstants(
         sound_speed=usbl_t.number("sound_speed_mps", 1500.0, lo=1300.0, hi=1700.0),
         rel_sound_speed_error=usbl_t.number("rel_sound_speed_error", 0.001, lo=0.0, hi=0.1),
@@ -269,14 +350,7 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
     )
     usbl_t.check_unknown()
 
-    sens = root.table("sensors", required=False)
-    defaults = SensorGrades()
-    grades = SensorGrades(**{
-        f: sens.number(f, getattr(defaults, f), lo=0.0,
-                       lo_open=f.endswith(("rate_hz", "tau_s")))
-        for f in SensorGrades.__dataclass_fields__
-    })
-    sens.check_unknown()
+    grades = root.table("sensors", required=False).dataclass(SensorGrades, SENSOR_LIMITS)
 
     plan_t = root.table("planner", required=False)
     step = plan_t.number("filter_step_s", 1.0, lo=0.05, hi=10.0)
@@ -286,7 +360,7 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
     plan_t.check_unknown()
 
     usv = root.table("usv")
-    usv_speed = usv.number("speed_kn", 8.0, lo=0.0, hi=40.0, lo_open=True) * KNOT
+    usv_speed = usv.number("speed_kn", 8.0, **_within(USV_SPEED_KN_LIMITS)) * KNOT
     turn_radius = usv.number("turn_radius_m", 20.0, lo=0.0)
     usv_start = _point_once(usv, "start", geo_points.get("usv_start")) if (
         "start" in usv.data or "usv_start" in geo_points) else start
@@ -294,8 +368,15 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
     root.check_unknown()
 
     for label, point in (("auv.start", start), ("auv.end", end), ("usv.start", usv_start)):
+        problem = far_problem([point], centroid)
+        if problem:
+            raise ScenarioError(f"{source}: field '{label}' {problem}")
         if any(o.buffer(obstacle_margin).contains(Point(point)) for o in obstacles):
-            raise ScenarioError(f"{source}: field '{label}' {point} lies inside an obstacle's margin")
+            raise ScenarioError(f"{source}: field '{label}' {point} lies inside an obstacle's margin "
+                                f"({plan_t.label('obstacle_margin_m')} {obstacle_margin:g} m)")
+    if obstacles and free_area(target, tuple(obstacles), obstacle_margin).area < 1.0:
+        raise area.fail(geometry_field, f"leaves no free area: its obstacles grown by "
+                        f"{plan_t.label('obstacle_margin_m')} {obstacle_margin:g} m cover the whole target")
 
     return Scenario(
         name=name, frame=frame, target=target, obstacles=tuple(obstacles), start=start, end=end,
