@@ -19,12 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from gateway.nav import models
+from gateway.nav.error_segments import CONFIDENCE_95_2D, ErrorState, SegmentPredictor
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
-
-# Radius containing 95 % of a 2-D Gaussian, in units of its largest sigma
-# (sqrt of the chi-square 95 % quantile with 2 degrees of freedom).
-CONFIDENCE_95_2D = math.sqrt(5.991464547107979)
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,10 +73,11 @@ class PredictedError:
 class ErrorPropagator:
     """Steps the predicted error along a nominal path; resettable by a USBL fix.
 
-    The path's Jacobians and input noise are computed for every step at once
-    (the nominal states are known in advance), so a step is two 5x5 products
-    and a scalar compass update: Algorithm 1 walks a ten-hour mission in a
-    fraction of a second.
+    The reference recursion: the path's Jacobians and input noise are computed
+    for every step at once (the nominal states are known in advance), so a step
+    is two 5x5 products and a scalar compass update, some 15 us. The planner
+    uses ``error_segments`` (the same recursion in closed form, all steps of a
+    run at once) and steps only where that has no closed form (no compass).
     """
 
     def __init__(self, params: FilterParams, p0: FloatArray, path: NominalPath,
@@ -136,20 +134,25 @@ class ErrorPropagator:
         return self._radius
 
     def reset(self, fix_cov: FloatArray, heading_var: float) -> None:
-        """What a beacon pass leaves: the position to the fix and the heading to
-        what the fixes along the pass resolve, as one Kalman update (so the
-        compass's hold on heading + bias is kept)."""
-        h = np.zeros((3, models.STATE_DIM))
-        h[0, 0] = h[1, 1] = h[2, 2] = 1.0
-        r = np.zeros((3, 3))
-        r[:2, :2] = fix_cov
-        r[2, 2] = heading_var
-        ph = self.p @ h.T
-        self.p = self.p - ph @ np.linalg.solve(h @ ph + r, ph.T)
-        self.p = 0.5 * (self.p + self.p.T)
+        """What a beacon pass leaves (``after_fix``)."""
+        self.p = after_fix(self.p, fix_cov, heading_var)
         self.bias = (0.0, 0.0)
         self.steps_since_fix = 0
         self._radius = self._radius_of(self.p.ravel().tolist())
+
+
+def after_fix(p: FloatArray, fix_cov: FloatArray, heading_var: float) -> FloatArray:
+    """What a beacon pass leaves of covariance ``p``: the position to the fix and the heading
+    to what the fixes along the pass resolve, as one Kalman update (so the compass's hold
+    on heading + bias is kept)."""
+    h = np.zeros((3, models.STATE_DIM))
+    h[0, 0] = h[1, 1] = h[2, 2] = 1.0
+    r = np.zeros((3, 3))
+    r[:2, :2] = fix_cov
+    r[2, 2] = heading_var
+    ph = p @ h.T
+    out = p - ph @ np.linalg.solve(h @ ph + r, ph.T)
+    return np.asarray(0.5 * (out + out.T))
 
 
 def pass_heading_variance(fix_cov: FloatArray, d_max: float, dz: float) -> float:
@@ -166,8 +169,13 @@ def pass_heading_variance(fix_cov: FloatArray, d_max: float, dz: float) -> float
 def predict_error(path: NominalPath, params: FilterParams, p0: FloatArray,
                   use_compass: bool = True) -> PredictedError:
     """Predicted bias, covariance and error radius at every step, without fixes."""
-    prop = ErrorPropagator(params, p0, path, use_compass)
     n = len(path.u)
+    if use_compass:
+        fast = SegmentPredictor(params, path.theta, path.u)
+        if fast.closed_form:
+            seg = fast.segment(ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, n)
+            return PredictedError(bias=seg.bias, covariance=seg.covariance(), radius=seg.radius)
+    prop = ErrorPropagator(params, p0, path, use_compass)
     bias = np.zeros((n + 1, 2))
     cov = np.zeros((n + 1, models.STATE_DIM, models.STATE_DIM))
     radius = np.zeros(n + 1)
@@ -178,6 +186,14 @@ def predict_error(path: NominalPath, params: FilterParams, p0: FloatArray,
         bias[k + 1] = prop.bias
         cov[k + 1] = prop.p
     return PredictedError(bias=bias, covariance=cov, radius=radius)
+
+
+def predict_radius(path: NominalPath, params: FilterParams, p0: FloatArray) -> FloatArray:
+    """The error radius alone at every step, without fixes (with compass updates)."""
+    fast = SegmentPredictor(params, path.theta, path.u)
+    if not fast.closed_form:
+        return predict_error(path, params, p0).radius
+    return fast.segment(ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, len(path.u)).radius
 
 
 @dataclass(frozen=True, slots=True)

@@ -20,6 +20,10 @@ reachable:
 * never inside an obstacle's keep-out (offsets are redrawn, then dropped).
 
 Without a random generator the points stay on the track (the naive plan).
+
+The walk computes the error a run of steps at a time in closed form
+(``gateway.nav.error_segments``), each run about as long as the last
+interval between fixes, and finds the first step at the threshold in it.
 """
 
 from __future__ import annotations
@@ -32,10 +36,12 @@ import numpy as np
 
 from gateway.nav import models
 from gateway.nav.filter import FilterParams
+from gateway.nav.error_segments import ErrorState, Segment, SegmentPredictor, radius_of
 from gateway.nav.models import FloatArray
 from gateway.nav.prediction import (
     ErrorPropagator,
     NominalPath,
+    after_fix,
     fix_covariance,
     pass_heading_variance,
 )
@@ -43,6 +49,8 @@ from gateway.nav.prediction import (
 # Share of the way back to the previous fix a drop point may move up the track.
 MAX_ADVANCE = 0.5
 OFFSET_ATTEMPTS = 8
+# Steps of the first run of the closed-form walk (each further run without a fix doubles).
+FIRST_RUN_STEPS = 4096
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,6 +80,57 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
                              rng: np.random.Generator | None = None,
                              allowed: Callable[[float, float], bool] | None = None,
                              max_advance: float = MAX_ADVANCE, max_error: float | None = None) -> ErrorWalk:
+    fast = SegmentPredictor(params, path.theta, path.u) if use_compass else None
+    if fast is None or not fast.closed_form:
+        return _stepped_walk(path, params, p0, d_max, eta, dz, use_compass, rng, allowed, max_advance, max_error)
+    v_max = calibration_threshold(d_max, eta, max_error)
+    reach = models.horizontal_reach(d_max, dz)
+    n = len(path.u)
+    radius = np.zeros(n + 1)
+    state = ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0)
+    radius[0] = _radius(state)
+    since_fix: list[Segment] = []  # the runs computed since the last fix, to move a fix earlier
+    last_fix = k = 0
+    chunk = FIRST_RUN_STEPS
+    points: list[CalibrationPoint] = []
+    while k < n:
+        seg = fast.segment(state, k, chunk)
+        since_fix.append(seg)
+        over = np.flatnonzero(seg.radius[1:] >= v_max)
+        if over.size == 0:  # no fix due in this run: go on from its end, with a longer one
+            steps = len(seg.radius) - 1
+            radius[k + 1:k + steps + 1] = seg.radius[1:]
+            k += steps
+            state = seg.state(steps)
+            chunk *= 2
+            continue
+        due = k + int(over[0]) + 1
+        radius[k + 1:due + 1] = seg.radius[1:due - k + 1]
+        j, x, y, offset = due, float(path.xy[due, 0]), float(path.xy[due, 1]), 0.0
+        if rng is not None:
+            j, x, y, offset = _irregular(path, radius, due, last_fix, reach, rng, allowed, max_advance)
+        run = next(s for s in reversed(since_fix) if s.start <= j)
+        at_j = run.state(j - run.start)
+        reset = fix_covariance(params, math.hypot(offset, dz), dz)
+        points.append(CalibrationPoint(j, x, y, float(path.time[j]), float(radius[j]), due, offset))
+        state = ErrorState(after_fix(at_j.p, reset, pass_heading_variance(reset, d_max, dz)), (0.0, 0.0), 0)
+        radius[j] = _radius(state)
+        # the next fix is due about as far on as this one was: compute a little more than that
+        chunk = max(FIRST_RUN_STEPS // 8, math.ceil(1.25 * (due - last_fix)))
+        k = last_fix = j
+        since_fix = []
+    return ErrorWalk(tuple(points), radius)
+
+
+def _radius(state: ErrorState) -> float:
+    return float(radius_of(state.p[None, :2, :2], np.asarray(state.bias)[None])[0])
+
+
+def _stepped_walk(path: NominalPath, params: FilterParams, p0: FloatArray, d_max: float, eta: float,
+                  dz: float, use_compass: bool, rng: np.random.Generator | None,
+                  allowed: Callable[[float, float], bool] | None, max_advance: float,
+                  max_error: float | None) -> ErrorWalk:
+    """Algorithm 1 a step at a time (``ErrorPropagator``), where the error has no closed form."""
     v_max = calibration_threshold(d_max, eta, max_error)
     reach = models.horizontal_reach(d_max, dz)
     n = len(path.u)

@@ -9,7 +9,7 @@ import numpy as np
 from shapely.geometry import Point
 from shapely.prepared import prep
 
-from gateway.nav.prediction import predict_error, sample_path
+from gateway.nav.prediction import predict_radius, sample_path
 from gateway.planning.beacons import calibration_threshold, place_calibration_points
 from gateway.planning.concealment import concealment_score, naive_usv_route
 from gateway.planning.lanes import Coverage, keep_out, plan_lanes
@@ -79,10 +79,11 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     def allowed(x: float, y: float) -> bool:
         return blocked is None or not blocked.contains(Point(x, y))
 
+    # the error walk (Algorithm 1) only where beacons are planned: without them nothing needs it
     walk = place_calibration_points(path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
                                     rng=rng if irregular else None, allowed=allowed,
-                                    max_error=scenario.max_error_m)
-    calib = walk.points if use_beacons else ()
+                                    max_error=scenario.max_error_m) if use_beacons else None
+    calib = walk.points if walk is not None else ()
 
     drops = [(c.x, c.y) for c in calib]
     # deadline in the AUV's clock; the USV's is shifted by the start delay found below
@@ -111,15 +112,16 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
                                           coverage.spacing)
 
     keep = max(round(PREDICTION_STORE_EVERY_S / scenario.filter_step_s), 1)
-    radius_no_fix = predict_error(path, params, scenario.initial_covariance()).radius
-    radius = walk.radius if use_beacons else radius_no_fix
+    radius_no_fix = predict_radius(path, params, scenario.initial_covariance())
+    radius = walk.radius if walk is not None else radius_no_fix
     return Plan(
         scenario=scenario.name, origin=(frame.lat0, frame.lon0), seed=seed, d_max_m=d_max,
         eta=scenario.eta, calibration_threshold_m=calibration_threshold(d_max, scenario.eta, scenario.max_error_m),
         auv_speed_mps=scenario.auv_speed_mps, auv_depth_m=scenario.auv_depth_m,
         auv_start_heading_deg=scenario.start_heading_deg, usv_speed_mps=scenario.usv_speed_mps,
         auv_start_delay_s=float(delay), sweep_direction_deg=math.degrees(coverage.direction),
-        lane_spacing_m=scenario.lane_spacing_m, swath_each_side_m=scenario.swath_each_side_m,
+        # what the lanes are apart: the nominal spacing narrowed to fit the area
+        lane_spacing_m=coverage.spacing, swath_each_side_m=scenario.swath_each_side_m,
         target=tuple((float(x), float(y)) for x, y in scenario.target.exterior.coords[:-1]),
         obstacles=tuple(tuple((float(x), float(y)) for x, y in o.exterior.coords[:-1])
                         for o in scenario.obstacles),
