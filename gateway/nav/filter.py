@@ -4,6 +4,12 @@ filterpy owns the unscented maths; this wrapper owns what a vehicle needs
 around it: the models of ``gateway.nav.models`` injected as functions,
 input-dependent process noise, Mahalanobis gating of every update with the
 rejection counted, and a covariance kept symmetric.
+
+It also owns the few surgical operations on the estimate that recovery needs
+(``reset_heading``, ``inflate_position``, ``limit_heading_variance``) and
+extra input variance for inputs that were not measured (a gap in the gyro or
+the DVL). When to use them is ``gateway.nav.fusion``'s decision, explained
+there; none of them runs on the paths the batched Monte Carlo filter mirrors.
 """
 
 from __future__ import annotations
@@ -42,6 +48,26 @@ class FilterParams:
     alpha: float = 0.3
     beta: float = 2.0
     kappa: float = 0.0
+    # Recovery and integrity (gateway.nav.fusion's module docstring gives the reasons).
+    # A run of this many compass updates (one per filter step: 15 s at 1 s steps) with a
+    # large innovation (rejected, or beyond 99 % of the innovation's spread) re-initialises
+    # the heading from the compass.
+    heading_reset_after: int = 15
+    heading_reset_sigma_rad: float = math.radians(30.0)  # heading sigma right after a reset
+    # A reset or an IMU gap is converged again once the heading sigma is under this (or twice
+    # what the compass alone gives, if larger) and converged_after compass updates in a row
+    # have been accepted; after a position reset, converged_after fixes in a row.
+    heading_converged_sigma_rad: float = math.radians(5.0)
+    converged_after: int = 5
+    imu_gap_s: float = 0.5  # the last gyro rate is held this long (5 samples at 10 Hz), not longer
+    max_yaw_rate_rad_s: float = 0.2  # the vehicle's fastest turn: bounds the heading change of a gap
+    dvl_gap_s: float = 1.0  # a held DVL velocity older than this grows an along-track error
+    held_speed_sigma_mps: float = 0.1  # sigma of the speed change a held DVL velocity misses
+    # This many rejected fixes in a row, over at least position_reset_min_span_s, whose implied
+    # positions agree with each other within their own noise, inflate the position covariance.
+    position_reset_after: int = 15
+    position_reset_min_span_s: float = 20.0
+    nis_window: int = 30  # accepted updates whose mean NIS is checked against its chi-square band
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "filter parameters", where: str = "",
@@ -76,6 +102,13 @@ FILTER_LIMITS: Limits = {
     "compass_bias_tau_s": _POSITIVE, "gate_probability": (0.5, 1.0 - 1e-12, False),
     "max_bearing_elevation_rad": (0.0, math.pi / 2, False), "polar_min_sigmas": _NON_NEGATIVE,
     "alpha": (0.0, 1.0, True), "beta": _NON_NEGATIVE, "kappa": (-4.0, 10.0, False),
+    # recovery and integrity (the bounds of the int fields are read as integers)
+    "heading_reset_after": (2.0, 3600.0, False), "heading_reset_sigma_rad": (0.0, math.pi, True),
+    "heading_converged_sigma_rad": (0.0, math.pi, True), "converged_after": (1.0, 1000.0, False),
+    "imu_gap_s": (0.0, 60.0, True), "max_yaw_rate_rad_s": (0.0, 10.0, True),
+    "dvl_gap_s": (0.0, 60.0, False), "held_speed_sigma_mps": (0.0, 10.0, False),
+    "position_reset_after": (3.0, 10000.0, False), "position_reset_min_span_s": (0.0, 3600.0, False),
+    "nis_window": (2.0, 10000.0, False),
     # UsblConstants
     "sound_speed": (1300.0, 1700.0, False), "rel_sound_speed_error": (0.0, 0.1, False),
     "timing_error_s": (0.0, 0.1, False), "rel_phase_error": (0.0, 0.5, False),
@@ -145,30 +178,80 @@ class NavFilter:
     def _fx(s: FloatArray, dt: float, u: FloatArray, decay: float) -> FloatArray:
         return models.motion(s, u, decay)
 
-    def process_noise(self, u: FloatArray, dt: float, input_scale: float = 1.0) -> FloatArray:
-        """Input noise over ``dt`` mapped through the motion Jacobian, plus the bias's drive."""
+    def process_noise(self, u: FloatArray, dt: float, input_scale: float = 1.0,
+                      extra_input_var: tuple[float, float] = (0.0, 0.0)) -> FloatArray:
+        """Input noise over ``dt`` mapped through the motion Jacobian, plus the bias's drive.
+
+        ``extra_input_var`` is added to the variances of ``[d, omega]`` as they are: the
+        error of an input that was not measured (a held DVL velocity, a gyro gap), which
+        does not scale with ``dt`` the way white sensor noise does.
+        """
         p = self.params
         frac = dt / p.step_s
         decay = p.decay(dt)
         _, g = models.motion_jacobians(self._ukf.x, u, decay)
-        q_u = np.diag([(p.sigma_d * input_scale) ** 2 * frac, p.sigma_omega**2 * frac])
+        q_u = np.diag([(p.sigma_d * input_scale) ** 2 * frac + extra_input_var[0],
+                       p.sigma_omega**2 * frac + extra_input_var[1]])
         q = g @ q_u @ g.T
         q[models.BIAS, models.BIAS] += p.sigma_compass_bias**2 * (1.0 - decay**2)
         return q
 
-    def predict(self, u: FloatArray, time: float, input_scale: float = 1.0) -> None:
+    def predict(self, u: FloatArray, time: float, input_scale: float = 1.0,
+                extra_input_var: tuple[float, float] = (0.0, 0.0)) -> None:
         """Propagate to ``time`` with input ``u = [d, omega]`` run since the last step.
 
-        ``input_scale`` inflates the DVL noise (dead reckoning on a held velocity).
+        ``input_scale`` inflates the DVL noise; ``extra_input_var`` adds the variance of
+        inputs that were not measured (``process_noise``).
         """
         u = np.asarray(u, dtype=np.float64)
         dt = time - self.time
         if dt <= 0.0:
             return
-        self._ukf.Q = self.process_noise(u, dt, input_scale)
+        self._ukf.Q = self.process_noise(u, dt, input_scale, extra_input_var)
         self._ukf.predict(dt=dt, u=u, decay=self.params.decay(dt))
         self._symmetrise()
         self.time = time
+
+    @property
+    def heading_variance(self) -> float:
+        return float(self._ukf.P[models.THETA, models.THETA])
+
+    def reset_heading(self, theta: float, variance: float) -> None:
+        """Re-initialise the heading: its mean, a variance, and no correlation with the rest.
+
+        The old cross-covariances described a heading the filter no longer holds; kept,
+        they would let the next compass update move position, bias and scale by a
+        correlation that was never real.
+        """
+        ukf = self._ukf
+        ukf.x[models.THETA] = float(models.wrap_angle(theta))
+        ukf.P[models.THETA, :] = 0.0
+        ukf.P[:, models.THETA] = 0.0
+        ukf.P[models.THETA, models.THETA] = variance
+
+    def inflate_position(self, variance: float) -> None:
+        """Add ``variance`` to both position axes (the estimate's mean is kept).
+
+        Adding to the diagonal keeps the covariance positive definite and its
+        correlations meaningful: it says the position is that much less certain.
+        """
+        self._ukf.P[models.X, models.X] += variance
+        self._ukf.P[models.Y, models.Y] += variance
+
+    def limit_heading_variance(self, cap: float) -> None:
+        """Scale the heading's row and column so its variance is at most ``cap``.
+
+        Past a few tens of degrees the unscented transform of the motion stops
+        meaning anything (``gateway.nav.fusion`` on gaps). ``D P D`` with a
+        diagonal ``D`` keeps the covariance positive definite and the
+        correlations of the heading with the rest unchanged.
+        """
+        p = self._ukf.P
+        var = p[models.THETA, models.THETA]
+        if var > cap:
+            f = math.sqrt(cap / var)
+            p[models.THETA, :] *= f
+            p[:, models.THETA] *= f
 
     def update_compass(self, heading: float) -> UpdateResult:
         r = np.array([[self.params.sigma_compass**2]])

@@ -225,13 +225,15 @@ def _feed(run: Run, until_s: float, no_lock: tuple[float, float] | None = None,
     while run.tick <= end:
         k = run.tick
         t = k / TICKS_PER_S
-        frames: list[SensorFrame] = [ImuRate(0.0, 0.0, 0.0, k % 256), ImuAttitude(0.0, 0.0, 0.0, k % 256)]
+        frames: list[SensorFrame] = [
+            ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
+            ImuAttitude(heading=0.0, roll=0.0, pitch=0.0, sample_count=k)]
         if k % 2 == 0:
             lock = no_lock is None or not (no_lock[0] <= t < no_lock[1])
-            frames.append(DvlVelocity(SPEED if lock else 0.0, 0.0, 0.0, lock, lock,
-                                      0.01 if lock else 0.0, (k // 2) % 256))
+            frames.append(DvlVelocity(vx=SPEED if lock else 0.0, vy=0.0, vz=0.0, bottom_lock=lock,
+                                      velocity_valid=lock, sample_count=k // 2))
         if k % TICKS_PER_S == 0:
-            frames.append(Depth(AUV_DEPTH, (k // TICKS_PER_S) % 256))
+            frames.append(Depth(depth=AUV_DEPTH, sample_count=k // TICKS_PER_S))
         for frame in frames:
             for state in run.fusion.on_frame(frame, t):
                 run.states.append(state)
