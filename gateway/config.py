@@ -16,7 +16,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gateway.nav.sensor_time import SyncMode
 from links.can_port import CanConfig
+from links.mavlink_link import UdpUrl
 from links.zenoh_port import ZenohConfig
 from protocols.can_frames import FRAME_NAMES
 from protocols.settings import Reader, SettingsError, read_toml
@@ -39,6 +41,36 @@ class MavlinkConfig:
     nav_feed: bool = True
 
 
+SYNC_MODES = ("estimate", "mission")
+DEFAULT_RATES_HZ = {"IMU_RATE": 10.0, "IMU_ATTITUDE": 10.0, "DVL_VELOCITY": 5.0, "DVL_STATUS": 5.0, "DEPTH": 1.0}
+
+
+@dataclass(frozen=True)
+class SensorTimeConfig:
+    """How sample counters become times of validity (``gateway.nav.sensor_time``)."""
+
+    # "estimate": each sensor has its own clock, whose offset to mission time is estimated from
+    # the frames' arrival (hardware); "mission": the sensors count from the mission epoch
+    # (the simulators, or sensors disciplined to the mission clock by PPS or PTP)
+    sync: SyncMode = "estimate"
+    rate_hz: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
+    max_delay_s: float = 300.0  # a frame older than this on arrival is refused (mission seconds)
+    max_skew_s: float = 1.0  # a frame may seem to come this far from the future (clock skew)
+    stale_s: float = 2.0  # without a sensor frame for this long (mission s) the CAN link is stale
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """What the vehicle can physically do: the bounds a plausible sensor frame stays within."""
+
+    cruise_speed_mps: float = 2.0
+    max_turn_rate_dps: float = 10.0
+    water_depth_m: float = 300.0
+
+
+VEHICLE_LIMITS = {"cruise_speed_mps": (0.0, 20.0, True), "max_turn_rate_dps": (0.0, 180.0, True),
+                  "water_depth_m": (0.0, 11000.0, True)}
+
 MAVLINK_LIMITS = {name: (1.0, 255.0, False) for name in ("system_id", "component_id", "auv_system", "usv_system")}
 
 
@@ -52,6 +84,8 @@ class GatewayConfig:
     zenoh: ZenohConfig
     mavlink: MavlinkConfig
     sensor_latency_s: dict[str, float] = field(default_factory=dict)
+    sensor_time: SensorTimeConfig = field(default_factory=SensorTimeConfig)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     heartbeat_timeout_s: float = 60.0
     upload_attempts: int = 5
     start_vehicles: bool = True
@@ -69,7 +103,10 @@ def parse_config(data: dict[str, Any], base: Path = Path("."), source: str = "ga
     version = r.integer("version")
     if version != CONFIG_VERSION:
         raise r.fail("version", f"is {version}, this gateway reads version {CONFIG_VERSION}")
-    mavlink = r.table("mavlink", required=False).dataclass(MavlinkConfig, MAVLINK_LIMITS)
+    mav_table = r.table("mavlink", required=False)
+    mavlink = mav_table.dataclass(MavlinkConfig, MAVLINK_LIMITS)
+    for key in ("auv_url", "usv_url"):
+        UdpUrl.read(mav_table, key, getattr(mavlink, key))
     if mavlink.auv_system == mavlink.usv_system:
         raise r.fail("mavlink.usv_system", f"is {mavlink.usv_system}, the same as mavlink.auv_system: each "
                      "autopilot needs its own system id (ArduPilot ships with 1: set SYSID_THISMAV on one)")
@@ -80,11 +117,25 @@ def parse_config(data: dict[str, Any], base: Path = Path("."), source: str = "ga
         can=CanConfig.read(r.table("can", required=False)),
         zenoh=ZenohConfig.read(r.table("zenoh", required=False)), mavlink=mavlink,
         sensor_latency_s=r.numbers_by_name("sensor_latency_s", tuple(FRAME_NAMES.values()), 0.0, 10.0),
+        sensor_time=_sensor_time(r.table("sensor_time", required=False)),
+        vehicle=r.table("vehicle", required=False).dataclass(VehicleConfig, VEHICLE_LIMITS),
         heartbeat_timeout_s=r.number("heartbeat_timeout_s", 60.0, lo=0.0, hi=3600.0, lo_open=True),
         upload_attempts=r.integer("upload_attempts", 5, lo=1, hi=100),
         start_vehicles=r.flag("start_vehicles", True),
         start_at_s=r.optional_number("start_at_s", lo=0.0),
         status_period_s=r.number("status_period_s", 0.5, lo=0.01, hi=60.0),
     )
+    r.check_unknown()
+    return config
+
+
+def _sensor_time(r: Reader) -> SensorTimeConfig:
+    rates = {**DEFAULT_RATES_HZ, **r.numbers_by_name("rate_hz", tuple(FRAME_NAMES.values()), 0.001, 10000.0)}
+    config = SensorTimeConfig(
+        sync="mission" if r.text("sync", "estimate", choices=SYNC_MODES) == "mission" else "estimate",
+        rate_hz=rates,
+        max_delay_s=r.number("max_delay_s", 300.0, lo=0.0, hi=86400.0, lo_open=True),
+        max_skew_s=r.number("max_skew_s", 1.0, lo=0.0, hi=3600.0),
+        stale_s=r.number("stale_s", 2.0, lo=0.0, hi=3600.0, lo_open=True))
     r.check_unknown()
     return config

@@ -15,6 +15,7 @@ import logging
 import math
 import sys
 import time
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,7 @@ log = logging.getLogger(__name__)
 
 
 START_AT_S = 240.0  # mission seconds: after every process is up (about 3 s of wall time at x40)
+LOCKSTEP_SLOWEST_SCALE = 8.0  # the slowest pace the wall-clock timeout allows a lockstep run
 
 
 @dataclass(frozen=True)
@@ -47,8 +49,11 @@ class DemoOptions:
     seed: int = 3
     beacons: bool = True
     d_max: float | None = None
-    wall_timeout_s: float | None = None  # default: 1.5 x the planned mission, plus a minute
+    wall_timeout_s: float | None = None  # default: 1.5 x the planned mission at scale, plus a minute
     progress: bool = True
+    # lockstep: mission time waits for the slowest process (the figures do not depend on the
+    # machine's load); free-running (--realtime): the wall clock at `scale`, as in the field
+    lockstep: bool = True
 
 
 @dataclass
@@ -60,6 +65,8 @@ class Observation:
     auv_bias: list[tuple[float, float, float]] = field(default_factory=list)
     estimate_bias: list[tuple[float, float, float]] = field(default_factory=list)
     estimate: list[tuple[float, float, float]] = field(default_factory=list)
+    # per estimate (in the order of `estimate`): time, reported horizontal sigma (m), degraded
+    confidence: list[tuple[float, float, bool]] = field(default_factory=list)
     deployed: dict[int, BeaconDeployed] = field(default_factory=dict)
     acoustic_keys: dict[str, int] = field(default_factory=dict)
     status: GatewayStatus | None = None
@@ -89,6 +96,7 @@ async def observe(port: ZenohPort, obs: Observation, vehicle_id: str, usv_id: st
             elif name == "nav":
                 n = payloads.decode(payload, NavEstimate)
                 obs.estimate.append((n.time, n.x, n.y))
+                obs.confidence.append((n.time, horizontal_sigma(n.covariance), n.health != "ok"))
                 obs.estimate_bias.append((n.time, n.compass_bias, n.theta))
                 obs.degraded_steps += n.health != "ok"
             elif name == "status":
@@ -104,6 +112,25 @@ async def observe(port: ZenohPort, obs: Observation, vehicle_id: str, usv_id: st
             tg.create_task(pump(name), name=f"observe-{name}")
 
 
+def horizontal_sigma(covariance: tuple[float, ...]) -> float:
+    """Square root of the largest eigenvalue of the (x, y) block of a row-major 3x3 covariance."""
+    return float(math.sqrt(max(np.linalg.eigvalsh(np.array(covariance).reshape(3, 3)[:2, :2])[-1], 0.0)))
+
+
+def honest_fraction(estimates: list[tuple[float, float, float]], confidence: list[tuple[float, float, bool]],
+                    truth: Track) -> float:
+    """Share of estimates whose true error is within 3 reported sigma, or that said they were degraded."""
+    if not estimates or len(truth) < 2:
+        return math.nan
+    t, x, y = np.array(estimates).T
+    sigma = np.array([c[1] for c in confidence])
+    degraded = np.array([c[2] for c in confidence], dtype=bool)
+    inside = (t >= truth.t[0]) & (t <= truth.t[-1])
+    error = np.hypot(x - np.interp(t, truth.t, truth.x), y - np.interp(t, truth.t, truth.y))
+    honest = (error <= 3.0 * sigma) | degraded
+    return float(np.mean(honest[inside])) if inside.any() else math.nan
+
+
 def auv_transmissions(obs: Observation, auv_summary: dict[str, Any]) -> int:
     """Acoustic publications not from a deployed beacon, plus what the AUV itself counted."""
     beacon_keys = {f"acoustic/beacon/{b}/tx" for b in obs.deployed}
@@ -111,14 +138,19 @@ def auv_transmissions(obs: Observation, auv_summary: dict[str, Any]) -> int:
     return foreign + int(auv_summary.get("acoustic_transmissions", 0))
 
 
-async def run_demo(opts: DemoOptions) -> dict[str, Any]:
+Injector = Callable[[System, Observation], Coroutine[Any, Any, None]]
+
+
+async def run_demo(opts: DemoOptions, inject: Injector | None = None) -> dict[str, Any]:
+    """Plan, run and score the demo; ``inject`` (fault-injection tests) runs beside the mission."""
     wall_start = time.monotonic()
     scenario = load_scenario(opts.scenario)
     plan = make_plan(scenario, seed=opts.seed, d_max=opts.d_max, use_beacons=opts.beacons)
     opts.out.mkdir(parents=True, exist_ok=True)
     # Start at a fixed mission time, so that every run with this seed meets the same sensor
     # errors at the same point of its mission (runs with and without beacons compare).
-    config = SystemConfig(opts.out, scenario, plan, opts.scale, opts.seed, start_at_s=START_AT_S)
+    config = SystemConfig(opts.out, scenario, plan, opts.scale, opts.seed, start_at_s=START_AT_S,
+                          lockstep=opts.lockstep)
     obs = Observation()
     mission_end = START_AT_S + plan.duration_s
     print(f"plan: {len(plan.auv_route)} AUV waypoints, {plan.path_length_m / 1000:.1f} km, "
@@ -129,10 +161,13 @@ async def run_demo(opts: DemoOptions) -> dict[str, Any]:
                                connect=(endpoint(config.ports.zenoh_gateway),))
     async with System(config) as system, ZenohPort(observer_cfg) as port:
         watcher = asyncio.create_task(observe(port, obs, config.vehicle_id, config.usv_id), name="observer")
+        injector = None if inject is None else asyncio.create_task(inject(system, obs), name="injector")
         bar = tqdm(total=round(mission_end), unit="s", desc="mission time", disable=not opts.progress,
                    dynamic_ncols=True, mininterval=1.0 if sys.stderr.isatty() else 10.0)
         try:
-            timeout = opts.wall_timeout_s or 1.5 * mission_end / opts.scale + 60.0
+            # lockstep runs as fast as the slowest process can: allow it to be several times slower
+            pace = LOCKSTEP_SLOWEST_SCALE if opts.lockstep else opts.scale
+            timeout = opts.wall_timeout_s or 1.5 * mission_end / pace + 60.0
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline:
                 await asyncio.sleep(0.25)
@@ -152,6 +187,9 @@ async def run_demo(opts: DemoOptions) -> dict[str, Any]:
                     break
         finally:
             bar.close()
+            if injector is not None:
+                injector.cancel()
+                await asyncio.gather(injector, return_exceptions=True)
             codes = await system.stop()
             watcher.cancel()
             await asyncio.gather(watcher, return_exceptions=True)
@@ -163,6 +201,8 @@ async def run_demo(opts: DemoOptions) -> dict[str, Any]:
     estimate = Track.from_samples(obs.estimate)
     errors = position_errors(estimate, truth)
     counters = gateway_summary.get("counters", {})
+    lags = {name: summary.get("clock", {}) for name, summary in
+            (("gateway", gateway_summary), ("sim_vehicle", auv_summary), ("sim_usv", usv_summary))}
     target = Polygon(plan.target)
     report: dict[str, Any] = {
         "scenario": plan.scenario,
@@ -185,6 +225,14 @@ async def run_demo(opts: DemoOptions) -> dict[str, Any]:
         "usbl_pings": int(counters.get("usbl_pings", 0)),
         "usbl_rejected": int(counters.get("usbl_rejected", 0)),
         "compass_rejected": int(counters.get("compass_rejected", 0)),
+        "heading_resets": int(counters.get("heading_resets", 0)),
+        "position_resets": int(counters.get("position_resets", 0)),
+        "can_implausible": int(counters.get("can_implausible", 0)),
+        "late_frames": int(counters.get("late_frames", 0)),
+        "lockstep": opts.lockstep,
+        "max_lag_s": max((float(v.get("max_lag_s", 0.0)) for v in lags.values()), default=0.0),
+        "clock": lags,
+        "honest_fraction": honest_fraction(obs.estimate, obs.confidence, truth),
         "degraded_estimates": obs.degraded_steps,
         "mission_upload_failures": int(counters.get("mission_upload_failures", 0)),
         "exit_codes": codes,

@@ -34,6 +34,8 @@ log = logging.getLogger(__name__)
 READY_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 15.0
 CAN_GROUP = "239.74.163.2"
+AUV_MAX_TURN_RATE_DPS = 6.0
+PARTICIPANTS = ("gateway", "sim_vehicle", "sim_usv")
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -154,6 +156,7 @@ class SystemConfig:
     usv_id: str = "usv1"
     start_vehicles: bool = True
     start_at_s: float | None = None
+    lockstep: bool = False  # mission time advances only as fast as the slowest process
 
     def write(self) -> dict[str, Path]:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -167,7 +170,7 @@ class SystemConfig:
             "mavlink_url": f"udpin:127.0.0.1:{p.mavlink_auv}",
             "origin": [s.frame.lat0, s.frame.lon0], "start": list(s.start),
             "start_heading_deg": s.start_heading_deg, "depth_m": s.auv_depth_m,
-            "speed_mps": s.auv_speed_mps, "max_turn_rate_dps": 6.0, "lookahead_m": 25.0,
+            "speed_mps": s.auv_speed_mps, "max_turn_rate_dps": AUV_MAX_TURN_RATE_DPS, "lookahead_m": 25.0,
             "seed": self.seed, "initial_position_sigma_m": s.initial_position_sigma_m,
             "initial_heading_sigma_deg": 0.0,
             "zenoh": {"listen": [endpoint(p.zenoh_auv)], "connect": [endpoint(p.zenoh_gateway)]},
@@ -192,6 +195,16 @@ class SystemConfig:
             "version": 1, "vehicle_id": self.vehicle_id, "usv_id": self.usv_id, "plan": "plan.json",
             "summary": "gateway_summary.json", "start_vehicles": self.start_vehicles,
             "start_at_s": self.start_at_s, "can": can,
+            # the simulators' sensors count samples from the mission epoch; in lockstep arrival
+            # times carry no information, free-running the gateway estimates the clock offset
+            "sensor_time": {"sync": "mission" if self.lockstep else "estimate",
+                            # in lockstep a sender may be a window (plus a published quantum) ahead
+                            "max_skew_s": 2.0 if self.lockstep else 1.0,
+                            "rate_hz": {"IMU_RATE": s.sensors.imu_rate_hz, "IMU_ATTITUDE": s.sensors.imu_rate_hz,
+                                        "DVL_VELOCITY": s.sensors.dvl_rate_hz,
+                                        "DVL_STATUS": s.sensors.dvl_rate_hz, "DEPTH": 1.0}},
+            "vehicle": {"cruise_speed_mps": s.auv_speed_mps, "max_turn_rate_dps": AUV_MAX_TURN_RATE_DPS,
+                        "water_depth_m": s.water_depth_m},
             "zenoh": {"listen": [endpoint(p.zenoh_gateway)], "connect": []},
             "mavlink": {"auv_url": f"udpout:127.0.0.1:{p.mavlink_auv}",
                         "usv_url": f"udpout:127.0.0.1:{p.mavlink_usv}"},
@@ -214,7 +227,9 @@ class System:
         self.paths: dict[str, Path] = {}
 
     def _clock_args(self) -> list[str]:
-        return ["--t0", repr(self.t0), "--scale", repr(self.config.scale)]
+        names = [n for n in PARTICIPANTS if n != "gateway" or self.with_gateway]
+        lockstep = ["--lockstep", ",".join(names)] if self.config.lockstep else []
+        return ["--t0", repr(self.t0), "--scale", repr(self.config.scale), *lockstep]
 
     async def __aenter__(self) -> System:
         self.paths = self.config.write()

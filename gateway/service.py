@@ -22,10 +22,12 @@ from typing import Any
 from gateway.config import GatewayConfig
 from gateway.nav.filter import FilterParams, NavState
 from gateway.nav.fusion import Beacon, Fusion
+from gateway.nav.plausibility import Plausibility, PlausibilityLimits
+from gateway.nav.sensor_time import Rejected, SensorTimeline, TimelineConfig
 from gateway.planning.missions import auv_mission, usv_mission
 from gateway.planning.plan import Plan
 from links.can_port import CanPort
-from links.clock import MissionClock
+from links.clock import Clock, ClockConfig, MissionClock, open_clock
 from links.mavlink_link import MavlinkLink
 from links.process import ready_line, run_until_signalled
 from links.vehicle_client import CommandError, VehicleClient, heartbeat_message
@@ -59,15 +61,26 @@ class RejectLog:
 
 
 class Gateway:
-    def __init__(self, config: GatewayConfig, plan: Plan, clock: MissionClock) -> None:
+    def __init__(self, config: GatewayConfig, plan: Plan, clock_config: ClockConfig) -> None:
         self.config = config
         self.plan = plan
-        self.clock = clock
+        self.clock_config = clock_config
+        self.clock: Clock = MissionClock(clock_config.t0, clock_config.scale)
         self.frame = LocalFrame(*plan.origin)
         self.params = FilterParams.from_dict(plan.filter_params)
         self.counters: Counter[str] = Counter()
         self.reject = RejectLog(self.counters)
-        self.sequences = can_frames.SequenceTracker()
+        st = config.sensor_time
+        self.timelines = {
+            fid: SensorTimeline(TimelineConfig(
+                rate_hz=st.rate_hz[name], modulus=can_frames.SAMPLE_COUNT_MODULUS[fid], sync=st.sync,
+                latency_s=config.sensor_latency_s.get(name, 0.0), max_delay_s=st.max_delay_s,
+                max_skew_s=st.max_skew_s))
+            for fid, name in can_frames.FRAME_NAMES.items()}
+        v = config.vehicle
+        self.plausibility = Plausibility(PlausibilityLimits.for_vehicle(
+            v.cruise_speed_mps, math.radians(v.max_turn_rate_dps), v.water_depth_m))
+        self._can_heard = -math.inf
         self.fusion: Fusion | None = None
         self.last_state: NavState | None = None
         self.mission: dict[str, Any] = {
@@ -84,9 +97,11 @@ class Gateway:
     async def run(self, stop: asyncio.Event) -> dict[str, Any]:
         c = self.config
         async with (CanPort(c.can) as can_port, ZenohPort(c.zenoh) as zenoh_port,
+                    open_clock(self.clock_config, zenoh_port) as clock,
                     MavlinkLink(c.mavlink.auv_url, MavlinkCodec(c.mavlink.system_id, c.mavlink.component_id)) as auv,
                     MavlinkLink(c.mavlink.usv_url, MavlinkCodec(c.mavlink.system_id, c.mavlink.component_id)) as usv):
             self._can, self._zenoh, self._auv_link, self._usv_link = can_port, zenoh_port, auv, usv
+            self.clock = clock
             usbl_sub = zenoh_port.subscribe(usbl_ping_key(c.vehicle_id))
             auv_client = VehicleClient(auv, c.mavlink.auv_system, 1, "AUV")
             usv_client = VehicleClient(usv, c.mavlink.usv_system, 1, "USV")
@@ -122,6 +137,7 @@ class Gateway:
             "counters": counters,
             "mission": dict(self.mission),
             "links": self._links(),
+            "clock": self.clock.stats(),
             "final_estimate": None if state is None else {
                 "time": state.time, "x": state.x, "y": state.y, "theta": state.theta,
                 "horizontal_sigma_m": state.horizontal_sigma},
@@ -137,23 +153,29 @@ class Gateway:
             await asyncio.sleep(1.0)
 
     async def _supervise(self, auv: VehicleClient, usv: VehicleClient) -> None:
-        await asyncio.gather(self._wait_for(auv), self._wait_for(usv))
-        log.info("both autopilots heard")
         usv_items = usv_mission(self.plan)
-        usv_ok = await self._upload(usv, usv_items, "usv")
-        auv_ok = await self._upload(auv, auv_mission(self.plan), "auv")
+        # In lockstep, mission time waits while the vehicles are found and loaded: a slow
+        # handshake must not let the vehicles' world run on without their missions.
+        async with self.clock.holding():
+            await asyncio.gather(self._wait_for(auv), self._wait_for(usv))
+            log.info("both autopilots heard")
+            usv_ok = await self._upload(usv, usv_items, "usv")
+            auv_ok = await self._upload(auv, auv_mission(self.plan), "auv")
         if not (usv_ok and auv_ok and self.config.start_vehicles):
             return
         try:
             if self.config.start_at_s is not None:
                 await self.clock.sleep_until(self.config.start_at_s)
-            t_usv = self.clock.now()
+            t_usv = self.config.start_at_s if self.config.start_at_s is not None else self.clock.now()
             if len(usv_items) > 1:  # item 0 is home: a route of only home has nothing to fly
-                await self._start(usv, AUTO_MODE[mavlink.MAV_TYPE_SURFACE_BOAT])
+                async with self.clock.holding(t_usv):
+                    await self._start(usv, AUTO_MODE[mavlink.MAV_TYPE_SURFACE_BOAT])
                 self.mission["usv_started"] = True
                 log.info("USV started at t=%.1f; AUV follows after %.0f s", t_usv, self.plan.auv_start_delay_s)
-            await self.clock.sleep_until(t_usv + self.plan.auv_start_delay_s)
-            await self._start(auv, AUTO_MODE[mavlink.MAV_TYPE_SUBMARINE])
+            t_auv = t_usv + self.plan.auv_start_delay_s
+            await self.clock.sleep_until(t_auv)
+            async with self.clock.holding(t_auv):
+                await self._start(auv, AUTO_MODE[mavlink.MAV_TYPE_SUBMARINE])
             self.mission["auv_started"] = True
             log.info("AUV started at t=%.1f", self.clock.now())
         except CommandError as exc:
@@ -208,10 +230,10 @@ class Gateway:
 
     # -- fusion -----------------------------------------------------------------------
     async def _can_loop(self, port: CanPort) -> None:
-        latency = self.config.sensor_latency_s
         while True:
             msg = await port.receive()
             self.counters["can_frames"] += 1
+            self._can_heard = self.clock.now()
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 self.reject("can_rejected", f"not a sensor frame: {msg}")
                 continue
@@ -220,13 +242,26 @@ class Gateway:
             except can_frames.FrameDecodeError as exc:
                 self.reject("can_rejected", exc)
                 continue
-            self.counters["can_lost"] += self.sequences.observe(msg.arbitration_id, frame.seq)
-            name = can_frames.FRAME_NAMES[msg.arbitration_id]
-            t = self.clock.from_wall(msg.timestamp) - latency.get(name, 0.0)
-            if self.fusion is None:
-                self.fusion = self._start_fusion(t)
-            for state in self.fusion.on_frame(frame, t):
-                self._publish_nav(state)
+            self._take_frame(msg.arbitration_id, frame, self.clock.arrival(msg.timestamp))
+
+    def _take_frame(self, arbitration_id: int, frame: can_frames.SensorFrame, arrival: float) -> None:
+        """A decoded frame: its time of validity from its own counter, checked, then fused."""
+        name = can_frames.FRAME_NAMES[arbitration_id]
+        timed = self.timelines[arbitration_id].observe(frame.sample_count, arrival)
+        if isinstance(timed, Rejected):
+            self.reject("can_untimed", f"{name}: {timed.reason}")
+            return
+        self.counters["can_lost"] += timed.lost
+        reason = self.plausibility.check(frame, timed.time)
+        if reason is not None:
+            self.reject("can_implausible", f"{name}: {reason}")
+            return
+        t = timed.time
+        if self.fusion is None:
+            self.fusion = self._start_fusion(t)
+        for state in self.fusion.on_frame(frame, t):  # counts a frame its step has passed as late
+            self._publish_nav(state)
+        self.clock.report("can", t)
 
     def _start_fusion(self, t: float) -> Fusion:
         start = self.plan.auv_route[0]
@@ -271,6 +306,9 @@ class Gateway:
         links: dict[str, int | float | str | bool] = {}
         if self._can is not None:
             links.update(can_sent=self._can.sent, can_queue_overflow=self._can.overflow)
+            drops = self._can.socket_drops
+            if drops is not None:
+                links["can_socket_drops"] = drops
         if self._zenoh is not None:
             links["zenoh_peers"] = self._zenoh.peers()
         for name, link in (("auv", self._auv_link), ("usv", self._usv_link)):
@@ -278,12 +316,21 @@ class Gateway:
                 links.update({f"{name}_rx": link.rx, f"{name}_tx": link.tx, f"{name}_bad_data": link.bad_data})
         return links
 
+    def health(self) -> str:
+        """``degraded`` while the filter says so or no sensor frame came for ``sensor_time.stale_s``."""
+        if self.fusion is None:
+            return "waiting"
+        now = self.clock.now()
+        stale = now - self._can_heard > self.config.sensor_time.stale_s
+        return "degraded" if stale else self.fusion.health(now)
+
     def _publish_status(self) -> None:
         assert self._zenoh is not None
         counters: dict[str, int | float | str | bool] = dict(self.counters)
         if self.fusion is not None:
             counters.update(self.fusion.counters)
-            counters["health"] = self.fusion.health()
+            counters["degraded_reasons"] = ",".join(self.fusion.degraded_reasons(self.clock.now()))
+        counters["health"] = self.health()
         self._zenoh.put(STATUS_KEY, payloads.encode(GatewayStatus(
             self.clock.now(), counters, self._links(), dict(self.mission))))
 
@@ -294,5 +341,5 @@ class Gateway:
             await asyncio.sleep(self.config.status_period_s)
 
 
-def run_gateway(config: GatewayConfig, plan: Plan, clock: MissionClock) -> int:
+def run_gateway(config: GatewayConfig, plan: Plan, clock: ClockConfig) -> int:
     return run_until_signalled(Gateway(config, plan, clock).run)

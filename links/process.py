@@ -7,11 +7,18 @@ said) and prints its summary as one JSON line before exiting 0.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import json
 import signal
+import time
 from collections.abc import Awaitable, Callable
 from typing import Any
+
+from links.clock import ClockConfig
+from protocols.settings import flag_number
+
+MAX_SCALE = 1000.0  # mission seconds per wall second: beyond it a free-running simulator cannot keep up
 
 
 def run_until_signalled(body: Callable[[asyncio.Event], Awaitable[dict[str, Any]]]) -> int:
@@ -30,3 +37,21 @@ def run_until_signalled(body: Callable[[asyncio.Event], Awaitable[dict[str, Any]
 def ready_line(**fields: Any) -> None:
     """The readiness signal a launcher waits for: one JSON line on stdout."""
     print(json.dumps({"ready": True, **fields}), flush=True)
+
+
+def add_clock_arguments(parser: argparse.ArgumentParser, t0_required: bool = True) -> None:
+    """The mission clock's command line, the same on every process of a run."""
+    # checked as the settings reader checks a file's number: a NaN epoch or scale would run, on nonsense
+    parser.add_argument("--t0", type=flag_number(0.0), required=t0_required, default=None,
+                        help="mission epoch, wall-clock seconds (the same on every process)")
+    parser.add_argument("--scale", type=flag_number(0.0, MAX_SCALE, lo_open=True), default=1.0,
+                        help="mission seconds per wall second (1: real time)")
+    parser.add_argument("--lockstep", default="", metavar="NAME,NAME,...",
+                        help="run in lockstep with these processes (simulation only; this one included)")
+
+
+def clock_config(args: argparse.Namespace, name: str) -> ClockConfig:
+    """The parsed clock arguments; raises ValueError with a message for the user."""
+    t0 = args.t0 if args.t0 is not None else time.time()
+    lockstep = tuple(n for n in args.lockstep.split(",") if n)
+    return ClockConfig(t0, args.scale, lockstep, name)

@@ -1,9 +1,16 @@
 """Encode and decode the sensor frames of ``auv_nav.dbc`` (IMU, DVL, depth).
 
 This module is a pure codec in the style of h11: bytes in, frozen dataclasses
-out, and back. It opens no bus, imports no python-can and reads no clock; the
-CAN link adapter in ``links`` owns the bus and stamps each decoded
-frame with its receive time mapped onto mission time.
+out, and back. It opens no bus, imports no python-can and reads no clock.
+
+**Time of validity.** Every frame ends with the sensor's own sample counter
+(``sample_count``), incremented once per sample at the sensor's configured
+rate (the DBC's ``GenMsgCycleTime``) and wrapping modulo
+:data:`SAMPLE_COUNT_MODULUS`. The counter, not the frame's arrival, says
+when the sample was taken: the receiver (``gateway.nav.sensor_time``) turns
+it into mission time, and counts lost frames from it over gaps of any
+length. Arrival time alone is not a time of validity: frames reach a busy
+process in bursts.
 
 The byte layout is written with :mod:`struct` rather than read from the DBC at
 run time so that decoding costs nothing at import and cannot depend on a file
@@ -27,10 +34,12 @@ from types import MappingProxyType
 from typing import Final, TypeAlias
 
 __all__ = [
+    "ALTITUDE_SCALE",
     "ANGLE_SCALE",
     "DBC_PATH",
     "DEPTH_ID",
     "DEPTH_SCALE",
+    "DVL_STATUS_ID",
     "DVL_VELOCITY_ID",
     "FIGURE_OF_MERIT_SCALE",
     "FRAME_LENGTH",
@@ -38,15 +47,16 @@ __all__ = [
     "IMU_ATTITUDE_ID",
     "IMU_RATE_ID",
     "RATE_SCALE",
+    "SAMPLE_COUNT_MODULUS",
     "VELOCITY_SCALE",
     "Depth",
+    "DvlStatus",
     "DvlVelocity",
     "FrameDecodeError",
     "FrameEncodeError",
     "ImuAttitude",
     "ImuRate",
     "SensorFrame",
-    "SequenceTracker",
     "decode",
     "encode",
 ]
@@ -57,6 +67,7 @@ DBC_PATH: Final[Path] = Path(__file__).with_name("auv_nav.dbc")
 IMU_RATE_ID: Final = 0x100
 IMU_ATTITUDE_ID: Final = 0x101
 DVL_VELOCITY_ID: Final = 0x120
+DVL_STATUS_ID: Final = 0x121
 DEPTH_ID: Final = 0x130
 
 FRAME_NAMES: Final[Mapping[int, str]] = MappingProxyType(
@@ -64,10 +75,26 @@ FRAME_NAMES: Final[Mapping[int, str]] = MappingProxyType(
         IMU_RATE_ID: "IMU_RATE",
         IMU_ATTITUDE_ID: "IMU_ATTITUDE",
         DVL_VELOCITY_ID: "DVL_VELOCITY",
+        DVL_STATUS_ID: "DVL_STATUS",
         DEPTH_ID: "DEPTH",
     }
 )
 """Arbitration id -> DBC message name, for every frame this module knows."""
+
+_COUNT16: Final = 1 << 16
+_COUNT14: Final = 1 << 14
+
+SAMPLE_COUNT_MODULUS: Final[Mapping[int, int]] = MappingProxyType(
+    {
+        IMU_RATE_ID: _COUNT16,
+        IMU_ATTITUDE_ID: _COUNT16,
+        DVL_VELOCITY_ID: _COUNT14,
+        DVL_STATUS_ID: _COUNT14,
+        DEPTH_ID: _COUNT16,
+    }
+)
+"""Arbitration id -> the modulus its ``sample_count`` wraps at (16 bits; 14 on the DVL, whose
+frame also holds its two flags)."""
 
 FRAME_LENGTH: Final = 8
 """Every frame is a full classic CAN payload (DLC 8)."""
@@ -78,8 +105,10 @@ ANGLE_SCALE: Final = 1e-4
 """rad per LSB of heading, roll and pitch."""
 VELOCITY_SCALE: Final = 1e-3
 """m/s per LSB of the DVL velocities."""
-FIGURE_OF_MERIT_SCALE: Final = 0.005
-"""m/s per LSB of the DVL figure of merit (6 bits: 0 .. 0.315 m/s)."""
+FIGURE_OF_MERIT_SCALE: Final = 1e-3
+"""m/s per LSB of the DVL figure of merit (16 bits: 0 .. 65.535 m/s)."""
+ALTITUDE_SCALE: Final = 0.01
+"""m per LSB of the DVL's altitude above the seabed (16 bits; all ones: not available)."""
 DEPTH_SCALE: Final = 1e-3
 """m per LSB of depth."""
 
@@ -87,21 +116,22 @@ _INT16_MIN: Final = -(1 << 15)
 _INT16_MAX: Final = (1 << 15) - 1
 _INT32_MIN: Final = -(1 << 31)
 _INT32_MAX: Final = (1 << 31) - 1
-_FOM_MAX_RAW: Final = (1 << 6) - 1
-_SEQ_MAX: Final = 255
+_UINT16_MAX: Final = (1 << 16) - 1
+_ALTITUDE_NOT_AVAILABLE: Final = _UINT16_MAX
 
 # round(pi / 1e-4) = 31416, i.e. 3.1416 rad: the largest raw heading within
 # half a scale step of pi. Anything beyond is not a wrapped heading.
 _HEADING_MAX_RAW: Final = round(math.pi / ANGLE_SCALE)
 
 # Byte layouts (little-endian, no padding), matching auv_nav.dbc bit for bit.
-_IMU_STRUCT: Final = struct.Struct("<hhhBx")  # three int16, seq u8, reserved
-_DVL_STRUCT: Final = struct.Struct("<hhhBB")  # vx vy vz, flags|fom<<2, seq
-_DEPTH_STRUCT: Final = struct.Struct("<iB3x")  # depth int32, seq u8, reserved
+_IMU_STRUCT: Final = struct.Struct("<hhhH")  # three int16, sample count u16
+_DVL_STRUCT: Final = struct.Struct("<hhhH")  # vx vy vz, flags | count << 2
+_DVL_STATUS_STRUCT: Final = struct.Struct("<HH2xH")  # fom u16, altitude u16, reserved, count << 2
+_DEPTH_STRUCT: Final = struct.Struct("<i2xH")  # depth int32, reserved, sample count u16
 
 _BOTTOM_LOCK_BIT: Final = 0x01
 _VELOCITY_VALID_BIT: Final = 0x02
-_FOM_SHIFT: Final = 2
+_DVL_COUNT_SHIFT: Final = 2
 
 
 class FrameEncodeError(ValueError):
@@ -123,7 +153,7 @@ class ImuRate:
     yaw_rate: float
     pitch_rate: float
     roll_rate: float
-    seq: int
+    sample_count: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,7 +168,7 @@ class ImuAttitude:
     heading: float
     roll: float
     pitch: float
-    seq: int
+    sample_count: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,8 +186,7 @@ class DvlVelocity:
     vz: float
     bottom_lock: bool
     velocity_valid: bool
-    figure_of_merit: float
-    seq: int
+    sample_count: int
 
     @property
     def usable(self) -> bool:
@@ -166,14 +195,29 @@ class DvlVelocity:
 
 
 @dataclass(frozen=True, slots=True)
+class DvlStatus:
+    """The DVL's quality report for one ping, frame ``DVL_STATUS`` (0x121).
+
+    ``sample_count`` is that of the ``DVL_VELOCITY`` frame of the same ping.
+    ``figure_of_merit`` is the instrument's estimate of the velocity error
+    (one sigma, m/s); ``altitude`` the range to the seabed (m), ``None``
+    when the DVL has none.
+    """
+
+    figure_of_merit: float
+    altitude: float | None
+    sample_count: int
+
+
+@dataclass(frozen=True, slots=True)
 class Depth:
     """Depth below the surface (m, positive down = NED z), frame ``DEPTH`` (0x130)."""
 
     depth: float
-    seq: int
+    sample_count: int
 
 
-SensorFrame: TypeAlias = ImuRate | ImuAttitude | DvlVelocity | Depth
+SensorFrame: TypeAlias = ImuRate | ImuAttitude | DvlVelocity | DvlStatus | Depth
 
 
 # --------------------------------------------------------------------------
@@ -210,13 +254,14 @@ def _to_raw(
     return raw
 
 
-def _check_seq(arbitration_id: int, seq: int) -> int:
-    if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= _SEQ_MAX:
+def _check_count(arbitration_id: int, count: int) -> int:
+    modulus = SAMPLE_COUNT_MODULUS[arbitration_id]
+    if isinstance(count, bool) or not isinstance(count, int) or not 0 <= count < modulus:
         raise FrameEncodeError(
-            f"{_frame_label(arbitration_id)}: seq = {seq!r} is not an integer in 0..255; "
-            "wrap the counter modulo 256"
+            f"{_frame_label(arbitration_id)}: sample_count = {count!r} is not an integer in "
+            f"0..{modulus - 1}; wrap the counter modulo {modulus}"
         )
-    return seq
+    return count
 
 
 def _encode_rate(frame: ImuRate) -> bytes:
@@ -225,7 +270,7 @@ def _encode_rate(frame: ImuRate) -> bytes:
         _to_raw(fid, "yaw_rate", frame.yaw_rate, RATE_SCALE, "rad/s", _INT16_MIN, _INT16_MAX),
         _to_raw(fid, "pitch_rate", frame.pitch_rate, RATE_SCALE, "rad/s", _INT16_MIN, _INT16_MAX),
         _to_raw(fid, "roll_rate", frame.roll_rate, RATE_SCALE, "rad/s", _INT16_MIN, _INT16_MAX),
-        _check_seq(fid, frame.seq),
+        _check_count(fid, frame.sample_count),
     )
 
 
@@ -241,26 +286,29 @@ def _encode_attitude(frame: ImuAttitude) -> bytes:
         heading,
         _to_raw(fid, "roll", frame.roll, ANGLE_SCALE, "rad", _INT16_MIN, _INT16_MAX),
         _to_raw(fid, "pitch", frame.pitch, ANGLE_SCALE, "rad", _INT16_MIN, _INT16_MAX),
-        _check_seq(fid, frame.seq),
+        _check_count(fid, frame.sample_count),
     )
 
 
 def _encode_dvl(frame: DvlVelocity) -> bytes:
     fid = DVL_VELOCITY_ID
-    fom = _to_raw(
-        fid, "figure_of_merit", frame.figure_of_merit, FIGURE_OF_MERIT_SCALE, "m/s", 0, _FOM_MAX_RAW
-    )
-    flags = (
-        (_BOTTOM_LOCK_BIT if frame.bottom_lock else 0)
-        | (_VELOCITY_VALID_BIT if frame.velocity_valid else 0)
-        | (fom << _FOM_SHIFT)
-    )
+    flags = (_BOTTOM_LOCK_BIT if frame.bottom_lock else 0) | (_VELOCITY_VALID_BIT if frame.velocity_valid else 0)
     return _DVL_STRUCT.pack(
         _to_raw(fid, "vx", frame.vx, VELOCITY_SCALE, "m/s", _INT16_MIN, _INT16_MAX),
         _to_raw(fid, "vy", frame.vy, VELOCITY_SCALE, "m/s", _INT16_MIN, _INT16_MAX),
         _to_raw(fid, "vz", frame.vz, VELOCITY_SCALE, "m/s", _INT16_MIN, _INT16_MAX),
-        flags,
-        _check_seq(fid, frame.seq),
+        flags | _check_count(fid, frame.sample_count) << _DVL_COUNT_SHIFT,
+    )
+
+
+def _encode_dvl_status(frame: DvlStatus) -> bytes:
+    fid = DVL_STATUS_ID
+    altitude = _ALTITUDE_NOT_AVAILABLE if frame.altitude is None else _to_raw(
+        fid, "altitude", frame.altitude, ALTITUDE_SCALE, "m", 0, _UINT16_MAX - 1)
+    return _DVL_STATUS_STRUCT.pack(
+        _to_raw(fid, "figure_of_merit", frame.figure_of_merit, FIGURE_OF_MERIT_SCALE, "m/s", 0, _UINT16_MAX),
+        altitude,
+        _check_count(fid, frame.sample_count) << _DVL_COUNT_SHIFT,
     )
 
 
@@ -268,7 +316,7 @@ def _encode_depth(frame: Depth) -> bytes:
     fid = DEPTH_ID
     return _DEPTH_STRUCT.pack(
         _to_raw(fid, "depth", frame.depth, DEPTH_SCALE, "m", _INT32_MIN, _INT32_MAX),
-        _check_seq(fid, frame.seq),
+        _check_count(fid, frame.sample_count),
     )
 
 
@@ -286,10 +334,12 @@ def encode(frame: SensorFrame) -> tuple[int, bytes]:
         return IMU_ATTITUDE_ID, _encode_attitude(frame)
     if isinstance(frame, DvlVelocity):
         return DVL_VELOCITY_ID, _encode_dvl(frame)
+    if isinstance(frame, DvlStatus):
+        return DVL_STATUS_ID, _encode_dvl_status(frame)
     if isinstance(frame, Depth):
         return DEPTH_ID, _encode_depth(frame)
     raise TypeError(
-        f"cannot encode {type(frame).__name__}: expected ImuRate, ImuAttitude, DvlVelocity or Depth"
+        f"cannot encode {type(frame).__name__}: expected ImuRate, ImuAttitude, DvlVelocity, DvlStatus or Depth"
     )
 
 
@@ -298,17 +348,17 @@ def encode(frame: SensorFrame) -> tuple[int, bytes]:
 
 
 def _decode_rate(data: bytes) -> ImuRate:
-    yaw, pitch, roll, seq = _IMU_STRUCT.unpack(data)
+    yaw, pitch, roll, count = _IMU_STRUCT.unpack(data)
     return ImuRate(
         yaw_rate=yaw * RATE_SCALE,
         pitch_rate=pitch * RATE_SCALE,
         roll_rate=roll * RATE_SCALE,
-        seq=seq,
+        sample_count=count,
     )
 
 
 def _decode_attitude(data: bytes) -> ImuAttitude:
-    heading, roll, pitch, seq = _IMU_STRUCT.unpack(data)
+    heading, roll, pitch, count = _IMU_STRUCT.unpack(data)
     if not -_HEADING_MAX_RAW <= heading <= _HEADING_MAX_RAW:
         raise FrameDecodeError(
             f"{_frame_label(IMU_ATTITUDE_ID)}: heading {heading * ANGLE_SCALE:.4f} rad "
@@ -319,26 +369,34 @@ def _decode_attitude(data: bytes) -> ImuAttitude:
         heading=min(max(heading * ANGLE_SCALE, -math.pi), math.pi),
         roll=roll * ANGLE_SCALE,
         pitch=pitch * ANGLE_SCALE,
-        seq=seq,
+        sample_count=count,
     )
 
 
 def _decode_dvl(data: bytes) -> DvlVelocity:
-    vx, vy, vz, flags, seq = _DVL_STRUCT.unpack(data)
+    vx, vy, vz, tail = _DVL_STRUCT.unpack(data)
     return DvlVelocity(
         vx=vx * VELOCITY_SCALE,
         vy=vy * VELOCITY_SCALE,
         vz=vz * VELOCITY_SCALE,
-        bottom_lock=bool(flags & _BOTTOM_LOCK_BIT),
-        velocity_valid=bool(flags & _VELOCITY_VALID_BIT),
-        figure_of_merit=(flags >> _FOM_SHIFT) * FIGURE_OF_MERIT_SCALE,
-        seq=seq,
+        bottom_lock=bool(tail & _BOTTOM_LOCK_BIT),
+        velocity_valid=bool(tail & _VELOCITY_VALID_BIT),
+        sample_count=tail >> _DVL_COUNT_SHIFT,
+    )
+
+
+def _decode_dvl_status(data: bytes) -> DvlStatus:
+    fom, altitude, tail = _DVL_STATUS_STRUCT.unpack(data)
+    return DvlStatus(
+        figure_of_merit=fom * FIGURE_OF_MERIT_SCALE,
+        altitude=None if altitude == _ALTITUDE_NOT_AVAILABLE else altitude * ALTITUDE_SCALE,
+        sample_count=tail >> _DVL_COUNT_SHIFT,
     )
 
 
 def _decode_depth(data: bytes) -> Depth:
-    depth, seq = _DEPTH_STRUCT.unpack(data)
-    return Depth(depth=depth * DEPTH_SCALE, seq=seq)
+    depth, count = _DEPTH_STRUCT.unpack(data)
+    return Depth(depth=depth * DEPTH_SCALE, sample_count=count)
 
 
 _DECODERS: Final[Mapping[int, Callable[[bytes], SensorFrame]]] = MappingProxyType(
@@ -346,6 +404,7 @@ _DECODERS: Final[Mapping[int, Callable[[bytes], SensorFrame]]] = MappingProxyTyp
         IMU_RATE_ID: _decode_rate,
         IMU_ATTITUDE_ID: _decode_attitude,
         DVL_VELOCITY_ID: _decode_dvl,
+        DVL_STATUS_ID: _decode_dvl_status,
         DEPTH_ID: _decode_depth,
     }
 )
@@ -373,54 +432,3 @@ def decode(arbitration_id: int, data: bytes | bytearray | memoryview) -> SensorF
             f"expected {FRAME_LENGTH} (classic CAN, DLC 8)"
         )
     return decoder(payload)
-
-
-# --------------------------------------------------------------------------
-# lost-frame accounting
-
-
-class SequenceTracker:
-    """Counts frames lost on the bus from the 8-bit sequence counter of each id.
-
-    Pure bookkeeping: the caller feeds it the id and sequence of every frame
-    it receives, in receive order. A counter only tells the gap modulo 256, so
-    a run of 256 lost frames is invisible, and a repeated or reordered frame
-    reads as a large loss (classic CAN neither repeats nor reorders frames of
-    one id, so on a healthy bus neither happens).
-    """
-
-    __slots__ = ("_last", "_lost", "_lost_total")
-
-    def __init__(self) -> None:
-        self._last: dict[int, int] = {}
-        self._lost: dict[int, int] = {}
-        self._lost_total = 0
-
-    def observe(self, arbitration_id: int, seq: int) -> int:
-        """Record a received frame; return how many frames of its id were lost.
-
-        That is the mod-256 gap to the previous frame of the same id minus
-        one, and 0 for the first frame of an id.
-        """
-        if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= _SEQ_MAX:
-            raise ValueError(f"sequence {seq!r} of id 0x{arbitration_id:X} is not in 0..255")
-        previous = self._last.get(arbitration_id)
-        self._last[arbitration_id] = seq
-        lost = 0 if previous is None else (seq - previous - 1) % (_SEQ_MAX + 1)
-        self._lost[arbitration_id] = self._lost.get(arbitration_id, 0) + lost
-        self._lost_total += lost
-        return lost
-
-    @property
-    def lost_total(self) -> int:
-        """Frames lost over all ids since construction."""
-        return self._lost_total
-
-    @property
-    def lost_by_id(self) -> Mapping[int, int]:
-        """Frames lost per arbitration id (a snapshot; ids seen so far)."""
-        return MappingProxyType(dict(self._lost))
-
-    def lost(self, arbitration_id: int) -> int:
-        """Frames lost of one arbitration id (0 if never seen)."""
-        return self._lost.get(arbitration_id, 0)

@@ -40,9 +40,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from links.clock import MissionClock
-from links.mavlink_link import MavlinkLink
-from links.process import ready_line, run_until_signalled
+from links.clock import Clock, ClockConfig, MissionClock, open_clock, ticks
+from links.mavlink_link import MavlinkLink, UdpUrl
+from links.process import add_clock_arguments, clock_config, ready_line, run_until_signalled
 from links.zenoh_port import ZenohConfig, ZenohPort
 from protocols import payloads
 from protocols.acoustic import BeaconDeployed, BeaconTx, beacon_deployed_key, beacon_tx_key
@@ -83,7 +83,7 @@ class UsvSimConfig:
             raise r.fail("version", f"is {version}, this simulator reads version {CONFIG_VERSION}")
         config = cls(
             vehicle_id=r.text("vehicle_id", "usv1"), system_id=r.integer("system_id", 2, lo=1, hi=255),
-            mavlink_url=r.text("mavlink_url"), zenoh=ZenohConfig.read(r.table("zenoh", required=False)),
+            mavlink_url=UdpUrl.read(r, "mavlink_url"), zenoh=ZenohConfig.read(r.table("zenoh", required=False)),
             origin=r.pair("origin", what="[lat, lon] in degrees"),
             start=r.pair("start", (0.0, 0.0), what="[north, east] in metres"),
             speed_mps=r.number("speed_mps", 4.0, lo=0.0, hi=20.0, lo_open=True),
@@ -97,9 +97,11 @@ class UsvSimConfig:
 
 
 class UsvSim:
-    def __init__(self, config: UsvSimConfig, clock: MissionClock) -> None:
+    def __init__(self, config: UsvSimConfig, clock_config: ClockConfig) -> None:
         self.c = config
-        self.clock = clock
+        self.clock_config = clock_config
+        self.clock: Clock = MissionClock(clock_config.t0, clock_config.scale)
+        self._t = 0.0  # the physics' mission time: what the vehicle's actions happen at
         self.frame = LocalFrame(*config.origin)
         self.body = Body(config.start[0], config.start[1], 0.0)
         self.deployed: dict[int, BeaconDeployed] = {}
@@ -119,7 +121,7 @@ class UsvSim:
             log.warning("ignoring gripper command slot=%s action=%s", item.param1, item.param2)
             return
         lat, lon = self.frame.to_geo(self.body.x, self.body.y)
-        event = BeaconDeployed(slot, lat, lon, self.c.water_depth_m, self.clock.now())
+        event = BeaconDeployed(slot, lat, lon, self.c.water_depth_m, self._t)
         self.deployed[slot] = event
         assert self._zenoh is not None and self._tg is not None
         self._zenoh.put(beacon_deployed_key(self.c.vehicle_id), payloads.encode(event))
@@ -130,15 +132,16 @@ class UsvSim:
         assert self._zenoh is not None
         key = beacon_tx_key(b.beacon_id)
         seq = 0
-        async for t in self.clock.ticks(PING_PERIOD_S, start=math.ceil(b.time)):
+        async for t in ticks(self.clock, PING_PERIOD_S, start=math.ceil(b.time)):
             self._zenoh.put(key, payloads.encode(BeaconTx(b.beacon_id, b.lat, b.lon, b.depth, t, seq)))
             seq = (seq + 1) % 65536
             self.pings += 1
 
     async def run(self, stop: asyncio.Event) -> dict[str, Any]:
         codec = MavlinkCodec(self.c.system_id, 1)
-        async with MavlinkLink(self.c.mavlink_url, codec) as link, ZenohPort(self.c.zenoh) as zenoh_port:
-            self._zenoh = zenoh_port
+        async with (MavlinkLink(self.c.mavlink_url, codec) as link, ZenohPort(self.c.zenoh) as zenoh_port,
+                    open_clock(self.clock_config, zenoh_port) as clock):
+            self._zenoh, self.clock = zenoh_port, clock
             vehicle = MavlinkVehicle(link, mavlink.MAV_TYPE_SURFACE_BOAT, self.frame, on_action=self.on_action)
             ready_line(mavlink_port=link.local_port)
             async with asyncio.TaskGroup() as tg:
@@ -149,14 +152,16 @@ class UsvSim:
                 for task in main + self._beacon_tasks:
                     task.cancel()
             return {"beacons_deployed": len(self.deployed), "beacon_transmissions": self.pings,
-                    "mission_completed": vehicle.completed, "rejected_releases": self.rejected_releases}
+                    "mission_completed": vehicle.completed, "rejected_releases": self.rejected_releases,
+                    "clock": clock.stats()}
 
     async def _physics(self, vehicle: MavlinkVehicle, zenoh_port: ZenohPort) -> None:
         dt = 1.0 / PHYSICS_HZ
-        t = self.clock.now()
+        t = math.ceil(self.clock.now() / dt) * dt  # on a grid of mission time, like the AUV's
         next_truth = t
         while True:
             await self.clock.sleep_until(t)
+            self._t = t
             pos = (self.body.x, self.body.y)  # GNSS: the USV knows where it is
             vehicle.advance(pos)
             target = vehicle.target()
@@ -174,17 +179,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sim_usv", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", type=Path, required=True)
-    parser.add_argument("--t0", type=float, required=True)
-    parser.add_argument("--scale", type=float, default=1.0)
+    add_clock_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s sim_usv %(levelname)s %(message)s")
     try:
         config = UsvSimConfig.read(args.config)
-    except SettingsError as exc:
+        clock = clock_config(args, "sim_usv")
+    except (SettingsError, ValueError) as exc:
         print(f"sim_usv: {exc}", file=sys.stderr)
         return 2
-    return run_until_signalled(UsvSim(config, MissionClock(args.t0, args.scale)).run)
+    return run_until_signalled(UsvSim(config, clock).run)
 
 
 if __name__ == "__main__":

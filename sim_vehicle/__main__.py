@@ -57,9 +57,9 @@ from typing import Any
 import numpy as np
 
 from links.can_port import CanConfig, CanPort
-from links.clock import MissionClock
-from links.mavlink_link import MavlinkLink
-from links.process import ready_line, run_until_signalled
+from links.clock import Clock, ClockConfig, MissionClock, open_clock
+from links.mavlink_link import MavlinkLink, UdpUrl
+from links.process import add_clock_arguments, clock_config, ready_line, run_until_signalled
 from links.zenoh_port import ZenohConfig, ZenohPort
 from protocols import can_frames, payloads
 from protocols.acoustic import BEACON_TX_ALL, BeaconTx, usbl_ping_key
@@ -68,14 +68,15 @@ from protocols.mavlink_codec import MavlinkCodec, MavMessage, mavlink
 from protocols.settings import Limits, Reader, SettingsError, read_toml
 from protocols.telemetry import Truth, truth_key
 from sim_vehicle.autopilot import MavlinkVehicle
-from sim_vehicle.dynamics import Body, line_of_sight_heading
-from sim_vehicle.sensors import SensorConfig, Sensors
+from sim_vehicle.dynamics import Body, TruthHistory, line_of_sight_heading
+from sim_vehicle.sensors import DEPTH_RATE_HZ, SensorConfig, Sensors
 from sim_vehicle.usbl_receiver import UsblConfig, UsblReceiver
 
 log = logging.getLogger("sim_vehicle")
 
 PHYSICS_HZ = 20.0
 TRUTH_HZ = 2.0
+HISTORY_S = 120.0  # of truth kept: a navigation feed or a beacon's wave is never older than that
 
 
 CONFIG_VERSION = 1
@@ -119,7 +120,7 @@ class AuvSimConfig:
             raise r.fail("version", f"is {version}, this simulator reads version {CONFIG_VERSION}")
         config = cls(
             vehicle_id=r.text("vehicle_id", "auv1"), system_id=r.integer("system_id", 1, lo=1, hi=255),
-            mavlink_url=r.text("mavlink_url"),
+            mavlink_url=UdpUrl.read(r, "mavlink_url"),
             zenoh=ZenohConfig.read(r.table("zenoh", required=False)),
             can=CanConfig.read(r.table("can", required=False)),
             origin=r.pair("origin", what="[lat, lon] in degrees"),
@@ -140,9 +141,10 @@ class AuvSimConfig:
 
 
 class AuvSim:
-    def __init__(self, config: AuvSimConfig, clock: MissionClock) -> None:
+    def __init__(self, config: AuvSimConfig, clock_config: ClockConfig) -> None:
         self.c = config
-        self.clock = clock
+        self.clock_config = clock_config
+        self.clock: Clock = MissionClock(clock_config.t0, clock_config.scale)
         # Independent streams, so that the sensors' errors do not depend on which beacons
         # were heard: runs with and without beacons share the same sensor noise.
         self.rng = np.random.default_rng(config.seed)
@@ -158,6 +160,7 @@ class AuvSim:
         # by the distance run since (its short-term dead reckoning).
         self.nav_xy: tuple[float, float] | None = None
         self._nav_offset = (0.0, 0.0)
+        self.history = TruthHistory(HISTORY_S)
         self.nav_feeds = 0
         self.beacons: dict[int, tuple[float, float, float]] = {}
         self.pings_published = 0
@@ -170,8 +173,10 @@ class AuvSim:
     def on_message(self, msg: MavMessage) -> None:
         if msg.get_type() == "GPS_INPUT":
             north, east = self.frame.to_local(msg.lat / 1e7, msg.lon / 1e7)
-            # offset between what the feed says and where the vehicle truly is
-            self._nav_offset = (north - self.body.x, east - self.body.y)
+            # The error of the feed: what it says against where the vehicle truly was at the
+            # feed's time of validity (time_usec), however late it arrives.
+            x, y, _ = self.history.at(msg.time_usec / 1e6, (self.body.x, self.body.y, self.body.theta))
+            self._nav_offset = (north - x, east - y)
             self.nav_xy = (north, east)
             self.nav_feeds += 1
 
@@ -179,7 +184,9 @@ class AuvSim:
         codec = MavlinkCodec(self.c.system_id, 1)
         async with (MavlinkLink(self.c.mavlink_url, codec) as link,
                     ZenohPort(self.c.zenoh) as zenoh_port,
+                    open_clock(self.clock_config, zenoh_port) as clock,
                     CanPort(self.c.can) as can_port):
+            self.clock = clock
             vehicle = MavlinkVehicle(link, mavlink.MAV_TYPE_SUBMARINE, self.frame, on_message=self.on_message)
             beacon_sub = zenoh_port.subscribe(BEACON_TX_ALL)
             ready_line(mavlink_port=link.local_port)
@@ -198,15 +205,20 @@ class AuvSim:
                 "acoustic_transmissions": self.usbl.transmissions, "nav_feeds": self.nav_feeds,
                 "can_frames_sent": can_port.sent, "mission_completed": vehicle.completed,
                 "compass_bias_deg": math.degrees(self.sensors.compass_bias),
+                "can_send_errors": can_port.send_errors, "clock": clock.stats(),
             }
 
     async def _physics(self, vehicle: MavlinkVehicle, can_port: CanPort, zenoh_port: ZenohPort) -> None:
         dt = 1.0 / PHYSICS_HZ
         s = self.c.sensors
-        next_imu = next_dvl = next_depth = next_truth = 0.0
-        # on a grid of absolute mission time, so that runs sample their sensors at the same instants
-        t = math.ceil(self.clock.now() / dt) * dt
+        # Steps and samples on integer grids of absolute mission time (never accumulated floats),
+        # so that every run samples its sensors at the same instants and each sample's counter
+        # is exactly its time of validity times the sensor's rate.
+        n = math.ceil(self.clock.now() / dt - 1e-9)
+        rates = {"imu": s.imu_rate_hz, "dvl": s.dvl_rate_hz, "depth": DEPTH_RATE_HZ, "truth": TRUTH_HZ}
+        due = {name: math.ceil(n * dt * rate - 1e-9) for name, rate in rates.items()}
         while True:
+            t = n * dt
             await self.clock.sleep_until(t)
             pos = self.autopilot_position()
             vehicle.advance(pos)
@@ -216,22 +228,27 @@ class AuvSim:
                 heading = line_of_sight_heading(pos, vehicle.previous_xy(), (target.x, target.y),
                                                 self.c.lookahead_m)
             self.body.step(dt, heading, self.c.speed_mps, math.radians(self.c.max_turn_rate_dps))
-            if t >= next_imu:
-                can_port.send(*can_frames.encode(self.sensors.imu_rate(t, self.body.yaw_rate)))
-                can_port.send(*can_frames.encode(self.sensors.compass(t, self.body.theta)))
-                next_imu = t + 1.0 / s.imu_rate_hz
-            if t >= next_dvl:
-                can_port.send(*can_frames.encode(self.sensors.dvl(t, self.body.speed)))
-                next_dvl = t + 1.0 / s.dvl_rate_hz
-            if t >= next_depth:
-                can_port.send(*can_frames.encode(self.sensors.depth(t, self.c.depth_m)))
-                next_depth = t + 1.0
-            if t >= next_truth:
-                zenoh_port.put(truth_key(self.c.vehicle_id), payloads.encode(Truth(
-                    t, self.body.x, self.body.y, self.c.depth_m, self.body.theta, self.body.speed,
-                    self.sensors.compass_bias)))
-                next_truth = t + 1.0 / TRUTH_HZ
-            t += dt
+            self.history.append(t, self.body.x, self.body.y, self.body.theta)
+            for name, rate in rates.items():
+                while due[name] / rate <= t + 1e-9:
+                    self._sample(name, due[name] / rate, can_port, zenoh_port)
+                    due[name] += 1
+            n += 1
+
+    def _sample(self, name: str, t: float, can_port: CanPort, zenoh_port: ZenohPort) -> None:
+        """One sample of a sensor (or of truth) valid at ``t``, from the body's current state."""
+        b = self.body
+        if name == "imu":
+            can_port.send(*can_frames.encode(self.sensors.imu_rate(t, b.yaw_rate)))
+            can_port.send(*can_frames.encode(self.sensors.compass(t, b.theta)))
+        elif name == "dvl":
+            for frame in self.sensors.dvl(t, b.speed):
+                can_port.send(*can_frames.encode(frame))
+        elif name == "depth":
+            can_port.send(*can_frames.encode(self.sensors.depth(t, self.c.depth_m)))
+        else:
+            zenoh_port.put(truth_key(self.c.vehicle_id), payloads.encode(Truth(
+                t, b.x, b.y, self.c.depth_m, b.theta, b.speed, self.sensors.compass_bias)))
 
     async def _listen(self, beacon_sub: Any, zenoh_port: ZenohPort) -> None:
         key = usbl_ping_key(self.c.vehicle_id)
@@ -242,13 +259,18 @@ class AuvSim:
                 log.warning("ignoring beacon transmission: %s", exc)
                 continue
             north, east = self.frame.to_local(tx.lat, tx.lon)
-            ping = self.usbl.hear(tx, (north, east, tx.depth),
-                                  (self.body.x, self.body.y, self.c.depth_m, self.body.theta))
+            beacon = (north, east, tx.depth)
+            # Heard where the AUV was when the wave reached it (truth history: this task may
+            # run before or after the physics got there), not where it is now.
+            now = (self.body.x, self.body.y, self.body.theta)
+            x, y, _ = self.history.at(tx.tx_time, now)
+            arrival = tx.tx_time + math.dist(beacon, (x, y, self.c.depth_m)) / self.c.usbl.sound_speed
+            x, y, theta = self.history.at(arrival, now)
+            arrival = tx.tx_time + math.dist(beacon, (x, y, self.c.depth_m)) / self.c.usbl.sound_speed
+            ping = self.usbl.hear(tx, beacon, (x, y, self.c.depth_m, theta))
             if ping is None:
                 continue
-            true_arrival = tx.tx_time + math.dist((north, east, tx.depth),
-                                                  (self.body.x, self.body.y, self.c.depth_m)) / self.c.usbl.sound_speed
-            await self.clock.sleep_until(true_arrival + self.c.usbl.latency_s)
+            await self.clock.sleep_until(arrival + self.c.usbl.latency_s)
             zenoh_port.put(key, payloads.encode(ping))
             self.pings_published += 1
 
@@ -257,17 +279,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="sim_vehicle", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", type=Path, required=True)
-    parser.add_argument("--t0", type=float, required=True, help="mission epoch, wall-clock seconds")
-    parser.add_argument("--scale", type=float, default=1.0, help="mission seconds per wall second")
+    add_clock_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s sim_vehicle %(levelname)s %(message)s")
     try:
         config = AuvSimConfig.read(args.config)
-    except SettingsError as exc:
+        clock = clock_config(args, "sim_vehicle")
+    except (SettingsError, ValueError) as exc:
         print(f"sim_vehicle: {exc}", file=sys.stderr)
         return 2
-    return run_until_signalled(AuvSim(config, MissionClock(args.t0, args.scale)).run)
+    return run_until_signalled(AuvSim(config, clock).run)
 
 
 if __name__ == "__main__":

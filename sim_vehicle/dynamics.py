@@ -8,7 +8,9 @@ estimate becomes a real track error.
 
 from __future__ import annotations
 
+import bisect
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from sim_vehicle.sensors import wrap
@@ -58,3 +60,38 @@ def line_of_sight_heading(position: tuple[float, float], previous: tuple[float, 
     if abs(cross) > lookahead:  # far off the leg: head straight back to it
         aim_x, aim_y = ax + max(along, 0.0) * ux, ay + max(along, 0.0) * uy
     return math.atan2(aim_y - py, aim_x - px)
+
+
+class TruthHistory:
+    """The recent true poses, to ask where the vehicle was at a given mission time.
+
+    Messages are stamped with their time of validity but processed when they
+    arrive; looking their time up here keeps a late message from being paired
+    with a later pose. Between samples the pose is interpolated; past the
+    newest it is the newest (never more than a physics step ahead).
+    """
+
+    def __init__(self, keep_s: float) -> None:
+        self.keep_s = keep_s
+        self._t: deque[float] = deque()
+        self._pose: deque[tuple[float, float, float]] = deque()
+
+    def append(self, t: float, x: float, y: float, theta: float) -> None:
+        self._t.append(t)
+        self._pose.append((x, y, theta))
+        while self._t[0] < t - self.keep_s:
+            self._t.popleft()
+            self._pose.popleft()
+
+    def at(self, t: float, default: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not self._t:
+            return default
+        i = bisect.bisect_left(self._t, t)
+        if i == 0:
+            return self._pose[0]
+        if i >= len(self._t):
+            return self._pose[-1]
+        t0, t1 = self._t[i - 1], self._t[i]
+        (x0, y0, h0), (x1, y1, h1) = self._pose[i - 1], self._pose[i]
+        w = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
+        return x0 + w * (x1 - x0), y0 + w * (y1 - y0), wrap(h0 + w * wrap(h1 - h0))

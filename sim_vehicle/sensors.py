@@ -14,7 +14,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocols.can_frames import Depth, DvlVelocity, ImuAttitude, ImuRate
+from protocols.can_frames import (
+    DEPTH_ID,
+    DVL_VELOCITY_ID,
+    IMU_ATTITUDE_ID,
+    IMU_RATE_ID,
+    SAMPLE_COUNT_MODULUS,
+    Depth,
+    DvlStatus,
+    DvlVelocity,
+    ImuAttitude,
+    ImuRate,
+)
 
 
 @dataclass(frozen=True)
@@ -85,6 +96,9 @@ class NoiseStream:
         return np.asarray(block[offset])
 
 
+DEPTH_RATE_HZ = 1.0
+
+
 class Sensors:
     def __init__(self, config: SensorConfig, seed: int) -> None:
         self.c = config
@@ -105,43 +119,47 @@ class Sensors:
             while t < 7 * 24 * 3600.0:
                 t += dropouts.exponential(3600.0 / config.dvl_dropout_per_hour)
                 self._dropouts.append(t)
-        self._seq = {"rate": 0, "att": 0, "dvl": 0, "depth": 0}
 
     def bottom_lock_lost(self, t: float) -> bool:
         i = bisect.bisect_right(self._dropouts, t)
         return i > 0 and t < self._dropouts[i - 1] + self.c.dvl_dropout_s
 
-    def _next(self, key: str) -> int:
-        seq = self._seq[key]
-        self._seq[key] = (seq + 1) % 256
-        return seq
-
     @staticmethod
     def _index(t: float, rate: float) -> int:
+        """The sample number at mission time ``t``: the sensors count samples from the mission
+        epoch (a sensor disciplined to the mission clock), which is also their time of validity."""
         return round(t * rate)
+
+    @staticmethod
+    def _count(frame_id: int, k: int) -> int:
+        return k % SAMPLE_COUNT_MODULUS[frame_id]
 
     def imu_rate(self, t: float, yaw_rate: float) -> ImuRate:
         rate = self.c.imu_rate_hz
-        noise = math.radians(self.c.gyro_arw_deg_rt_s) * math.sqrt(rate) * float(
-            self._gyro_noise.normal(self._index(t, rate))[0])
-        return ImuRate(yaw_rate + self.gyro_bias + noise, 0.0, 0.0, self._next("rate"))
+        k = self._index(t, rate)
+        noise = math.radians(self.c.gyro_arw_deg_rt_s) * math.sqrt(rate) * float(self._gyro_noise.normal(k)[0])
+        return ImuRate(yaw_rate + self.gyro_bias + noise, 0.0, 0.0, self._count(IMU_RATE_ID, k))
 
     def compass(self, t: float, heading: float) -> ImuAttitude:
         self.compass_bias = self.compass_bias_path(t)
-        n = self._compass_noise.normal(self._index(t, self.c.imu_rate_hz))
+        k = self._index(t, self.c.imu_rate_hz)
+        n = self._compass_noise.normal(k)
         noise = math.radians(self.c.compass_sigma_deg) * float(n[0])
         roll = pitch = math.radians(0.1) * float(n[1])
-        return ImuAttitude(wrap(heading + self.compass_bias + noise), roll, pitch, self._next("att"))
+        return ImuAttitude(wrap(heading + self.compass_bias + noise), roll, pitch, self._count(IMU_ATTITUDE_ID, k))
 
-    def dvl(self, t: float, forward_speed: float) -> DvlVelocity:
-        seq = self._next("dvl")
+    def dvl(self, t: float, forward_speed: float) -> tuple[DvlVelocity, DvlStatus]:
+        """The ping at ``t``: its velocity frame and its quality report."""
+        k = self._index(t, self.c.dvl_rate_hz)
+        count = self._count(DVL_VELOCITY_ID, k)
+        status = DvlStatus(self.c.dvl_sigma_mps, None, count)
         if self.bottom_lock_lost(t):
-            return DvlVelocity(0.0, 0.0, 0.0, False, False, 0.315, seq)
-        n = self.c.dvl_sigma_mps * self._dvl_noise.normal(self._index(t, self.c.dvl_rate_hz))
+            return DvlVelocity(0.0, 0.0, 0.0, False, False, count), status
+        n = self.c.dvl_sigma_mps * self._dvl_noise.normal(k)
         vx = self.dvl_scale * forward_speed + float(n[0])
-        return DvlVelocity(vx, float(n[1]), float(n[2]), True, True,
-                           min(self.c.dvl_sigma_mps, 0.315), seq)
+        return DvlVelocity(vx, float(n[1]), float(n[2]), True, True, count), status
 
     def depth(self, t: float, depth: float) -> Depth:
-        noise = self.c.depth_sigma_m * float(self._depth_noise.normal(self._index(t, 1.0))[0])
-        return Depth(depth + noise, self._next("depth"))
+        k = self._index(t, DEPTH_RATE_HZ)
+        noise = self.c.depth_sigma_m * float(self._depth_noise.normal(k)[0])
+        return Depth(depth + noise, self._count(DEPTH_ID, k))

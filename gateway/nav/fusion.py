@@ -6,7 +6,7 @@ velocity are integrated into the paper's input ``u = [d, omega]``; a step is
 closed when sensor time crosses the next step boundary, then the step's
 compass readings (each carried to the step's end by the gyro) are applied.
 A frame older than the last closed step cannot be used any more: it is
-counted (``frames_late``) and dropped, never integrated at the wrong time.
+counted (``late_frames``) and dropped, never integrated at the wrong time.
 
 Successive fixes from one beacon share its constant error (sound speed,
 clock offset, array calibration: eq. 9's constant part). Treated as
@@ -260,7 +260,7 @@ class Fusion:
                                 params.initial_covariance(sigma_xy0, sigma_theta0), params, time=t0)
         self.params = params
         self.counters: Counter[str] = Counter(
-            {k: 0 for k in ("heading_resets", "position_resets", "imu_gaps", "dvl_gaps", "frames_late")})
+            {k: 0 for k in ("heading_resets", "position_resets", "imu_gaps", "dvl_gaps", "late_frames")})
         self.depth = 0.0
         # steps on a grid of mission time (the first one is shorter), not on the first frame's time
         self._step_end = (math.floor(t0 / params.step_s) + 1) * params.step_s
@@ -356,7 +356,7 @@ class Fusion:
         """Take one decoded CAN frame valid at ``t``; return the filter steps it closed."""
         if t < self.filter.time:
             # its step is closed: integrating it now would put it at the wrong time
-            self.counters["frames_late"] += 1
+            self.counters["late_frames"] += 1
             return []
         states = self._advance(t)
         if isinstance(frame, ImuRate):

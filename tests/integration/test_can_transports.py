@@ -8,16 +8,18 @@ import math
 import pytest
 
 from links import netns
-from links.can_port import CanConfig, CanPort
+from links.can_port import RECEIVE_BUFFER_BYTES, CanConfig, CanPort
 from protocols import can_frames
-from protocols.can_frames import Depth, DvlVelocity, ImuAttitude, ImuRate
+from protocols.can_frames import Depth, DvlStatus, DvlVelocity, ImuAttitude, ImuRate
 
 FRAMES = [
     ImuRate(0.0123, -0.002, 0.001, 7),
     ImuAttitude(-math.pi + 0.001, 0.01, -0.02, 8),
-    DvlVelocity(2.571, -0.013, 0.004, True, True, 0.02, 9),
-    DvlVelocity(0.0, 0.0, 0.0, False, False, 0.315, 10),
-    Depth(29.987, 11),
+    DvlVelocity(2.571, -0.013, 0.004, True, True, 9),
+    DvlStatus(0.02, 31.5, 9),
+    DvlVelocity(0.0, 0.0, 0.0, False, False, 10),
+    DvlStatus(0.315, None, 10),
+    Depth(29.987, 65535),
 ]
 
 TRANSPORTS = {
@@ -53,6 +55,10 @@ async def test_frames_cross_the_bus_intact(transport: str) -> None:
                 msg = await rx.receive()
                 got.append(can_frames.decode(msg.arbitration_id, bytes(msg.data)))
                 assert msg.timestamp > 0
+        if transport == "udp_multicast":
+            # a starved receiver's backlog waits in the kernel instead of being dropped there
+            assert rx.receive_buffer is not None and rx.receive_buffer >= RECEIVE_BUFFER_BYTES
+            assert rx.socket_drops == 0
     for sent, received in zip(FRAMES, got, strict=True):
         assert type(received) is type(sent)
         assert received == can_frames.decode(*can_frames.encode(sent))

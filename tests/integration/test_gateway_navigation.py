@@ -27,6 +27,7 @@ PINGS = range(40, 71)  # mission seconds after the start, while in range
 OUTLIER_AT, LATE_AT, SPIKE_AT = 55, 60, 80
 NO_LOCK = (100.0, 160.0)
 END = 175.0
+COUNT_EPOCH = 65000  # the IMU's counter wraps during the run
 
 
 def truth_x(t: float) -> float:
@@ -45,21 +46,22 @@ def ping(h: Harness, t0: float, k: int, extra_range: float = 0.0) -> UsblPing:
 
 async def drive(h: Harness, t0: float) -> None:
     """Sensor frames and pings on mission time, as the vehicle and the USBL driver would."""
-    seq = 0
     key = usbl_ping_key(h.config.vehicle_id)
     late: list[UsblPing] = []
     step = 0
     while (t := step * 0.1) <= END:
         await h.clock.sleep_until(t0 + t)
-        seq = (seq + 1) % 256
+        # each sensor counts its own samples (10 Hz IMU, 5 Hz DVL, 1 Hz depth) from its own epoch
+        count = COUNT_EPOCH + step
         heading = math.radians(40.0) if SPIKE_AT <= t < SPIKE_AT + 1 else 0.0
-        h.can.send(*can_frames.encode(ImuRate(0.0, 0.0, 0.0, seq)))
-        h.can.send(*can_frames.encode(ImuAttitude(heading, 0.0, 0.0, seq)))
+        h.can.send(*can_frames.encode(ImuRate(0.0, 0.0, 0.0, count % 65536)))
+        h.can.send(*can_frames.encode(ImuAttitude(heading, 0.0, 0.0, count % 65536)))
         if step % 2 == 0:
             lock = not (NO_LOCK[0] <= t < NO_LOCK[1])
-            h.can.send(*can_frames.encode(DvlVelocity(SPEED if lock else 0.0, 0.0, 0.0, lock, lock, 0.01, seq)))
+            h.can.send(*can_frames.encode(DvlVelocity(SPEED if lock else 0.0, 0.0, 0.0, lock, lock,
+                                                      (count // 2) % 16384)))
         if step % 10 == 0:
-            h.can.send(*can_frames.encode(Depth(DEPTH, seq)))
+            h.can.send(*can_frames.encode(Depth(DEPTH, (count // 10) % 65536)))
             k = round(t)
             if k in PINGS:
                 p = ping(h, t0, k, 50.0 if k == OUTLIER_AT else 0.0)

@@ -54,7 +54,7 @@ async def test_bad_input_is_rejected_counted_logged_and_survived(tmp_path: Path,
 
         # Good sensor frames start the fusion; malformed ones are rejected.
         good = [ImuRate(0.0, 0.0, 0.0, 0), ImuAttitude(0.7, 0.0, 0.0, 0),
-                DvlVelocity(0.0, 0.0, 0.0, True, True, 0.01, 0), Depth(30.0, 0)]
+                DvlVelocity(0.0, 0.0, 0.0, True, True, 0), Depth(30.0, 0)]
         for f in good:
             h.can.send(*can_frames.encode(f))
         h.can.send(can_frames.DVL_VELOCITY_ID, b"\x01\x02\x03")  # DLC 3

@@ -13,10 +13,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocols.can_frames import (
+    ALTITUDE_SCALE,
     ANGLE_SCALE,
     DBC_PATH,
     DEPTH_ID,
     DEPTH_SCALE,
+    DVL_STATUS_ID,
     DVL_VELOCITY_ID,
     FIGURE_OF_MERIT_SCALE,
     FRAME_LENGTH,
@@ -24,15 +26,16 @@ from protocols.can_frames import (
     IMU_ATTITUDE_ID,
     IMU_RATE_ID,
     RATE_SCALE,
+    SAMPLE_COUNT_MODULUS,
     VELOCITY_SCALE,
     Depth,
+    DvlStatus,
     DvlVelocity,
     FrameDecodeError,
     FrameEncodeError,
     ImuAttitude,
     ImuRate,
     SensorFrame,
-    SequenceTracker,
     decode,
     encode,
 )
@@ -59,22 +62,25 @@ def _scaled(raw_range: tuple[int, int], scale: float) -> st.SearchStrategy[float
     return st.floats(min_value=low * scale, max_value=high * scale, allow_nan=False)
 
 
-seqs = st.integers(0, 255)
+counts16 = st.integers(0, (1 << 16) - 1)
+counts14 = st.integers(0, (1 << 14) - 1)
 rates = _scaled(INT16, RATE_SCALE)
 angles = _scaled(INT16, ANGLE_SCALE)
 headings = st.floats(min_value=-math.pi, max_value=math.pi)
 velocities = _scaled(INT16, VELOCITY_SCALE)
-foms = _scaled((0, 63), FIGURE_OF_MERIT_SCALE)
+foms = _scaled((0, (1 << 16) - 1), FIGURE_OF_MERIT_SCALE)
+altitudes = st.none() | _scaled((0, (1 << 16) - 2), ALTITUDE_SCALE)
 depths = _scaled(INT32, DEPTH_SCALE)
 
-imu_rates = st.builds(ImuRate, rates, rates, rates, seqs)
-imu_attitudes = st.builds(ImuAttitude, headings, angles, angles, seqs)
+imu_rates = st.builds(ImuRate, rates, rates, rates, counts16)
+imu_attitudes = st.builds(ImuAttitude, headings, angles, angles, counts16)
 dvl_velocities = st.builds(
-    DvlVelocity, velocities, velocities, velocities, st.booleans(), st.booleans(), foms, seqs
+    DvlVelocity, velocities, velocities, velocities, st.booleans(), st.booleans(), counts14
 )
-depth_frames = st.builds(Depth, depths, seqs)
+dvl_statuses = st.builds(DvlStatus, foms, altitudes, counts14)
+depth_frames = st.builds(Depth, depths, counts16)
 sensor_frames: st.SearchStrategy[SensorFrame] = st.one_of(
-    imu_rates, imu_attitudes, dvl_velocities, depth_frames
+    imu_rates, imu_attitudes, dvl_velocities, dvl_statuses, depth_frames
 )
 
 
@@ -86,14 +92,14 @@ def _as_signals(frame: SensorFrame) -> tuple[str, dict[str, tuple[float, float]]
                 "YawRate": (frame.yaw_rate, RATE_SCALE),
                 "PitchRate": (frame.pitch_rate, RATE_SCALE),
                 "RollRate": (frame.roll_rate, RATE_SCALE),
-                "Sequence": (frame.seq, 1),
+                "SampleCount": (frame.sample_count, 1),
             }
         case ImuAttitude():
             return "IMU_ATTITUDE", {
                 "Heading": (frame.heading, ANGLE_SCALE),
                 "Roll": (frame.roll, ANGLE_SCALE),
                 "Pitch": (frame.pitch, ANGLE_SCALE),
-                "Sequence": (frame.seq, 1),
+                "SampleCount": (frame.sample_count, 1),
             }
         case DvlVelocity():
             return "DVL_VELOCITY", {
@@ -102,11 +108,17 @@ def _as_signals(frame: SensorFrame) -> tuple[str, dict[str, tuple[float, float]]
                 "Vz": (frame.vz, VELOCITY_SCALE),
                 "BottomLock": (int(frame.bottom_lock), 1),
                 "VelocityValid": (int(frame.velocity_valid), 1),
+                "SampleCount": (frame.sample_count, 1),
+            }
+        case DvlStatus():
+            altitude = (1 << 16) - 1 if frame.altitude is None else frame.altitude / ALTITUDE_SCALE
+            return "DVL_STATUS", {
                 "FigureOfMerit": (frame.figure_of_merit, FIGURE_OF_MERIT_SCALE),
-                "Sequence": (frame.seq, 1),
+                "Altitude": (altitude * ALTITUDE_SCALE, ALTITUDE_SCALE),
+                "SampleCount": (frame.sample_count, 1),
             }
         case Depth():
-            return "DEPTH", {"Depth": (frame.depth, DEPTH_SCALE), "Sequence": (frame.seq, 1)}
+            return "DEPTH", {"Depth": (frame.depth, DEPTH_SCALE), "SampleCount": (frame.sample_count, 1)}
     raise AssertionError(frame)
 
 
@@ -122,13 +134,14 @@ def _assert_frames_close(actual: SensorFrame, expected: SensorFrame) -> None:
 # the DBC itself
 
 
-def test_dbc_describes_the_four_frames(db: Database) -> None:
+def test_dbc_describes_the_five_frames(db: Database) -> None:
     assert DBC_PATH.is_file()
     assert {m.frame_id: m.name for m in db.messages} == dict(FRAME_NAMES)
     senders = {
         IMU_RATE_ID: "IMU",
         IMU_ATTITUDE_ID: "IMU",
         DVL_VELOCITY_ID: "DVL",
+        DVL_STATUS_ID: "DVL",
         DEPTH_ID: "DEPTH",
     }
     for message in db.messages:
@@ -147,7 +160,8 @@ def test_dbc_units_and_dvl_bottom_lock_comment(db: Database) -> None:
     units = {
         "IMU_RATE": {"YawRate": "rad/s", "PitchRate": "rad/s", "RollRate": "rad/s"},
         "IMU_ATTITUDE": {"Heading": "rad", "Roll": "rad", "Pitch": "rad"},
-        "DVL_VELOCITY": {"Vx": "m/s", "Vy": "m/s", "Vz": "m/s", "FigureOfMerit": "m/s"},
+        "DVL_VELOCITY": {"Vx": "m/s", "Vy": "m/s", "Vz": "m/s"},
+        "DVL_STATUS": {"FigureOfMerit": "m/s", "Altitude": "m"},
         "DEPTH": {"Depth": "m"},
     }
     for message_name, signal_units in units.items():
@@ -189,12 +203,12 @@ def _cantools_values(message_name: str) -> st.SearchStrategy[dict[str, Any]]:
     velocity = signal(-32.768, 32.767)
     bit = st.integers(0, 1)
     fields: dict[str, dict[str, st.SearchStrategy[Any]]] = {
-        "IMU_RATE": {"YawRate": rate, "PitchRate": rate, "RollRate": rate, "Sequence": seqs},
+        "IMU_RATE": {"YawRate": rate, "PitchRate": rate, "RollRate": rate, "SampleCount": counts16},
         "IMU_ATTITUDE": {
             "Heading": signal(-3.1416, 3.1416),
             "Roll": rate,
             "Pitch": rate,
-            "Sequence": seqs,
+            "SampleCount": counts16,
         },
         "DVL_VELOCITY": {
             "Vx": velocity,
@@ -202,10 +216,11 @@ def _cantools_values(message_name: str) -> st.SearchStrategy[dict[str, Any]]:
             "Vz": velocity,
             "BottomLock": bit,
             "VelocityValid": bit,
-            "FigureOfMerit": signal(0.0, 0.315),
-            "Sequence": seqs,
+            "SampleCount": counts14,
         },
-        "DEPTH": {"Depth": signal(-2147483.648, 2147483.647), "Sequence": seqs},
+        "DVL_STATUS": {"FigureOfMerit": signal(0.0, 65.535), "Altitude": signal(0.0, 655.35),
+                       "SampleCount": counts14},
+        "DEPTH": {"Depth": signal(-2147483.648, 2147483.647), "SampleCount": counts16},
     }
     return st.fixed_dictionaries(fields[message_name])
 
@@ -249,28 +264,31 @@ def test_any_payload_decodes_finite_or_raises(arbitration_id: int, payload: byte
 
 
 def test_decode_accepts_bytearray_and_ignores_reserved_bits() -> None:
-    _, payload = encode(ImuRate(0.1, -0.2, 0.3, 7))
-    assert payload[7] == 0
-    dirty = bytearray(payload)
-    dirty[7] = 0xFF
-    assert decode(IMU_RATE_ID, dirty) == decode(IMU_RATE_ID, payload)
     _, depth_payload = encode(Depth(12.5, 3))
-    assert depth_payload[5:] == b"\x00\x00\x00"
-    dirty_depth = depth_payload[:5] + b"\xaa\xbb\xcc"
-    assert decode(DEPTH_ID, memoryview(dirty_depth)) == Depth(12.5, 3)
+    assert depth_payload[4:6] == b"\x00\x00"
+    dirty_depth = bytearray(depth_payload)
+    dirty_depth[4:6] = b"\xaa\xbb"
+    assert decode(DEPTH_ID, memoryview(bytes(dirty_depth))) == Depth(12.5, 3)
+    _, status = encode(DvlStatus(0.01, None, 3))
+    dirty_status = bytearray(status)
+    dirty_status[4:6] = b"\xff\xff"
+    dirty_status[6] |= 0b11  # the two reserved bits below the counter
+    assert decode(DVL_STATUS_ID, dirty_status) == DvlStatus(0.01, None, 3)
 
 
 def test_encode_rounds_to_the_scale() -> None:
-    _, payload = encode(ImuRate(0.12344, -0.00006, 0.0, 255))
-    assert struct.unpack("<hhhB", payload[:7]) == (1234, -1, 0, 255)
-    _, payload = encode(DvlVelocity(1.0004, 0.0, -0.0016, True, False, 0.0126, 9))
-    assert struct.unpack("<hhhBB", payload) == (1000, 0, -2, 0b1 | (3 << 2), 9)
+    _, payload = encode(ImuRate(0.12344, -0.00006, 0.0, 65535))
+    assert struct.unpack("<hhhH", payload) == (1234, -1, 0, 65535)
+    _, payload = encode(DvlVelocity(1.0004, 0.0, -0.0016, True, False, 9))
+    assert struct.unpack("<hhhH", payload) == (1000, 0, -2, 0b1 | (9 << 2))
+    _, payload = encode(DvlStatus(0.0126, 3.456, 9))
+    assert struct.unpack("<HHHH", payload) == (13, 346, 0, 9 << 2)
 
 
 def test_dvl_usable_requires_bottom_lock_and_valid() -> None:
     for lock in (False, True):
         for valid in (False, True):
-            arbitration_id, payload = encode(DvlVelocity(0.0, 0.0, 0.0, lock, valid, 0.0, 0))
+            arbitration_id, payload = encode(DvlVelocity(0.0, 0.0, 0.0, lock, valid, 0))
             frame = decode(arbitration_id, payload)
             assert isinstance(frame, DvlVelocity)
             assert (frame.bottom_lock, frame.velocity_valid) == (lock, valid)
@@ -291,7 +309,7 @@ def test_wrong_length_is_rejected(arbitration_id: int, length: int) -> None:
     assert f"{length} bytes" in message and "expected 8" in message
 
 
-@pytest.mark.parametrize("arbitration_id", [0x000, 0x102, 0x121, 0x7FF, 0x1FFFFFFF])
+@pytest.mark.parametrize("arbitration_id", [0x000, 0x102, 0x122, 0x7FF, 0x1FFFFFFF])
 def test_unknown_id_is_rejected(arbitration_id: int) -> None:
     with pytest.raises(FrameDecodeError) as info:
         decode(arbitration_id, bytes(8))
@@ -303,7 +321,7 @@ def test_unknown_id_is_rejected(arbitration_id: int) -> None:
 
 @pytest.mark.parametrize("raw", [HEADING_RAW_MAX + 1, -HEADING_RAW_MAX - 1, INT16[1], INT16[0]])
 def test_heading_outside_pi_is_rejected(raw: int) -> None:
-    payload = struct.pack("<hhhBx", raw, 0, 0, 1)
+    payload = struct.pack("<hhhH", raw, 0, 0, 1)
     with pytest.raises(FrameDecodeError) as info:
         decode(IMU_ATTITUDE_ID, payload)
     message = str(info.value)
@@ -312,7 +330,7 @@ def test_heading_outside_pi_is_rejected(raw: int) -> None:
 
 @pytest.mark.parametrize("raw", [HEADING_RAW_MAX, -HEADING_RAW_MAX])
 def test_heading_half_a_step_beyond_pi_is_accepted_and_clamped(raw: int) -> None:
-    frame = decode(IMU_ATTITUDE_ID, struct.pack("<hhhBx", raw, 0, 0, 1))
+    frame = decode(IMU_ATTITUDE_ID, struct.pack("<hhhH", raw, 0, 0, 1))
     assert isinstance(frame, ImuAttitude)
     assert frame.heading == math.copysign(math.pi, raw)
 
@@ -327,19 +345,21 @@ def test_heading_half_a_step_beyond_pi_is_accepted_and_clamped(raw: int) -> None
         (ImuRate(3.3, 0.0, 0.0, 0), "yaw_rate"),
         (ImuRate(0.0, -3.3, 0.0, 0), "pitch_rate"),
         (ImuRate(0.0, 0.0, math.nan, 0), "roll_rate"),
-        (ImuRate(0.0, 0.0, 0.0, 256), "seq"),
-        (ImuRate(0.0, 0.0, 0.0, -1), "seq"),
+        (ImuRate(0.0, 0.0, 0.0, 1 << 16), "sample_count"),
+        (ImuRate(0.0, 0.0, 0.0, -1), "sample_count"),
         (ImuAttitude(3.15, 0.0, 0.0, 0), "heading"),
         (ImuAttitude(-2 * math.pi, 0.0, 0.0, 0), "heading"),
         (ImuAttitude(math.inf, 0.0, 0.0, 0), "heading"),
         (ImuAttitude(0.0, 4.0, 0.0, 0), "roll"),
         (ImuAttitude(0.0, 0.0, -3.28, 0), "pitch"),
-        (DvlVelocity(33.0, 0.0, 0.0, True, True, 0.01, 0), "vx"),
-        (DvlVelocity(0.0, -32.77, 0.0, True, True, 0.01, 0), "vy"),
-        (DvlVelocity(0.0, 0.0, -math.inf, True, True, 0.01, 0), "vz"),
-        (DvlVelocity(0.0, 0.0, 0.0, True, True, -0.003, 0), "figure_of_merit"),
-        (DvlVelocity(0.0, 0.0, 0.0, True, True, 0.32, 0), "figure_of_merit"),
-        (DvlVelocity(0.0, 0.0, 0.0, True, True, 0.0, 300), "seq"),
+        (DvlVelocity(33.0, 0.0, 0.0, True, True, 0), "vx"),
+        (DvlVelocity(0.0, -32.77, 0.0, True, True, 0), "vy"),
+        (DvlVelocity(0.0, 0.0, -math.inf, True, True, 0), "vz"),
+        (DvlVelocity(0.0, 0.0, 0.0, True, True, 1 << 14), "sample_count"),
+        (DvlStatus(-0.003, None, 0), "figure_of_merit"),
+        (DvlStatus(65.6, None, 0), "figure_of_merit"),
+        (DvlStatus(0.01, 655.35, 0), "altitude"),  # all ones means "not available"
+        (DvlStatus(0.01, -1.0, 0), "altitude"),
         (Depth(2.2e6, 0), "depth"),
         (Depth(-2.2e6, 0), "depth"),
         (Depth(math.nan, 0), "depth"),
@@ -366,50 +386,29 @@ def test_encode_errors_are_value_errors_and_non_frames_are_type_errors() -> None
 
 
 # --------------------------------------------------------------------------
-# sequence tracking
+# sample counters
 
 
-def test_sequence_tracker_counts_gaps_per_id() -> None:
-    tracker = SequenceTracker()
-    assert tracker.observe(IMU_RATE_ID, 10) == 0  # first frame: nothing known lost
-    assert tracker.observe(IMU_RATE_ID, 11) == 0
-    assert tracker.observe(IMU_RATE_ID, 15) == 3
-    assert tracker.observe(DEPTH_ID, 200) == 0  # ids are independent
-    assert tracker.observe(DEPTH_ID, 202) == 1
-    assert tracker.lost(IMU_RATE_ID) == 3
-    assert tracker.lost(DEPTH_ID) == 1
-    assert tracker.lost(DVL_VELOCITY_ID) == 0
-    assert tracker.lost_total == 4
-    assert dict(tracker.lost_by_id) == {IMU_RATE_ID: 3, DEPTH_ID: 1}
+@pytest.mark.parametrize("fid", sorted(FRAME_NAMES))
+def test_the_counter_modulus_is_the_dbc_signal_width(db: Database, fid: int) -> None:
+    signal = db.get_message_by_frame_id(fid).get_signal_by_name("SampleCount")
+    assert SAMPLE_COUNT_MODULUS[fid] == 1 << signal.length
 
 
-def test_sequence_tracker_wraps_around() -> None:
-    tracker = SequenceTracker()
-    tracker.observe(DVL_VELOCITY_ID, 254)
-    assert tracker.observe(DVL_VELOCITY_ID, 255) == 0
-    assert tracker.observe(DVL_VELOCITY_ID, 0) == 0  # 255 -> 0 is no loss
-    assert tracker.observe(DVL_VELOCITY_ID, 3) == 2
-    assert tracker.observe(DVL_VELOCITY_ID, 253) == 249
-    assert tracker.observe(DVL_VELOCITY_ID, 1) == 3  # 254, 255, 0 lost across the wrap
-    assert tracker.observe(DVL_VELOCITY_ID, 1) == 255  # a repeat reads as a full lap lost
-    assert tracker.lost_total == 2 + 249 + 3 + 255
+def test_the_dbc_gives_each_sensor_a_sample_period(db: Database) -> None:
+    periods = {m.name: m.cycle_time for m in db.messages}
+    assert periods == {"IMU_RATE": 100, "IMU_ATTITUDE": 100, "DVL_VELOCITY": 200, "DVL_STATUS": 200, "DEPTH": 1000}
 
 
-def test_sequence_tracker_rejects_bad_sequence() -> None:
-    tracker = SequenceTracker()
-    for bad in (-1, 256):
-        with pytest.raises(ValueError, match=r"0\.\.255"):
-            tracker.observe(IMU_RATE_ID, bad)
-    assert tracker.lost_total == 0
+def test_the_dvl_counter_sits_beside_its_flags() -> None:
+    _, payload = encode(DvlVelocity(0.0, 0.0, 0.0, True, False, (1 << 14) - 1))
+    assert payload[6:] == b"\xfd\xff"  # lock set, valid clear, 14 ones
+    frame = decode(DVL_VELOCITY_ID, payload)
+    assert isinstance(frame, DvlVelocity)
+    assert (frame.bottom_lock, frame.velocity_valid, frame.sample_count) == (True, False, (1 << 14) - 1)
 
 
-@given(st.integers(0, 255), st.lists(st.integers(0, 255), max_size=50))
-def test_sequence_tracker_matches_dropped_count(start: int, drops: list[int]) -> None:
-    """Send frames, drop `drops[i]` (< 256) of them before each received one."""
-    tracker = SequenceTracker()
-    seq = start
-    assert tracker.observe(IMU_ATTITUDE_ID, seq) == 0
-    for dropped in drops:
-        seq = (seq + dropped + 1) % 256
-        assert tracker.observe(IMU_ATTITUDE_ID, seq) == dropped
-    assert tracker.lost_total == sum(drops) == tracker.lost(IMU_ATTITUDE_ID)
+def test_a_dvl_status_without_altitude_round_trips() -> None:
+    frame = decode(*encode(DvlStatus(0.025, None, 7)))
+    assert frame == DvlStatus(0.025, None, 7)
+    assert decode(DVL_STATUS_ID, encode(DvlStatus(0.0, 12.34, 7))[1]) == DvlStatus(0.0, 12.34, 7)

@@ -419,7 +419,7 @@ def test_a_frame_older_than_the_last_step_is_counted_not_integrated() -> None:
     assert f.on_frame(ImuRate(yaw_rate=0.5, pitch_rate=0.0, roll_rate=0.0, sample_count=3), 9.5) == []
     assert f.on_frame(DvlVelocity(vx=40.0, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
                                   sample_count=3), 0.3) == []
-    assert f.counters["frames_late"] == 2
+    assert f.counters["late_frames"] == 2
     _straight_frames(f, 10.1, 12.0, compass=0.0)
     s = f.filter.state()
     assert s.x == pytest.approx(before[1][0] + 2.0 * SPEED, abs=0.05)
