@@ -1,4 +1,14 @@
-"""``auvgw``: the command line of the planner, the gateway and the demo."""
+"""``auvgw``: the command line of the planner, the gateway and the demo.
+
+Every value on it is checked before any work starts, and a bad one is one
+line on stderr naming the flag or the field, and exit 2 (as a bad file is).
+A flag that stands for a scenario field (``--d-max`` is ``usbl.d_max_m``,
+``SCENARIO_FLAGS``) is put into the scenario's TOML document and read with
+the rest of it by the scenario reader (``scenario.Override``), so it meets
+the very checks of that field, the ones against the other fields included;
+every other flag is read by the settings reader's checks too
+(``protocols.settings.flag_number``, ``flag_integer``).
+"""
 
 from __future__ import annotations
 
@@ -8,29 +18,57 @@ import logging
 import os
 import subprocess
 import sys
-from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, NoReturn
 
 from links import netns
+from links.process import add_clock_arguments
+from protocols.settings import flag_integer, flag_number
+
+if TYPE_CHECKING:
+    from gateway.planning.scenario import Override
+
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+
+# argparse dest -> (scenario field, flag): the flags of `auvgw plan` that stand for a scenario field
+SCENARIO_FLAGS = {
+    "d_max": ("usbl.d_max_m", "--d-max"),
+    "eta": ("usbl.eta", "--eta"),
+    "overlap": ("sonar.lane_overlap", "--overlap"),
+    "margin": ("planner.obstacle_margin_m", "--margin"),
+    "max_error": ("planner.max_error_m", "--max-error"),
+}
+
+
+def _overrides(args: argparse.Namespace) -> list[Override]:
+    from gateway.planning.scenario import Override
+
+    return [Override(field, getattr(args, dest), flag) for dest, (field, flag) in SCENARIO_FLAGS.items()
+            if getattr(args, dest, None) is not None]
+
+
+def _out_dir(path: Path) -> None:
+    """Make ``--out`` before the work, so that a directory that cannot be made costs nothing."""
+    from protocols.settings import SettingsError
+
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SettingsError(f"argument --out: cannot make directory {str(path)!r}: {exc.strerror or exc}") from None
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
-    import dataclasses
-
     from gateway.planning.export import write_plan_outputs
     from gateway.planning.planner import make_plan
-    from gateway.planning.scenario import ScenarioError, load_scenario
+    from gateway.planning.scenario import load_scenario
 
     try:
-        scenario = load_scenario(args.scenario)
-        overrides = {name: value for name, value in (
-            ("eta", args.eta), ("lane_overlap", args.overlap), ("obstacle_margin_m", args.margin),
-            ("max_error_m", args.max_error))
-            if value is not None}
-        scenario = dataclasses.replace(scenario, **overrides)
-        plan = make_plan(scenario, seed=args.seed, d_max=args.d_max, use_beacons=not args.no_beacons,
+        scenario = load_scenario(args.scenario, _overrides(args))
+        _out_dir(args.out)
+        plan = make_plan(scenario, seed=args.seed, use_beacons=not args.no_beacons,
                          direction_deg=args.direction_deg, irregular=not args.on_track, decoys=args.decoys)
-    except (ScenarioError, ValueError) as exc:  # a TransitError is a ValueError too
+    except ValueError as exc:  # a SettingsError, PlanningError, TransitError or UsvRouteError
         print(f"auvgw plan: {exc}", file=sys.stderr)
         return 2
     paths = write_plan_outputs(plan, args.out)
@@ -62,8 +100,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         bar.update(done - bar.n)
 
     try:
+        _out_dir(args.out)
         ev = evaluate(args.target, args.runs, args.seed, d_max=args.d_max, methods=args.methods,
-                      delta=args.delta, epsilon=args.epsilon, progress=progress)
+                      delta=args.delta, epsilon=args.epsilon, progress=progress, d_max_given_as="--d-max")
     except (ScenarioError, PlanError, ValueError) as exc:
         print(f"auvgw evaluate: {exc}", file=sys.stderr)
         return 2
@@ -82,20 +121,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fraction(low: float, high: float) -> Callable[[str], float]:
-    def parse(text: str) -> float:
-        value = float(text)
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"{value} is not in [{low}, {high}]")
-        return value
-    return parse
-
-
 def _cmd_gateway(args: argparse.Namespace) -> int:
     from gateway.config import load_config
     from gateway.planning.plan import Plan
     from gateway.service import run_gateway
-    from links.clock import MissionClock
+    from links.process import clock_config
     from protocols.settings import SettingsError
 
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
@@ -103,23 +133,35 @@ def _cmd_gateway(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.config)
         plan = Plan.read(config.plan)
-    except SettingsError as exc:
+        clock = clock_config(args, "gateway")
+    except (SettingsError, ValueError) as exc:
         print(f"auvgw gateway: {exc}", file=sys.stderr)
         return 2
-    t0 = args.t0 if args.t0 is not None else __import__("time").time()
-    return run_gateway(config, plan, MissionClock(t0, args.scale))
+    return run_gateway(config, plan, clock)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from gateway.demo import DemoOptions, format_summary, run_demo
+    from gateway.planning.bounds import PlanningError
+    from gateway.planning.scenario import load_scenario
 
+    try:  # here, not in the namespace the demo re-executes itself in: a bad flag costs nothing
+        load_scenario(DemoOptions.scenario, _overrides(args))
+        _out_dir(args.out)
+    except ValueError as exc:
+        print(f"auvgw demo: {exc}", file=sys.stderr)
+        return 2
     if args.can == "udp_multicast":
         netns.reexec_isolated()
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s demo %(levelname)s %(message)s")
     opts = DemoOptions(out=args.out, scale=args.scale, seed=args.seed, beacons=not args.no_beacons,
-                       d_max=args.d_max, progress=not args.no_progress)
-    report = asyncio.run(run_demo(opts))
+                       d_max=args.d_max, progress=not args.no_progress, lockstep=not args.realtime)
+    try:
+        report = asyncio.run(run_demo(opts))
+    except PlanningError as exc:  # the planner's bounds (the flags were checked above)
+        print(f"auvgw demo: {exc}", file=sys.stderr)
+        return 2
     print(f"\nauvgw demo ({'with' if opts.beacons else 'without'} beacons): {args.out / 'report.json'}, "
           f"{args.out / 'map.png'}")
     print(format_summary(report))
@@ -137,62 +179,83 @@ def _cmd_netns(args: argparse.Namespace) -> int:
     return subprocess.call(netns.isolated_command(command), env={**os.environ, netns.ENV_MARK: "1"})
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a bad flag reported as one line (and exit 2) like a bad file, not usage and error."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="auvgw", description="Covert AUV navigation gateway")
+    from gateway.evaluation.monte_carlo import MAX_RUNS
+    from gateway.planning.bounds import MAX_DECOYS
+    from gateway.planning.plan import SEED_MAX
+    from links.process import MAX_SCALE
+
+    seed = flag_integer(0, SEED_MAX)
+    parser = _Parser(prog="auvgw", description="Covert AUV navigation gateway")
     sub = parser.add_subparsers(dest="command", required=True)
 
+    # --d-max, --eta, --overlap, --margin and --max-error stand for scenario fields (SCENARIO_FLAGS):
+    # parsed as plain numbers here, checked by the scenario reader with the rest of the scenario
     p = sub.add_parser("plan", help="plan a scenario (name of a shipped one, or a TOML file)")
     p.add_argument("scenario")
     p.add_argument("--out", type=Path, default=Path("plan_out"))
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--d-max", type=float, default=None, help="USBL effective range (m), overrides the scenario")
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--d-max", type=float, default=None,
+                   help="USBL effective range (m), overrides usbl.d_max_m")
     p.add_argument("--no-beacons", action="store_true", help="plan without calibration beacons")
-    p.add_argument("--direction-deg", type=float, default=None,
+    p.add_argument("--direction-deg", type=flag_number(-360.0, 360.0), default=None,
                    help="sweep direction (deg from north); default: the one with the fewest lanes")
-    p.add_argument("--eta", type=_fraction(0.01, 1.0), default=None,
-                   help="Algorithm 1 safety factor, V_max = eta * d_max (overrides the scenario)")
-    p.add_argument("--overlap", type=_fraction(0.0, 0.9), default=None,
-                   help="share of the swath adjacent lanes overlap (overrides the scenario)")
-    p.add_argument("--margin", type=_fraction(0.0, 10_000.0), default=None,
-                   help="obstacle safety margin (m) (overrides the scenario)")
-    p.add_argument("--max-error", type=_fraction(1.0, 20_000.0), default=None,
-                   help="calibrate before the predicted error passes this (m), even within the USBL's reach")
+    p.add_argument("--eta", type=float, default=None,
+                   help="Algorithm 1 safety factor, V_max = eta * d_max (overrides usbl.eta)")
+    p.add_argument("--overlap", type=float, default=None,
+                   help="share of the swath adjacent lanes overlap (overrides sonar.lane_overlap)")
+    p.add_argument("--margin", type=float, default=None,
+                   help="obstacle safety margin (m) (overrides planner.obstacle_margin_m)")
+    p.add_argument("--max-error", type=float, default=None,
+                   help="calibrate before the predicted error passes this (m), even within the USBL's reach "
+                        "(overrides planner.max_error_m)")
     p.add_argument("--on-track", action="store_true",
                    help="leave the drop points on the track (the naive, unconcealed plan)")
-    p.add_argument("--decoys", type=int, default=None, help="decoy stops on the USV route (default: about half "
-                   "the beacons)")
+    p.add_argument("--decoys", type=flag_integer(0, MAX_DECOYS), default=None,
+                   help="decoy stops on the USV route (default: about half the beacons)")
     p.set_defaults(func=_cmd_plan)
 
     e = sub.add_parser("evaluate", help="Monte Carlo of a plan (plan.json) or of a scenario planned per d_max")
     e.add_argument("target", help="plan.json, or a scenario (shipped name or TOML file)")
     e.add_argument("--out", type=Path, default=Path("evaluation_out"))
-    e.add_argument("--runs", type=int, default=500)
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--runs", type=flag_integer(1, MAX_RUNS), default=500)
+    e.add_argument("--seed", type=seed, default=0)
     e.add_argument("--d-max", type=float, nargs="+", default=[300.0, 500.0, 1000.0, 2000.0],
-                   help="USBL ranges (m) to plan a scenario for (ignored for a plan file)")
+                   help="USBL ranges (m) to plan a scenario for (a plan file is flown at its own)")
     e.add_argument("--methods", nargs="+", default=["ukf_only", "random_beacons", "proposed"],
                    choices=["ukf_only", "random_beacons", "proposed"])
-    e.add_argument("--delta", type=_fraction(0.0, 1.0), default=0.1,
+    e.add_argument("--delta", type=flag_number(0.0, 1.0), default=0.1,
                    help="eq. 10: a run succeeds when it covers at least 1 - delta of the target")
-    e.add_argument("--epsilon", type=_fraction(0.0, 1.0), default=0.05,
+    e.add_argument("--epsilon", type=flag_number(0.0, 1.0), default=0.05,
                    help="eq. 10: the plan meets it when P(C >= 1 - delta) >= 1 - epsilon")
     e.set_defaults(func=_cmd_evaluate)
 
     g = sub.add_parser("gateway", help="run the gateway service")
     g.add_argument("--config", type=Path, required=True)
-    g.add_argument("--t0", type=float, default=None, help="mission epoch (wall seconds); default now")
-    g.add_argument("--scale", type=float, default=1.0, help="mission seconds per wall second (1 = real time)")
-    g.add_argument("--log-level", default="INFO")
+    add_clock_arguments(g, t0_required=False)
+    g.add_argument("--log-level", default="INFO", type=str.upper, choices=LOG_LEVELS)
     g.set_defaults(func=_cmd_gateway)
 
     d = sub.add_parser("demo", help="plan the quick scenario and run it on the simulators")
     d.add_argument("--out", type=Path, default=Path("demo_out"))
-    d.add_argument("--scale", type=float, default=40.0, help="faster-than-real-time factor")
-    d.add_argument("--seed", type=int, default=3)
-    d.add_argument("--d-max", type=float, default=None)
+    d.add_argument("--scale", type=flag_number(0.0, MAX_SCALE, lo_open=True), default=40.0,
+                   help="faster-than-real-time factor with --realtime (lockstep runs as fast as it can)")
+    d.add_argument("--realtime", action="store_true",
+                   help="free-running on the wall clock at --scale, as hardware in the loop needs; by default "
+                        "the processes run in lockstep, so the figures do not depend on the machine's load")
+    d.add_argument("--seed", type=seed, default=3)
+    d.add_argument("--d-max", type=float, default=None, help="USBL effective range (m), overrides usbl.d_max_m")
     d.add_argument("--no-beacons", action="store_true", help="run the same mission without beacons")
     d.add_argument("--no-progress", action="store_true")
-    d.add_argument("--can", default="udp_multicast", help=argparse.SUPPRESS)
+    # the one bus the launcher writes; another name would only skip the namespace, then be refused
+    d.add_argument("--can", default="udp_multicast", choices=("udp_multicast",), help=argparse.SUPPRESS)
     d.set_defaults(func=_cmd_demo)
 
     n = sub.add_parser("netns", help="run a command in a loopback-only network namespace")
@@ -202,7 +265,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0), or a bad flag (2, its line already printed)
+        return exc.code if isinstance(exc.code, int) else 2
     return int(args.func(args))
 
 

@@ -22,7 +22,7 @@ from gateway.evaluation.report import Evaluation
 from gateway.nav.models import FloatArray
 from gateway.planning.plan import Plan
 from gateway.planning.planner import make_plan
-from gateway.planning.scenario import load_scenario
+from gateway.planning.scenario import Override, load_scenario
 
 D_MAX_M = (300.0, 500.0, 1000.0, 2000.0)
 BAND_PERCENTILES = (5.0, 50.0, 95.0)
@@ -31,14 +31,21 @@ CURVE_EVERY_S = 10.0
 Progress = Callable[[str, int, int], None]
 
 
-def load_plans(target: str, d_max: Sequence[float], seed: int) -> tuple[str, dict[float, Plan]]:
-    """A plan file as it is, or a scenario (name or TOML) planned at every ``d_max``."""
+def load_plans(target: str, d_max: Sequence[float], seed: int,
+               d_max_given_as: str = "d_max") -> tuple[str, dict[float, Plan]]:
+    """A plan file as it is, or a scenario (name or TOML) planned at every ``d_max``.
+
+    Each ``d_max`` is read as the scenario's ``usbl.d_max_m`` (``d_max_given_as`` names it in
+    errors), every one before the first plan: a bad last one costs no planning.
+    """
     path = Path(target)
     if path.suffix == ".json":
         plan = Plan.read(path)
         return plan.scenario, {plan.d_max_m: plan}
-    scenario = load_scenario(target)
-    return scenario.name, {d: make_plan(scenario, seed=seed, d_max=d) for d in d_max}
+    if not d_max:
+        raise ValueError("no d_max to plan the scenario for")
+    scenarios = {d: load_scenario(target, [Override("usbl.d_max_m", d, d_max_given_as)]) for d in d_max}
+    return next(iter(scenarios.values())).name, {d: make_plan(sc, seed=seed) for d, sc in scenarios.items()}
 
 
 def error_bands(result: MonteCarloResult, every: int) -> dict[str, list[float]]:
@@ -57,8 +64,9 @@ def mean_counts(result: MonteCarloResult) -> FloatArray:
 def evaluate(target: str, runs: int, seed: int, d_max: Sequence[float] = D_MAX_M,
              methods: Sequence[str] = METHODS, delta: float = monte_carlo.DELTA,
              epsilon: float = monte_carlo.EPSILON, progress: Progress | None = None,
-             cell_m: float = 10.0) -> Evaluation:
-    name, plans = load_plans(target, d_max, seed)
+             cell_m: float = 10.0, d_max_given_as: str = "d_max") -> Evaluation:
+    monte_carlo.check_runs(runs)  # before the planning, not after it
+    name, plans = load_plans(target, d_max, seed, d_max_given_as)
     rows: list[dict[str, Any]] = []
     maps: dict[tuple[str, float], FloatArray] = {}
     flown: dict[str, tuple[dict[str, Any], FloatArray]] = {}  # ukf_only, once

@@ -94,6 +94,11 @@ Progress = Callable[[int, int], None]  # (steps done, most steps the mission can
 # Seed streams (beside StepSensors' own 0 and 1): independent of the method.
 _INITIAL, _USBL_CONSTANT, _USBL_RANDOM, _RANDOM_BEACONS = 10, 11, 12, 13
 _PROGRESS_EVERY = 256
+# Bounds of one Monte Carlo: every run's poses are held at once (truth and estimate, float32, and
+# the sonar flag: 25 bytes a pose), so the runs times the poses is what must fit in memory.
+MAX_RUNS = 10_000
+POSE_RECORD_BYTES = 25
+MAX_RECORD_BYTES = 4 * 2**30
 
 
 @dataclass(frozen=True)
@@ -280,6 +285,11 @@ class MonteCarloResult:
         return mask
 
 
+def check_runs(runs: int) -> None:
+    if not 1 <= runs <= MAX_RUNS:
+        raise ValueError(f"runs is {runs}, must be in [1, {MAX_RUNS}]")
+
+
 def simulate(plan: Plan, method: str, runs: int, seed: int = 0, *, time_cap: float = 1.3,
              max_steps: int | None = None, autopilot: Autopilot | None = None, cell_size_m: float = 10.0,
              progress: Progress | None = None, filter_factory: FilterFactory | None = None) -> MonteCarloResult:
@@ -293,8 +303,7 @@ def simulate(plan: Plan, method: str, runs: int, seed: int = 0, *, time_cap: flo
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
-    if runs < 1:
-        raise ValueError(f"runs must be at least 1, got {runs}")
+    check_runs(runs)
     if len(plan.auv_route) < 2:
         raise ValueError("the plan's AUV route has fewer than two waypoints: nothing to fly")
     started = time.perf_counter()
@@ -305,6 +314,9 @@ def simulate(plan: Plan, method: str, runs: int, seed: int = 0, *, time_cap: flo
     beacons = mission_beacons(plan, method, seed, dt)
     n_max = math.ceil(time_cap * plan.path_length_m / (plan.auv_speed_mps * dt))
     n_max = n_max if max_steps is None else min(n_max, max_steps)
+    if (n_max + 1) * runs * POSE_RECORD_BYTES > MAX_RECORD_BYTES:
+        raise ValueError(f"{runs} runs of {n_max + 1} poses need {(n_max + 1) * runs * POSE_RECORD_BYTES / 2**30:.1f} "
+                         f"GiB of pose records, more than {MAX_RECORD_BYTES / 2**30:.0f}: lower the runs (--runs)")
     route = _Route(plan)
 
     # Initial truth drawn from the filter's prior about the nominal start.

@@ -45,6 +45,7 @@ from gateway.nav.prediction import (
     fix_covariance,
     pass_heading_variance,
 )
+from gateway.planning.bounds import PlanningError
 
 # Share of the way back to the previous fix a drop point may move up the track.
 MAX_ADVANCE = 0.5
@@ -79,10 +80,14 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
                              d_max: float, eta: float, dz: float, use_compass: bool = True,
                              rng: np.random.Generator | None = None,
                              allowed: Callable[[float, float], bool] | None = None,
-                             max_advance: float = MAX_ADVANCE, max_error: float | None = None) -> ErrorWalk:
+                             max_advance: float = MAX_ADVANCE, max_error: float | None = None,
+                             max_points: int | None = None) -> ErrorWalk:
+    """The walk; more than ``max_points`` fixes raise ``PlanningError`` as soon as they are due (a
+    threshold below what a fix leaves asks for one at every step, and the USV route for as many)."""
     fast = SegmentPredictor(params, path.theta, path.u) if use_compass else None
     if fast is None or not fast.closed_form:
-        return _stepped_walk(path, params, p0, d_max, eta, dz, use_compass, rng, allowed, max_advance, max_error)
+        return _stepped_walk(path, params, p0, d_max, eta, dz, use_compass, rng, allowed, max_advance, max_error,
+                             max_points)
     v_max = calibration_threshold(d_max, eta, max_error)
     reach = models.horizontal_reach(d_max, dz)
     n = len(path.u)
@@ -113,6 +118,7 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
         at_j = run.state(j - run.start)
         reset = fix_covariance(params, math.hypot(offset, dz), dz)
         points.append(CalibrationPoint(j, x, y, float(path.time[j]), float(radius[j]), due, offset))
+        _check_count(points, max_points, path, v_max)
         state = ErrorState(after_fix(at_j.p, reset, pass_heading_variance(reset, d_max, dz)), (0.0, 0.0), 0)
         radius[j] = _radius(state)
         # the next fix is due about as far on as this one was: compute a little more than that
@@ -129,7 +135,7 @@ def _radius(state: ErrorState) -> float:
 def _stepped_walk(path: NominalPath, params: FilterParams, p0: FloatArray, d_max: float, eta: float,
                   dz: float, use_compass: bool, rng: np.random.Generator | None,
                   allowed: Callable[[float, float], bool] | None, max_advance: float,
-                  max_error: float | None) -> ErrorWalk:
+                  max_error: float | None, max_points: int | None = None) -> ErrorWalk:
     """Algorithm 1 a step at a time (``ErrorPropagator``), where the error has no closed form."""
     v_max = calibration_threshold(d_max, eta, max_error)
     reach = models.horizontal_reach(d_max, dz)
@@ -157,11 +163,20 @@ def _stepped_walk(path: NominalPath, params: FilterParams, p0: FloatArray, d_max
             prop.restore(history[j - last_fix])
         reset = fix_covariance(params, math.hypot(offset, dz), dz)
         points.append(CalibrationPoint(j, x, y, float(path.time[j]), float(radius[j]), k, offset))
+        _check_count(points, max_points, path, v_max)
         prop.reset(reset, pass_heading_variance(reset, d_max, dz))
         radius[j] = prop.radius()
         k = last_fix = j
         history = [prop.snapshot()]
     return ErrorWalk(tuple(points), radius)
+
+
+def _check_count(points: list[CalibrationPoint], max_points: int | None, path: NominalPath, v_max: float) -> None:
+    if max_points is not None and len(points) > max_points:
+        raise PlanningError(
+            f"more than {max_points} beacons are due in the first {points[-1].time_s / 3600:.2g} h of a "
+            f"{float(path.time[-1]) / 3600:.2g} h mission (calibration threshold {v_max:.3g} m): raise usbl.eta, "
+            "usbl.d_max_m or planner.max_error_m, or plan a smaller area")
 
 
 def _irregular(path: NominalPath, radius: FloatArray, k: int, last_fix: int, reach: float,

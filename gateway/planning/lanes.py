@@ -37,6 +37,7 @@ from shapely.geometry import LineString, MultiLineString, Polygon, box
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import linemerge, unary_union
 
+from gateway.planning.bounds import MAX_CELLS, PlanningError
 from gateway.planning.transit import circumscribed_keep_out, transit_ring
 
 Point2 = tuple[float, float]
@@ -256,6 +257,8 @@ def plan_lanes(target: Polygon, obstacles: tuple[Polygon, ...], spacing: float, 
     """The sweep: fewest lanes (then shortest) among the candidate directions, or ``direction``."""
     blocked = keep_out(obstacles, margin) if obstacles else None
     area = target if blocked is None else target.difference(blocked)
+    if area.is_empty:  # its bounds would be NaN
+        raise PlanningError(f"the obstacles grown by their {margin:g} m margin cover the whole target")
     directions = [direction % math.pi] if direction is not None else candidate_directions(target)
     best: tuple[int, float, float, float, list[Cell]] | None = None
     for d in directions:
@@ -266,6 +269,9 @@ def plan_lanes(target: Polygon, obstacles: tuple[Polygon, ...], spacing: float, 
             best = (key[0], key[1], d, step, cells)
     assert best is not None
     contours = contour_cells(target, obstacles, margin, 0.5 * spacing)
+    if len(best[4]) + len(contours) > MAX_CELLS:  # the order's search grows as the cube of the cells
+        raise PlanningError(f"the free area splits into {len(best[4]) + len(contours)} cells, more than the "
+                            f"planner's {MAX_CELLS}: simplify the target's outline or the obstacles")
     return Coverage(best[2], best[3], order_cells(best[4] + contours, start, end))
 
 

@@ -11,10 +11,11 @@ from shapely.prepared import prep
 
 from gateway.nav.prediction import predict_radius, sample_path
 from gateway.planning.beacons import calibration_threshold, place_calibration_points
+from gateway.planning.bounds import MAX_BEACONS, MAX_DECOYS, PlanningError, lane_bound_problem, steps_bound_problem
 from gateway.planning.concealment import concealment_score, naive_usv_route
 from gateway.planning.lanes import Coverage, keep_out, plan_lanes
 from gateway.planning.plan import Plan, PlannedBeacon, UsvWaypoint, Waypoint
-from gateway.planning.scenario import Scenario
+from gateway.planning.scenario import Scenario, usbl_reach_problem
 from gateway.planning.transit import Transits
 from gateway.planning.usv_route import plan_usv_route
 
@@ -49,6 +50,21 @@ def auv_route(scenario: Scenario, coverage: Coverage) -> list[tuple[float, float
     return route
 
 
+def check_options(scenario: Scenario, d_max: float, direction_deg: float | None, decoys: int | None) -> None:
+    """What a caller may pass besides a checked scenario, checked as the scenario reader checks it;
+    and the lanes within the planner's bounds (a scenario may have been built in code)."""
+    problem = usbl_reach_problem(d_max, scenario.water_depth_m, scenario.auv_depth_m)
+    if problem:
+        raise PlanningError(f"scenario {scenario.name}: d_max {problem}")
+    if decoys is not None and not 0 <= decoys <= MAX_DECOYS:
+        raise PlanningError(f"decoys is {decoys}, must be in [0, {MAX_DECOYS}]")
+    if direction_deg is not None and not math.isfinite(direction_deg):
+        raise PlanningError(f"direction_deg must be a finite number, got {direction_deg}")
+    problem = lane_bound_problem(scenario.target, scenario.lane_spacing_m)
+    if problem:
+        raise PlanningError(f"scenario {scenario.name}: sonar.swath_each_side_m and sonar.lane_overlap {problem}")
+
+
 def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
               use_beacons: bool = True, direction_deg: float | None = None,
               irregular: bool = True, decoys: int | None = None) -> Plan:
@@ -61,6 +77,7 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     number of decoy stops on the USV route (default: the route's own choice).
     """
     d_max = scenario.d_max_m if d_max is None else d_max
+    check_options(scenario, d_max, direction_deg, decoys)
     rng = np.random.default_rng(seed)
     frame = scenario.frame
     params = scenario.filter_params()
@@ -72,6 +89,10 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     route = auv_route(scenario, coverage)
 
     points = np.array([(x, y) for x, y, _ in route])
+    problem = steps_bound_problem(float(np.hypot(*np.diff(points, axis=0).T).sum()), scenario.auv_speed_mps,
+                                  scenario.filter_step_s)
+    if problem:
+        raise PlanningError(f"scenario {scenario.name}: {problem}")
     path = sample_path(points, scenario.auv_speed_mps, scenario.filter_step_s)
     dz = scenario.beacon_depth_m - scenario.auv_depth_m
     blocked = prep(keep_out(scenario.obstacles, scenario.obstacle_margin_m)) if scenario.obstacles else None
@@ -82,7 +103,7 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     # the error walk (Algorithm 1) only where beacons are planned: without them nothing needs it
     walk = place_calibration_points(path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
                                     rng=rng if irregular else None, allowed=allowed,
-                                    max_error=scenario.max_error_m) if use_beacons else None
+                                    max_error=scenario.max_error_m, max_points=MAX_BEACONS) if use_beacons else None
     calib = walk.points if walk is not None else ()
 
     drops = [(c.x, c.y) for c in calib]

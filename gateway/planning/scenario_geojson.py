@@ -110,12 +110,13 @@ def checked_polygon(ring: Sequence[Point2], bad: Fail) -> Polygon:
         raise bad(f"is not a polygon: {len(distinct)} distinct point(s), a polygon needs at least 3")
     poly = Polygon(ring)
     # a flat polygon is invalid to shapely too: tell it from a self-intersecting one by its hull
-    if poly.area < MIN_POLYGON_AREA_M2 and poly.convex_hull.area < MIN_POLYGON_AREA_M2:
-        raise bad(f"is degenerate: its area is {poly.area:.3g} m2 (are its points on one line?)")
+    degenerate = f"is degenerate: its area is {poly.area:.3g} m2, less than {MIN_POLYGON_AREA_M2:g} m2"
+    if poly.convex_hull.area < MIN_POLYGON_AREA_M2:
+        raise bad(f"{degenerate} (are its points on one line?)")
     if not poly.is_valid:
         raise bad("is not a valid simple polygon (self-intersecting)")
     if poly.area < MIN_POLYGON_AREA_M2:
-        raise bad(f"is degenerate: its area is {poly.area:.3g} m2, less than {MIN_POLYGON_AREA_M2:g} m2")
+        raise bad(degenerate)
     return poly
 
 
