@@ -38,10 +38,15 @@ from shapely.geometry.base import BaseGeometry
 from shapely.ops import linemerge, unary_union
 
 from gateway.planning.bounds import MAX_CELLS, PlanningError
-from gateway.planning.transit import circumscribed_keep_out, transit_ring
+from gateway.planning.lane_offsets import lane_offsets
+from gateway.planning.sweep_order import improve
+from gateway.planning.transit import Transits, circumscribed_keep_out, transit_ring
 
 Point2 = tuple[float, float]
 Interval = tuple[float, float]
+
+# Dark patches smaller than this (m2) are rounding, not water left unswept.
+MIN_DARK_M2 = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,17 +127,17 @@ def _intervals(geom: BaseGeometry, min_length: float = 1.0) -> list[Interval]:
     return sorted(out)
 
 
-def _line_pieces(area: BaseGeometry, blocked: BaseGeometry | None, y: float, half_width: float,
+def _line_pieces(area: BaseGeometry, blocked: BaseGeometry | None, y: float, below: float, above: float,
                  x_span: Interval) -> list[Interval]:
     """Pieces of the line at ``y`` that sweep the strip of the free area it serves.
 
-    Every connected part of the strip (the free area within half a lane
-    spacing of the line) gets the line over its whole along-line extent, so
+    Every connected part of the strip (the free area up to half way to the
+    neighbouring lines) gets the line over its whole along-line extent, so
     slanted edges, tips and concave corners are swept too; the pieces stop
     at keep-outs and may run briefly outside the target, never into an
     obstacle.
     """
-    strip = area.intersection(box(x_span[0] - 1.0, y - half_width, x_span[1] + 1.0, y + half_width))
+    strip = area.intersection(box(x_span[0] - 1.0, y - below, x_span[1] + 1.0, y + above))
     out: list[Interval] = []
     for part in getattr(strip, "geoms", [strip]):
         if not isinstance(part, Polygon) or part.area <= 1.0:
@@ -184,16 +189,17 @@ def _unrotate(p: Point2, direction: float) -> Point2:
 
 def cells_at(area: BaseGeometry, blocked: BaseGeometry | None, direction: float,
              spacing: float) -> tuple[float, list[Cell]]:
-    """The lane spacing used and the cells of a sweep along ``direction``, lanes in zigzag order."""
+    """The widest lane spacing used and the cells of a sweep along ``direction``, lanes in zigzag order."""
     deg = math.degrees(direction)
     rotated = affinity.rotate(area, -deg, origin=(0.0, 0.0))
     rot_blocked = None if blocked is None else affinity.rotate(blocked, -deg, origin=(0.0, 0.0))
-    minx, miny, maxx, maxy = rotated.bounds
-    width = maxy - miny
-    n = max(math.ceil(width / spacing - 1e-9), 1)
-    step = width / n  # lanes centred, never wider apart than the spacing
-    offsets = miny + (np.arange(n) + 0.5) * step
-    rows = [_line_pieces(rotated, rot_blocked, float(y), 0.5 * step, (minx, maxx)) for y in offsets]
+    minx, _, maxx, _ = rotated.bounds
+    offsets = np.asarray(lane_offsets(rotated, spacing))
+    gaps = np.diff(offsets)
+    below = np.concatenate([[0.5 * spacing], 0.5 * gaps])
+    above = np.concatenate([0.5 * gaps, [0.5 * spacing]])
+    rows = [_line_pieces(rotated, rot_blocked, float(y), float(lo), float(hi), (minx, maxx))
+            for y, lo, hi in zip(offsets, below, above, strict=True)]
     cells = []
     for members in _decompose(rows):
         lanes = []
@@ -202,7 +208,7 @@ def cells_at(area: BaseGeometry, blocked: BaseGeometry | None, direction: float,
             a, b = ((lo, y), (hi, y)) if j % 2 == 0 else ((hi, y), (lo, y))
             lanes.append(Lane(_unrotate(a, direction), _unrotate(b, direction)))
         cells.append(Cell(tuple(lanes)))
-    return step, cells
+    return (float(gaps.max()) if gaps.size else spacing), cells
 
 
 def contour_cells(target: Polygon, obstacles: tuple[Polygon, ...], margin: float,
@@ -253,8 +259,11 @@ def order_cells(cells: list[Cell], start: Point2, end: Point2) -> tuple[tuple[La
 
 
 def plan_lanes(target: Polygon, obstacles: tuple[Polygon, ...], spacing: float, margin: float,
-               start: Point2, end: Point2, direction: float | None = None) -> Coverage:
-    """The sweep: fewest lanes (then shortest) among the candidate directions, or ``direction``."""
+               start: Point2, end: Point2, direction: float | None = None,
+               swath: float | None = None) -> Coverage:
+    """The sweep: fewest lanes (then shortest) among the candidate directions, or ``direction``;
+    contour passes where the lanes leave the free area unswept (``swath`` each side, by default
+    half the spacing); every piece in the order that makes the joins shortest."""
     blocked = keep_out(obstacles, margin) if obstacles else None
     area = target if blocked is None else target.difference(blocked)
     if area.is_empty:  # its bounds would be NaN
@@ -268,11 +277,64 @@ def plan_lanes(target: Polygon, obstacles: tuple[Polygon, ...], spacing: float, 
         if best is None or key < best[:2]:
             best = (key[0], key[1], d, step, cells)
     assert best is not None
-    contours = contour_cells(target, obstacles, margin, 0.5 * spacing)
-    if len(best[4]) + len(contours) > MAX_CELLS:  # the order's search grows as the cube of the cells
-        raise PlanningError(f"the free area splits into {len(best[4]) + len(contours)} cells, more than the "
+    cells = best[4]
+    contours = needed_contours(contour_cells(target, obstacles, margin, 0.5 * spacing), cells, area,
+                               0.5 * spacing if swath is None else swath)
+    if len(cells) + len(contours) > MAX_CELLS:  # the order's search grows as the cube of the cells
+        raise PlanningError(f"the free area splits into {len(cells) + len(contours)} cells, more than the "
                             f"planner's {MAX_CELLS}: simplify the target's outline or the obstacles")
-    return Coverage(best[2], best[3], order_cells(best[4] + contours, start, end))
+    initial = order_cells(cells + contours, start, end)
+    return Coverage(best[2], best[3], shortest_order(initial, obstacles, margin, start, end))
+
+
+def swept(lanes: list[Lane], swath: float) -> BaseGeometry:
+    """What the sonar sees from ``lanes``: ``swath`` each side, square at the ends."""
+    return unary_union([LineString([lane.start, lane.end]).buffer(swath, cap_style="flat") for lane in lanes])
+
+
+def needed_contours(contours: list[Cell], cells: list[Cell], area: BaseGeometry, swath: float) -> list[Cell]:
+    """The stretches of the contour chains whose swath reaches free water the lanes leave dark."""
+    if not contours:
+        return []
+    dark = area.difference(swept([lane for cell in cells for lane in cell.lanes], swath))
+    dark = unary_union([p for p in getattr(dark, "geoms", [dark]) if p.area > MIN_DARK_M2])
+    if dark.is_empty:
+        return []
+    out = []
+    for chain in contours:
+        run: list[Lane] = []
+        for lane in chain.lanes:
+            if LineString([lane.start, lane.end]).buffer(swath, cap_style="flat").intersection(dark).area \
+                    > MIN_DARK_M2:
+                run.append(lane)
+                continue
+            if run:
+                out.append(Cell(tuple(run), contour=True))
+            run = []
+        if run:
+            out.append(Cell(tuple(run), contour=True))
+    return out
+
+
+def shortest_order(cells: tuple[tuple[Lane, ...], ...], obstacles: tuple[Polygon, ...], margin: float,
+                   start: Point2, end: Point2) -> tuple[tuple[Lane, ...], ...]:
+    """Every piece (lane piece or contour chain) in the order and from the end that make the
+    obstacle-free joins shortest (``sweep_order``), from the cells' order."""
+    pieces: list[tuple[Lane, ...]] = []
+    for cell in cells:
+        chained = [i for i in range(1, len(cell)) if cell[i - 1].end == cell[i].start]
+        if chained:  # a contour chain: one piece
+            pieces.append(cell)
+        else:
+            pieces.extend((lane,) for lane in cell)
+    points = [start, end] + [p for piece in pieces for p in (piece[0].start, piece[-1].end)]
+    dist = Transits(obstacles, margin).distances(points)
+    order = improve([(i, False) for i in range(len(pieces))], dist)
+    return tuple(_oriented(pieces[i], rev) for i, rev in order)
+
+
+def _oriented(piece: tuple[Lane, ...], reverse: bool) -> tuple[Lane, ...]:
+    return tuple(lane.reversed() for lane in reversed(piece)) if reverse else piece
 
 
 def count_turns(route: list[Point2], min_turn_rad: float = math.radians(5.0)) -> int:

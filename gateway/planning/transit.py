@@ -7,8 +7,10 @@ import math
 import networkx as nx
 import numpy as np
 import numpy.typing as npt
+import shapely
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import shortest_path as all_pairs_shortest_paths
 from shapely.geometry import LineString, Point, Polygon
-from shapely.prepared import prep
 
 Point2 = tuple[float, float]
 
@@ -73,41 +75,96 @@ class Transits:
         # Visibility is tested against a fine polygon inscribed in the buffer
         # shrunk by a centimetre, so that a path may run along the buffer's edge
         # (its chords dip less than 0.02 % of the margin) but never into it.
-        self._keep_out = [o.buffer(max(margin - EDGE_TOLERANCE_M, 0.0), quad_segs=VISIBILITY_QUAD_SEGS)
-                          for o in obstacles]
-        self._prepared = [prep(k) for k in self._keep_out]
+        # (with no margin, half a centimetre: a path along an obstacle's edge never touches it)
+        self._keep_out = [o.buffer(max(margin - EDGE_TOLERANCE_M, 0.5 * EDGE_TOLERANCE_M),
+                                   quad_segs=VISIBILITY_QUAD_SEGS) for o in obstacles]
+        # A segment may touch a keep-out or run along its edge, not cross its inside: it is
+        # tested against the keep-out shrunk by a micrometre (prepared: tested in bulk).
+        self._inside = [k.buffer(-1e-6) for k in self._keep_out]
+        for k in self._inside:
+            shapely.prepare(k)
+        self._bounds = [k.bounds for k in self._inside]
         self.nodes: list[Point2] = [(float(x), float(y)) for o in obstacles
                                     for x, y in transit_ring(o, margin).exterior.coords[:-1]]
+        self._node_dist: npt.NDArray[np.float64] | None = None
+        self._node_pred: npt.NDArray[np.int32] | None = None
         self.graph = nx.Graph()
         self.graph.add_nodes_from(range(len(self.nodes)))
-        for i, a in enumerate(self.nodes):
-            for j in range(i + 1, len(self.nodes)):
-                if self.visible(a, self.nodes[j]):
-                    self.graph.add_edge(i, j, weight=math.dist(a, self.nodes[j]))
+        if self.nodes:
+            nodes = np.asarray(self.nodes)
+            ii, jj = np.triu_indices(len(nodes), 1)
+            seen = self.visible_many(nodes[ii], nodes[jj])
+            for i, j in zip(ii[seen].tolist(), jj[seen].tolist(), strict=True):
+                self.graph.add_edge(i, j, weight=math.dist(self.nodes[i], self.nodes[j]))
 
     def visible(self, a: Point2, b: Point2) -> bool:
-        seg = LineString([a, b])
-        return not any(p.intersects(seg) and k.intersection(seg).length > 1e-9
-                       for p, k in zip(self._prepared, self._keep_out, strict=True))
+        lo_x, hi_x, lo_y, hi_y = min(a[0], b[0]), max(a[0], b[0]), min(a[1], b[1]), max(a[1], b[1])
+        seg: LineString | None = None
+        for k, (x0, y0, x1, y1) in zip(self._inside, self._bounds, strict=True):
+            if lo_x <= x1 and hi_x >= x0 and lo_y <= y1 and hi_y >= y0:
+                seg = LineString([a, b]) if seg is None else seg
+                if k.intersects(seg):
+                    return False
+        return True
+
+    def visible_many(self, a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+        """``visible`` for the segments ``a[i]`` to ``b[i]``, all at once (shapely's vectorised predicates)."""
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        clear = np.ones(len(a), dtype=bool)
+        for k in self._inside:
+            x0, y0, x1, y1 = k.bounds
+            near = np.flatnonzero((lo[:, 0] <= x1) & (hi[:, 0] >= x0) & (lo[:, 1] <= y1) & (hi[:, 1] >= y0))
+            if near.size:  # only segments whose box meets the keep-out's are tested exactly
+                lines = shapely.linestrings(np.stack([a[near], b[near]], axis=1))
+                clear[near] &= ~shapely.intersects(lines, k)
+        return clear
+
+    def _node_distances(self) -> npt.NDArray[np.float64]:
+        """All-pairs shortest path lengths between the graph's nodes (computed once)."""
+        return self._node_paths()[0]
+
+    def _node_paths(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int32]]:
+        """All-pairs shortest path lengths and predecessors between the graph's nodes (once)."""
+        if self._node_dist is None or self._node_pred is None:
+            n = len(self.nodes)
+            weights = np.zeros((n, n))
+            for i, j, w in self.graph.edges(data="weight"):
+                weights[i, j] = weights[j, i] = w
+            dist, pred = all_pairs_shortest_paths(csr_matrix(weights), method="D", directed=False,
+                                                  return_predecessors=True)
+            self._node_dist, self._node_pred = np.asarray(dist, dtype=np.float64), np.asarray(pred, dtype=np.int32)
+        return self._node_dist, self._node_pred
 
     def distances(self, points: list[Point2]) -> npt.NDArray[np.float64]:
-        """Shortest obstacle-free path lengths between all ``points`` (inf where none)."""
-        graph = self.graph.copy()
-        ends = [("point", i) for i in range(len(points))]
-        for (_, i), p in zip(ends, points, strict=True):
-            graph.add_node(("point", i))
-            for j, node in enumerate(self.nodes):
-                if self.visible(p, node):
-                    graph.add_edge(("point", i), j, weight=math.dist(p, node))
-            for k in range(i):
-                if math.dist(p, points[k]) < 1e-9 or self.visible(p, points[k]):
-                    graph.add_edge(("point", i), ("point", k), weight=math.dist(p, points[k]))
-        dist = np.full((len(points), len(points)), math.inf)
-        for i, end in enumerate(ends):
-            lengths = nx.single_source_dijkstra_path_length(graph, end, weight="weight")
-            for j, other in enumerate(ends):
-                dist[i, j] = lengths.get(other, math.inf)
-        return dist
+        """Shortest obstacle-free path lengths between all ``points`` (inf where none).
+
+        A path between two points is the straight segment where it is clear,
+        else it leaves the first point for a graph node it sees, follows the
+        graph and reaches the second from a node it sees: two min-plus
+        products over the node distances, no search per point.
+        """
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        m = len(pts)
+        ii, jj = np.triu_indices(m, 1)
+        direct = np.full((m, m), np.inf)
+        np.fill_diagonal(direct, 0.0)
+        if len(ii):
+            seen = self.visible_many(pts[ii], pts[jj])
+            length = np.hypot(*(pts[ii] - pts[jj]).T)
+            # coincident points see each other whatever the obstacles
+            ok = seen | (length < 1e-9)
+            direct[ii[ok], jj[ok]] = direct[jj[ok], ii[ok]] = length[ok]
+        if not self.nodes or m == 0:
+            return direct
+        nodes = np.asarray(self.nodes)
+        pi, ni = np.divmod(np.arange(m * len(nodes)), len(nodes))
+        to_node = np.full((m, len(nodes)), np.inf)
+        seen = self.visible_many(pts[pi], nodes[ni])
+        to_node[pi[seen], ni[seen]] = np.hypot(*(pts[pi[seen]] - nodes[ni[seen]]).T)
+        node_dist = self._node_distances()
+        via = np.min(to_node[:, :, None] + node_dist[None], axis=1)  # point -> any node, along the graph
+        graph = np.min(via[:, None, :] + to_node[None, :, :], axis=2)  # ... then from a node to the point
+        return np.asarray(np.minimum(direct, graph), dtype=np.float64)
 
     def path(self, start: Point2, goal: Point2) -> list[Point2]:
         for label, p in (("start", start), ("goal", goal)):
@@ -115,15 +172,18 @@ class Transits:
                 raise TransitError(f"transit {label} {p} lies within {self.margin} m of an obstacle")
         if self.visible(start, goal):
             return [start, goal]
-        graph = self.graph.copy()
-        ends = {"start": start, "goal": goal}
-        for name, p in ends.items():
-            graph.add_node(name)
-            for i, node in enumerate(self.nodes):
-                if self.visible(p, node):
-                    graph.add_edge(name, i, weight=math.dist(p, node))
-        try:
-            idx = nx.shortest_path(graph, "start", "goal", weight="weight")
-        except nx.NetworkXNoPath:
-            raise TransitError(f"no obstacle-free transit from {start} to {goal}") from None
-        return [ends[i] if isinstance(i, str) else self.nodes[i] for i in idx]
+        if not self.nodes:
+            raise TransitError(f"no obstacle-free transit from {start} to {goal}")
+        nodes = np.asarray(self.nodes)
+        ends = np.array([start, goal], dtype=np.float64)
+        seen = self.visible_many(np.repeat(ends, len(nodes), axis=0), np.tile(nodes, (2, 1))).reshape(2, -1)
+        reach = np.where(seen, np.hypot(*(ends[:, None, :] - nodes[None, :, :]).transpose(2, 0, 1)), np.inf)
+        dist, pred = self._node_paths()
+        total = reach[0][:, None] + dist + reach[1][None, :]
+        a, b = np.unravel_index(int(np.argmin(total)), total.shape)
+        if not np.isfinite(total[a, b]):
+            raise TransitError(f"no obstacle-free transit from {start} to {goal}")
+        chain = [int(b)]
+        while chain[-1] != a:
+            chain.append(int(pred[a, chain[-1]]))
+        return [start, *(self.nodes[i] for i in reversed(chain)), goal]
