@@ -31,7 +31,7 @@ from shapely.geometry import Point, Polygon
 
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray, UsblConstants, horizontal_reach
-from gateway.planning.bounds import MAX_OBSTACLES, MAX_POLYGON_POINTS, lane_bound_problem
+from gateway.planning.bounds import MAP_RADIUS_M, MAX_OBSTACLES, MAX_POLYGON_POINTS, lane_bound_problem
 from gateway.planning.lanes import free_area
 from gateway.planning.scenario_geojson import checked_polygon, far_problem, geometry_from_geojson
 from protocols.geodesy import LocalFrame
@@ -54,12 +54,16 @@ USV_SPEED_KN_LIMITS = (0.0, 40.0, True)
 SWATH_LIMITS = (0.0, 1000.0, True)
 HEADING_LIMITS = (-360.0, 360.0, False)
 INITIAL_HEADING_SIGMA_LIMITS = (0.0, 180.0, True)
-# every grade is >= 0; a rate or a time constant is > 0 (it divides)
-SENSOR_LIMITS: Limits = {name: (0.0, math.inf, name.endswith(("rate_hz", "tau_s")))
-                         for name in ("dvl_sigma_mps", "dvl_scale_factor_sigma", "dvl_rate_hz",
-                                      "dvl_dropout_per_hour", "gyro_arw_deg_rt_s", "gyro_bias_deg_s",
-                                      "imu_rate_hz", "compass_sigma_deg", "compass_bias_sigma_deg",
-                                      "compass_bias_tau_s", "depth_sigma_m")}
+# Every grade is >= 0, a rate or a time constant > 0 (it divides); each at most far beyond any sensor
+# that navigates at all (past those the predicted error overflows instead of saying what is wrong).
+SENSOR_LIMITS: Limits = {
+    "dvl_sigma_mps": (0.0, 10.0, False), "dvl_scale_factor_sigma": (0.0, 1.0, False),
+    "dvl_rate_hz": (0.0, 1000.0, True), "dvl_dropout_per_hour": (0.0, 3600.0, False),
+    "gyro_arw_deg_rt_s": (0.0, 100.0, False), "gyro_bias_deg_s": (0.0, 10.0, False),
+    "imu_rate_hz": (0.0, 1000.0, True), "compass_sigma_deg": (0.0, 180.0, False),
+    "compass_bias_sigma_deg": (0.0, 180.0, False), "compass_bias_tau_s": (0.0, 1e7, True),
+    "depth_sigma_m": (0.0, 100.0, False),
+}
 
 
 def _within(limits: tuple[float, float, bool]) -> dict[str, Any]:
@@ -315,7 +319,7 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
     depth = auv.number("depth_m", **_within(AUV_DEPTH_LIMITS))
     heading = auv.number("start_heading_deg", 0.0, **_within(HEADING_LIMITS))
     # A GNSS fix before the dive; the heading only from the (biased) compass itself.
-    init_pos = auv.number("initial_position_sigma_m", 2.0, lo=0.0, lo_open=True)
+    init_pos = auv.number("initial_position_sigma_m", 2.0, lo=0.0, hi=10_000.0, lo_open=True)
     init_heading = auv.number("initial_heading_sigma_deg", 10.0, **_within(INITIAL_HEADING_SIGMA_LIMITS))
     auv.check_unknown()
 
@@ -354,14 +358,14 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
 
     plan_t = root.table("planner", required=False)
     step = plan_t.number("filter_step_s", 1.0, lo=0.05, hi=10.0)
-    margin_s = plan_t.number("deadline_margin_s", 120.0, lo=0.0)
-    obstacle_margin = plan_t.number("obstacle_margin_m", 50.0, lo=0.0)
+    margin_s = plan_t.number("deadline_margin_s", 120.0, lo=0.0, hi=86_400.0)
+    obstacle_margin = plan_t.number("obstacle_margin_m", 50.0, lo=0.0, hi=MAP_RADIUS_M)
     max_error = plan_t.optional_number("max_error_m", lo=0.0, lo_open=True)
     plan_t.check_unknown()
 
     usv = root.table("usv")
     usv_speed = usv.number("speed_kn", 8.0, **_within(USV_SPEED_KN_LIMITS)) * KNOT
-    turn_radius = usv.number("turn_radius_m", 20.0, lo=0.0)
+    turn_radius = usv.number("turn_radius_m", 20.0, lo=0.0, hi=10_000.0)
     usv_start = _point_once(usv, "start", geo_points.get("usv_start")) if (
         "start" in usv.data or "usv_start" in geo_points) else start
     usv.check_unknown()
