@@ -19,8 +19,10 @@ from typing import Any
 from gateway.nav.sensor_time import SyncMode
 from links.can_port import CanConfig
 from links.mavlink_link import UdpUrl
+from links.security import read_signing_key
 from links.zenoh_port import ZenohConfig
 from protocols.can_frames import FRAME_NAMES
+from protocols.mavlink_codec import MavlinkCodec, MavlinkSigning
 from protocols.settings import Reader, SettingsError, read_toml
 
 CONFIG_VERSION = 1
@@ -39,6 +41,10 @@ class MavlinkConfig:
     usv_url: str = "udpout:127.0.0.1:14560"
     usv_system: int = 2
     nav_feed: bool = True
+    # MAVLink 2 signing: a file of 64 hex digits per vehicle (its key, shared with its autopilot);
+    # empty: that link is unsigned. Read and checked by parse_config, kept as GatewayConfig.*_signing.
+    auv_key_file: str = ""
+    usv_key_file: str = ""
 
 
 SYNC_MODES = ("estimate", "mission")
@@ -91,6 +97,29 @@ class GatewayConfig:
     start_vehicles: bool = True
     start_at_s: float | None = None  # mission time to start the USV at; None: as soon as ready
     status_period_s: float = 0.5
+    # a ping whose claimed beacon position is farther than this from the deployment is a spoof
+    beacon_tolerance_m: float = 25.0
+    auv_signing: MavlinkSigning | None = None  # from mavlink.auv_key_file; None: unsigned
+    usv_signing: MavlinkSigning | None = None
+
+    @property
+    def signing(self) -> bool:
+        """Both MAVLink links signed."""
+        return self.auv_signing is not None and self.usv_signing is not None
+
+
+#: The signature's link id of each of the gateway's MAVLink links (one per channel, as the spec asks).
+SIGNING_LINK_IDS = {"auv": 0, "usv": 1}
+
+
+def mavlink_codec(config: GatewayConfig, vehicle: str) -> MavlinkCodec:
+    """The codec of the gateway's link to ``vehicle`` ("auv" or "usv"): its ids, and its key if signed.
+
+    With a key, the link signs everything it sends and drops whatever arrives
+    unsigned or wrongly signed (``MavlinkLink.signing_stats`` counts them).
+    """
+    signing = {"auv": config.auv_signing, "usv": config.usv_signing}[vehicle]
+    return MavlinkCodec(config.mavlink.system_id, config.mavlink.component_id, signing=signing)
 
 
 def load_config(path: Path) -> GatewayConfig:
@@ -115,7 +144,7 @@ def parse_config(data: dict[str, Any], base: Path = Path("."), source: str = "ga
         vehicle_id=r.text("vehicle_id"), usv_id=r.text("usv_id", "usv1"), plan=base / r.text("plan"),
         summary=base / summary if summary else None,
         can=CanConfig.read(r.table("can", required=False)),
-        zenoh=ZenohConfig.read(r.table("zenoh", required=False)), mavlink=mavlink,
+        zenoh=ZenohConfig.read(r.table("zenoh", required=False), base), mavlink=mavlink,
         sensor_latency_s=r.numbers_by_name("sensor_latency_s", tuple(FRAME_NAMES.values()), 0.0, 10.0),
         sensor_time=_sensor_time(r.table("sensor_time", required=False)),
         vehicle=r.table("vehicle", required=False).dataclass(VehicleConfig, VEHICLE_LIMITS),
@@ -123,7 +152,10 @@ def parse_config(data: dict[str, Any], base: Path = Path("."), source: str = "ga
         upload_attempts=r.integer("upload_attempts", 5, lo=1, hi=100),
         start_vehicles=r.flag("start_vehicles", True),
         start_at_s=r.optional_number("start_at_s", lo=0.0),
+        auv_signing=read_signing_key(mav_table, "auv_key_file", base, SIGNING_LINK_IDS["auv"]),
+        usv_signing=read_signing_key(mav_table, "usv_key_file", base, SIGNING_LINK_IDS["usv"]),
         status_period_s=r.number("status_period_s", 0.5, lo=0.01, hi=60.0),
+        beacon_tolerance_m=r.number("beacon_tolerance_m", 25.0, lo=0.0, hi=10000.0, lo_open=True),
     )
     r.check_unknown()
     return config

@@ -26,8 +26,11 @@ from typing import Any
 
 from gateway.planning.plan import Plan
 from gateway.planning.scenario import Scenario
-from links.zenoh_port import free_tcp_port
-from protocols.settings import dumps_toml
+from links.security import CertificateAuthority, dictionary_text, new_password, new_signing_key, write_secret
+from links.zenoh_port import ZenohConfig, free_tcp_port
+from protocols.acoustic import beacon_deployed_key, usbl_ping_key
+from protocols.settings import Reader, dumps_toml
+from protocols.telemetry import truth_key
 
 log = logging.getLogger(__name__)
 
@@ -44,8 +47,74 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
-def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
+def endpoint(port: int, tls: bool = False) -> str:
+    return f"{'tls' if tls else 'tcp'}/127.0.0.1:{port}"
+
+
+#: Every Zenoh identity of a run: a user (password) and a certificate's common name each.
+ZENOH_USERS = ("gateway", "sim_vehicle", "sim_usv", "observer")
+SECRETS_DIR = "secrets"  # inside the run's output folder, mode 0700
+
+
+def zenoh_publishers(vehicle_id: str, usv_id: str) -> dict[str, list[str]]:
+    """Who alone may publish on what, in a run (``[zenoh.access.publishers]`` of every process)."""
+    return {
+        usbl_ping_key(vehicle_id): ["sim_vehicle"],  # the USBL driver: the pings the gateway fuses
+        "gateway/**": ["gateway"],  # the gateway's outputs (status, estimate)
+        beacon_deployed_key(usv_id): ["sim_usv"],  # where the beacons are (the gateway trusts this)
+        truth_key(vehicle_id): ["sim_vehicle"], truth_key(usv_id): ["sim_usv"],
+        "**": ["gateway", "sim_vehicle", "sim_usv"],  # the observer only listens
+    }
+
+
+@dataclass(frozen=True)
+class RunSecrets:
+    """A run's key material, made fresh into ``out/secrets`` (keys and passwords 0600, folder 0700).
+
+    One MAVLink signing key per vehicle (its autopilot and the gateway share
+    it); a CA and, per Zenoh identity, a certificate, its key and a password;
+    the dictionary of every identity's password, which each listener admits.
+    """
+
+    folder: Path
+    ca: Path
+    keys: dict[str, Path]  # "auv", "usv": MAVLink key files
+    zenoh: dict[str, dict[str, Any]]  # identity -> its [zenoh.tls] and [zenoh.auth] tables
+
+    @classmethod
+    def make(cls, out: Path) -> RunSecrets:
+        folder = out / SECRETS_DIR
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        folder.chmod(0o700)
+        keys = {v: write_secret(folder / f"{v}.key", new_signing_key()) for v in ("auv", "usv")}
+        ca = CertificateAuthority(folder)
+        passwords = {user: new_password() for user in ZENOH_USERS}
+        dictionary = write_secret(folder / "zenoh_users.txt", dictionary_text(passwords))
+        zenoh: dict[str, dict[str, Any]] = {}
+        for user in ZENOH_USERS:
+            identity = ca.issue(user)
+            password = write_secret(folder / f"{user}.password", passwords[user] + "\n")
+            zenoh[user] = {
+                "tls": {"root_ca_certificate": cls._rel(out, ca.certificate),
+                        "certificate": cls._rel(out, identity.certificate),
+                        "private_key": cls._rel(out, identity.private_key)},
+                "auth": {"user": user, "password_file": cls._rel(out, password),
+                         "dictionary_file": cls._rel(out, dictionary)}}
+        return cls(folder, ca.certificate, keys, zenoh)
+
+    @staticmethod
+    def _rel(out: Path, path: Path) -> str:
+        return str(path.relative_to(out))  # the TOML files sit in `out`: paths relative to them
+
+    def key_file(self, vehicle: str) -> str:
+        return str(Path(SECRETS_DIR) / self.keys[vehicle].name)
+
+    def secure_zenoh(self, table: dict[str, Any], user: str, publishers: dict[str, list[str]]) -> dict[str, Any]:
+        """A ``[zenoh]`` table of the run made secure: TLS endpoints, ``user``'s credentials, the ACL."""
+        tls = [e.replace("tcp/", "tls/", 1) for e in table["listen"]], [
+            e.replace("tcp/", "tls/", 1) for e in table["connect"]]
+        return {"listen": tls[0], "connect": tls[1], **self.zenoh[user],
+                "access": {"users": list(ZENOH_USERS), "publishers": publishers}}
 
 
 @dataclass
@@ -157,6 +226,39 @@ class SystemConfig:
     start_vehicles: bool = True
     start_at_s: float | None = None
     lockstep: bool = False  # mission time advances only as fast as the slowest process
+    # MAVLink 2 signing on both vehicles' links and Zenoh over TLS with users and access control,
+    # with key material made fresh into out/secrets (once per SystemConfig); off: all in the clear
+    secure: bool = False
+    _secrets: RunSecrets | None = field(default=None, init=False, repr=False)
+
+    def secrets(self) -> RunSecrets:
+        """The run's key material, made on first use (by write() or observer_zenoh())."""
+        if self._secrets is None:
+            self._secrets = RunSecrets.make(self.out)
+        return self._secrets
+
+    @property
+    def signing(self) -> bool:
+        """The run's MAVLink links are signed (both vehicles and the gateway hold the keys)."""
+        return self.secure
+
+    def observer_zenoh(self) -> ZenohConfig:
+        """The demo's (or a test's) observer: a Zenoh peer with its own, read-only, identity."""
+        table: dict[str, Any] = {"listen": [endpoint(self.ports.zenoh_observer)],
+                                 "connect": [endpoint(self.ports.zenoh_gateway)]}
+        if self.secure:
+            table = self.secrets().secure_zenoh(table, "observer", zenoh_publishers(self.vehicle_id, self.usv_id))
+        return ZenohConfig.read(Reader(table, "observer zenoh"), self.out)
+
+    def _make_secure(self, auv: dict[str, Any], usv: dict[str, Any], gateway: dict[str, Any]) -> None:
+        secrets = self.secrets()
+        publishers = zenoh_publishers(self.vehicle_id, self.usv_id)
+        for table, user in ((auv, "sim_vehicle"), (usv, "sim_usv"), (gateway, "gateway")):
+            table["zenoh"] = secrets.secure_zenoh(table["zenoh"], user, publishers)
+        auv["key_file"] = secrets.key_file("auv")
+        usv["key_file"] = secrets.key_file("usv")
+        gateway["mavlink"] = {**gateway["mavlink"], "auv_key_file": secrets.key_file("auv"),
+                              "usv_key_file": secrets.key_file("usv")}
 
     def write(self) -> dict[str, Path]:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -211,6 +313,8 @@ class SystemConfig:
         }
         paths = {"plan": plan_path, "auv": self.out / "sim_auv.toml", "usv": self.out / "sim_usv.toml",
                  "gateway": self.out / "gateway.toml"}
+        if self.secure:
+            self._make_secure(auv, usv, gateway)
         for name, table in (("auv", auv), ("usv", usv), ("gateway", gateway)):
             paths[name].write_text(dumps_toml(table))
         return paths

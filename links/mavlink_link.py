@@ -3,13 +3,20 @@
 URLs follow the usual convention:
 
 * ``udpin:HOST:PORT``  bind and serve whoever talks to us (what a vehicle or a
-  SITL does); replies go to every peer heard from in the last ``PEER_TTL_S``.
+  SITL does); replies go to every peer whose last accepted packet is less than
+  ``PEER_TTL_S`` old (garbage, or unsigned packets to a signed link, earn none).
   Port 0 binds an ephemeral port (``local_port`` tells which).
 * ``udpout:HOST:PORT`` send to that address from an ephemeral port (what a
   ground station or companion computer does to reach a vehicle).
 
 Received messages are fanned out to listeners by message type; a listener
 whose queue is full loses messages, which are counted.
+
+With a signing codec (``MavlinkCodec(..., signing=...)``) the link is where
+the wall clock enters: it hands the codec ``time.time()`` before each packet,
+so signature timestamps follow real time (the codec keeps them increasing
+if the clock steps back). Rejected packets never reach a listener; their
+counts are :meth:`MavlinkLink.signing_stats`.
 """
 
 from __future__ import annotations
@@ -106,6 +113,14 @@ class MavlinkLink(asyncio.DatagramProtocol):
     def bad_data(self) -> int:
         return self.codec.bad_data
 
+    @property
+    def signed(self) -> bool:
+        return self.codec.signing is not None
+
+    def signing_stats(self) -> dict[str, int]:
+        """What the signature check accepted and rejected, by reason (empty when unsigned)."""
+        return self.codec.signing_stats()
+
     def listen(self, *types: str, maxsize: int = 1024) -> Listener:
         listener = Listener(frozenset(types) if types else None, maxsize)
         self._listeners.append(listener)
@@ -115,9 +130,12 @@ class MavlinkLink(asyncio.DatagramProtocol):
         self._listeners.remove(listener)
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        if self.url.mode == "udpin":
+        messages = self.codec.decode(data)
+        if self.url.mode == "udpin" and messages:
+            # Only a sender with an accepted packet gets our traffic: with signing, nobody without
+            # the key learns where the vehicle is, nor can make it stream to a third address.
             self._peers[addr] = time.monotonic()
-        for msg in self.codec.decode(data):
+        for msg in messages:
             self.rx += 1
             for listener in self._listeners:
                 listener.offer(msg)
@@ -129,6 +147,8 @@ class MavlinkLink(asyncio.DatagramProtocol):
     def send(self, msg: MavMessage) -> None:
         if self._transport is None or self._transport.is_closing():
             return
+        if self.codec.signing is not None:
+            self.codec.set_time(time.time())
         data = self.codec.encode(msg)
         if self.url.mode == "udpout":
             self._transport.sendto(data)

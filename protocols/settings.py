@@ -347,9 +347,14 @@ def _dump_table(data: Mapping[str, Any], prefix: str, lines: list[str]) -> None:
         lines.append(f"\n[{prefix}]")
     for key, value in data.items():
         if key not in tables and value is not None:
-            lines.append(f"{key} = {_toml_value(value)}")
+            lines.append(f"{_toml_key(key)} = {_toml_value(value)}")
     for key, value in tables.items():
-        _dump_table(value, f"{prefix}.{key}" if prefix else key, lines)
+        _dump_table(value, f"{prefix}.{_toml_key(key)}" if prefix else _toml_key(key), lines)
+
+
+def _toml_key(key: str) -> str:
+    """A bare key where TOML allows one, else a quoted one (a Zenoh key expression: ``"gateway/**"``)."""
+    return key if key and all(c.isascii() and (c.isalnum() or c in "_-") for c in key) else _toml_value(key)
 
 
 def _toml_value(value: Any) -> str:

@@ -21,7 +21,8 @@ the default shown):
     max_turn_rate_dps = 10.0
     lookahead_m = 40.0
     beacon_slots = 8                       # release slots 1..beacon_slots
-    [zenoh]
+    key_file = ""                          # MAVLink 2 signing key (64 hex digits); empty: unsigned
+    [zenoh]                                # also [zenoh.tls], [zenoh.auth], [zenoh.access]: README, "Security"
     listen = []
     connect = ["tcp/127.0.0.1:7447"]
 
@@ -43,11 +44,12 @@ from typing import Any
 from links.clock import Clock, ClockConfig, MissionClock, open_clock, ticks
 from links.mavlink_link import MavlinkLink, UdpUrl
 from links.process import add_clock_arguments, clock_config, ready_line, run_until_signalled
+from links.security import read_signing_key
 from links.zenoh_port import ZenohConfig, ZenohPort
 from protocols import payloads
 from protocols.acoustic import BeaconDeployed, BeaconTx, beacon_deployed_key, beacon_tx_key
 from protocols.geodesy import LocalFrame
-from protocols.mavlink_codec import MavlinkCodec, mavlink
+from protocols.mavlink_codec import MavlinkCodec, MavlinkSigning, mavlink
 from protocols.mission import MissionItem
 from protocols.settings import Reader, SettingsError, read_toml
 from protocols.telemetry import Truth, truth_key
@@ -74,6 +76,7 @@ class UsvSimConfig:
     lookahead_m: float
     water_depth_m: float
     beacon_slots: int
+    signing: MavlinkSigning | None = None  # key_file: sign, and refuse unsigned or wrongly signed commands
 
     @classmethod
     def read(cls, path: Path) -> UsvSimConfig:
@@ -83,7 +86,8 @@ class UsvSimConfig:
             raise r.fail("version", f"is {version}, this simulator reads version {CONFIG_VERSION}")
         config = cls(
             vehicle_id=r.text("vehicle_id", "usv1"), system_id=r.integer("system_id", 2, lo=1, hi=255),
-            mavlink_url=UdpUrl.read(r, "mavlink_url"), zenoh=ZenohConfig.read(r.table("zenoh", required=False)),
+            mavlink_url=UdpUrl.read(r, "mavlink_url"),
+            zenoh=ZenohConfig.read(r.table("zenoh", required=False), Path(path).parent),
             origin=r.pair("origin", what="[lat, lon] in degrees"),
             start=r.pair("start", (0.0, 0.0), what="[north, east] in metres"),
             speed_mps=r.number("speed_mps", 4.0, lo=0.0, hi=20.0, lo_open=True),
@@ -91,6 +95,7 @@ class UsvSimConfig:
             lookahead_m=r.number("lookahead_m", 40.0, lo=0.0, hi=1000.0, lo_open=True),
             water_depth_m=r.number("water_depth_m", lo=0.0, hi=11000.0, lo_open=True),
             beacon_slots=r.integer("beacon_slots", 8, lo=1, hi=255),
+            signing=read_signing_key(r, "key_file", Path(path).parent),
         )
         r.check_unknown()
         return config
@@ -138,7 +143,7 @@ class UsvSim:
             self.pings += 1
 
     async def run(self, stop: asyncio.Event) -> dict[str, Any]:
-        codec = MavlinkCodec(self.c.system_id, 1)
+        codec = MavlinkCodec(self.c.system_id, 1, signing=self.c.signing)
         async with (MavlinkLink(self.c.mavlink_url, codec) as link, ZenohPort(self.c.zenoh) as zenoh_port,
                     open_clock(self.clock_config, zenoh_port) as clock):
             self._zenoh, self.clock = zenoh_port, clock
@@ -153,7 +158,7 @@ class UsvSim:
                     task.cancel()
             return {"beacons_deployed": len(self.deployed), "beacon_transmissions": self.pings,
                     "mission_completed": vehicle.completed, "rejected_releases": self.rejected_releases,
-                    "clock": clock.stats()}
+                    "clock": clock.stats(), "signing": link.signing_stats()}
 
     async def _physics(self, vehicle: MavlinkVehicle, zenoh_port: ZenohPort) -> None:
         dt = 1.0 / PHYSICS_HZ

@@ -26,7 +26,8 @@ the default shown):
     seed = 0                               # every sensor error is drawn from it
     initial_position_sigma_m = 0.0         # the launch fix's error
     initial_heading_sigma_deg = 0.0
-    [zenoh]
+    key_file = ""                          # MAVLink 2 signing key (64 hex digits); empty: unsigned
+    [zenoh]                                # also [zenoh.tls], [zenoh.auth], [zenoh.access]: README, "Security"
     listen = []
     connect = ["tcp/127.0.0.1:7447"]       # the gateway's endpoint
     [can]                                  # any python-can interface
@@ -60,11 +61,12 @@ from links.can_port import CanConfig, CanPort
 from links.clock import Clock, ClockConfig, MissionClock, open_clock
 from links.mavlink_link import MavlinkLink, UdpUrl
 from links.process import add_clock_arguments, clock_config, ready_line, run_until_signalled
+from links.security import read_signing_key
 from links.zenoh_port import ZenohConfig, ZenohPort
 from protocols import can_frames, payloads
 from protocols.acoustic import BEACON_TX_ALL, BeaconTx, usbl_ping_key
 from protocols.geodesy import LocalFrame
-from protocols.mavlink_codec import MavlinkCodec, MavMessage, mavlink
+from protocols.mavlink_codec import MavlinkCodec, MavlinkSigning, MavMessage, mavlink
 from protocols.settings import Limits, Reader, SettingsError, read_toml
 from protocols.telemetry import Truth, truth_key
 from sim_vehicle.autopilot import MavlinkVehicle
@@ -111,6 +113,7 @@ class AuvSimConfig:
     seed: int
     initial_position_sigma_m: float = 0.0
     initial_heading_sigma_deg: float = 0.0
+    signing: MavlinkSigning | None = None  # key_file: sign, and refuse unsigned or wrongly signed commands
 
     @classmethod
     def read(cls, path: Path) -> AuvSimConfig:
@@ -121,7 +124,7 @@ class AuvSimConfig:
         config = cls(
             vehicle_id=r.text("vehicle_id", "auv1"), system_id=r.integer("system_id", 1, lo=1, hi=255),
             mavlink_url=UdpUrl.read(r, "mavlink_url"),
-            zenoh=ZenohConfig.read(r.table("zenoh", required=False)),
+            zenoh=ZenohConfig.read(r.table("zenoh", required=False), Path(path).parent),
             can=CanConfig.read(r.table("can", required=False)),
             origin=r.pair("origin", what="[lat, lon] in degrees"),
             start=r.pair("start", (0.0, 0.0), what="[north, east] in metres"),
@@ -135,6 +138,7 @@ class AuvSimConfig:
             seed=r.integer("seed", 0, lo=0),
             initial_position_sigma_m=r.number("initial_position_sigma_m", 0.0, lo=0.0, hi=1000.0),
             initial_heading_sigma_deg=r.number("initial_heading_sigma_deg", 0.0, lo=0.0, hi=180.0),
+            signing=read_signing_key(r, "key_file", Path(path).parent),
         )
         r.check_unknown()
         return config
@@ -181,7 +185,7 @@ class AuvSim:
             self.nav_feeds += 1
 
     async def run(self, stop: asyncio.Event) -> dict[str, Any]:
-        codec = MavlinkCodec(self.c.system_id, 1)
+        codec = MavlinkCodec(self.c.system_id, 1, signing=self.c.signing)
         async with (MavlinkLink(self.c.mavlink_url, codec) as link,
                     ZenohPort(self.c.zenoh) as zenoh_port,
                     open_clock(self.clock_config, zenoh_port) as clock,
@@ -206,6 +210,7 @@ class AuvSim:
                 "can_frames_sent": can_port.sent, "mission_completed": vehicle.completed,
                 "compass_bias_deg": math.degrees(self.sensors.compass_bias),
                 "can_send_errors": can_port.send_errors, "clock": clock.stats(),
+                "signing": link.signing_stats(),
             }
 
     async def _physics(self, vehicle: MavlinkVehicle, can_port: CanPort, zenoh_port: ZenohPort) -> None:
