@@ -218,3 +218,32 @@ def test_a_reader_error_is_a_settings_error() -> None:
 def test_a_fresh_key_reads_back() -> None:
     from protocols.mavlink_codec import parse_signing_key
     assert len(parse_signing_key(new_signing_key())) == 32
+
+
+# -- the README's "Security" examples ------------------------------------------------------------
+
+def _readme_security() -> str:
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    return readme.split("## Security\n", 1)[1].split("\n## ", 1)[0]
+
+
+def test_the_readmes_gateway_security_example_reads(tmp_path: Path) -> None:
+    (block,) = [b.split("```", 1)[0] for b in _readme_security().split("```toml\n")[1:] if "auv_key_file" in b]
+    for name in ("auv", "usv"):
+        write_secret(tmp_path / "keys" / f"{name}.key", new_signing_key())
+    tls = tmp_path / "tls"
+    CertificateAuthority(tls).issue("gateway", hosts=("10.0.0.1",))
+    write_secret(tls / "gateway.password", "pw\n")
+    write_secret(tls / "zenoh_users.txt", "usbl_driver:a\nusv:b\n")
+    path = tmp_path / "gateway.toml"
+    path.write_text('version = 1\nvehicle_id = "auv1"\nplan = "plan.json"\n' + block)
+    config = load_config(path)
+    assert config.signing and config.zenoh.secure
+    access = config.zenoh.access
+    assert access is not None and ("auv/auv1/usbl/ping", ("usbl_driver",)) in access.publishers
+
+
+def test_the_readmes_router_example_is_a_zenoh_configuration() -> None:
+    import zenoh
+    (block,) = [b.split("```", 1)[0] for b in _readme_security().split("```json5\n")[1:]]
+    zenoh.Config.from_json5(block)  # Zenoh's own parser: every key spelled as this version reads it
