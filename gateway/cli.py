@@ -121,6 +121,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from gateway.evaluation.sweep import sweep_command
+
+    return sweep_command(args.spec, args.out, args.scheduler, args.workers, show_progress=not args.no_progress)
+
+
 def _cmd_gateway(args: argparse.Namespace) -> int:
     from gateway.config import load_config
     from gateway.planning.plan import Plan
@@ -236,6 +242,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--epsilon", type=flag_number(0.0, 1.0), default=0.05,
                    help="eq. 10: the plan meets it when P(C >= 1 - delta) >= 1 - epsilon")
     e.set_defaults(func=_cmd_evaluate)
+
+    w = sub.add_parser("sweep", help="plan and evaluate every cell of a parameter grid (SPEC.toml) on Dask")
+    w.add_argument("spec", type=Path, help="sweep specification (see gateway/evaluation/sweep_spec.py)")
+    w.add_argument("--out", type=Path, default=Path("sweep_out"))
+    w.add_argument("--scheduler", default=None,
+                   help="Dask scheduler address (tcp://HOST:8786); default: a LocalCluster on this machine")
+    w.add_argument("--workers", type=flag_integer(1, 256), default=2,
+                   help="worker processes of the LocalCluster (ignored with --scheduler)")
+    w.add_argument("--no-progress", action="store_true")
+    w.set_defaults(func=_cmd_sweep)
 
     g = sub.add_parser("gateway", help="run the gateway service")
     g.add_argument("--config", type=Path, required=True)
