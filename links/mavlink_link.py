@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from types import TracebackType
 
 from protocols.mavlink_codec import MavlinkCodec, MavMessage
+from protocols.settings import Reader
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +55,16 @@ class UdpUrl:
         if parsed.mode not in {"udpin", "udpout"} or not 0 <= parsed.port <= 65535:
             raise LinkError(f"MAVLink URL {url!r}: mode must be udpin or udpout and port 0..65535")
         return parsed
+
+    @classmethod
+    def read(cls, table: Reader, key: str, default: str | None = None) -> str:
+        """A MAVLink URL field of a settings file, checked now rather than when the link opens."""
+        url = table.text(key) if default is None else table.text(key, default)
+        try:
+            cls.parse(url)
+        except LinkError as exc:
+            raise table.fail(key, str(exc)) from None
+        return url
 
     def __str__(self) -> str:
         return f"{self.mode}:{self.host}:{self.port}"
