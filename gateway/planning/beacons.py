@@ -35,8 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from gateway.nav import models
-from gateway.nav.filter import FilterParams
 from gateway.nav.error_segments import ErrorState, Segment, SegmentPredictor, radius_of
+from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 from gateway.nav.prediction import (
     ErrorPropagator,

@@ -210,6 +210,14 @@ def _set(path: str, value: Any) -> Callable[[dict[str, Any]], None]:
     return mutate
 
 
+def _just_out_of_reach(doc: dict[str, Any]) -> None:
+    """The first beacon half its horizontal reach beyond it: west of the route's westmost point."""
+    b = doc["beacons"][0]
+    reach = math.sqrt(doc["d_max_m"] ** 2 - (b["depth"] - doc["auv_depth_m"]) ** 2)
+    west = min(doc["auv_route"], key=lambda w: w["y"])
+    b.update(x=west["x"], y=west["y"] - 1.5 * reach)
+
+
 def _release_twice(doc: dict[str, Any]) -> None:
     at = next(i for i, w in enumerate(doc["usv_route"]) if w["release_beacon"] == 1)
     doc["usv_route"][at + 1 if at + 1 < len(doc["usv_route"]) else at - 1]["release_beacon"] = 1
@@ -223,7 +231,7 @@ PLAN_CASES: list[tuple[str, Callable[[dict[str, Any]], None], str]] = [
     ("route kind", _set("auv_route.3.kind", "swim"), "'auv_route[3].kind'"),
     ("route point infinite", _set("auv_route.2.x", float("inf")), "'auv_route[2].x'"),
     ("beacon out of the map", _set("beacons.0.x", 5e5), "'beacons[0]'"),
-    ("beacon out of reach", lambda d: d["beacons"][0].update(x=d["beacons"][0]["x"] + 500.0), "'beacons[0]'"),
+    ("beacon out of reach", lambda d: _just_out_of_reach(d), "'beacons[0]'"),
     ("beacon depth", _set("beacons.0.depth", -5.0), "'beacons[0].depth'"),
     ("beacon released twice", _release_twice, "release_beacon"),
     ("beacon never released", lambda d: _set("usv_route", [{**w, "release_beacon": None} for w in d["usv_route"]])(d),
