@@ -131,6 +131,7 @@ CASES: list[tuple[str, Argv, tuple[str, ...]]] = [
     ("demo --no-beacons", lambda f: ["demo", "--no-beacons=1", "--out", f.out()], ("--no-beacons",)),
     ("demo --no-progress", lambda f: ["demo", "--no-progress=1", "--out", f.out()], ("--no-progress",)),
     ("demo --can", lambda f: ["demo", "--can", "socketcan", "--out", f.out()], ("--can",)),
+    ("demo --insecure", lambda f: ["demo", "--insecure=yes", "--out", f.out()], ("--insecure",)),
 ]
 
 
