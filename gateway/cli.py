@@ -84,7 +84,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from gateway.evaluation.evaluate import evaluate
+    from gateway.evaluation.evaluate import D_MAX_M, evaluate
     from gateway.evaluation.report import write_report
     from gateway.planning.plan import PlanError
     from gateway.planning.scenario import ScenarioError
@@ -100,8 +100,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         bar.update(done - bar.n)
 
     try:
+        if args.d_max is not None and Path(args.target).suffix == ".json":  # refused, not silently ignored
+            raise ValueError(f"argument --d-max: {args.target} is a plan, flown at its own d_max_m; --d-max "
+                             "plans a scenario at each range")
         _out_dir(args.out)
-        ev = evaluate(args.target, args.runs, args.seed, d_max=args.d_max, methods=args.methods,
+        ev = evaluate(args.target, args.runs, args.seed, d_max=args.d_max or D_MAX_M, methods=args.methods,
                       delta=args.delta, epsilon=args.epsilon, progress=progress, d_max_given_as="--d-max")
     except (ScenarioError, PlanError, ValueError) as exc:
         print(f"auvgw evaluate: {exc}", file=sys.stderr)
@@ -233,8 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", type=Path, default=Path("evaluation_out"))
     e.add_argument("--runs", type=flag_integer(1, MAX_RUNS), default=500)
     e.add_argument("--seed", type=seed, default=0)
-    e.add_argument("--d-max", type=float, nargs="+", default=[300.0, 500.0, 1000.0, 2000.0],
-                   help="USBL ranges (m) to plan a scenario for (a plan file is flown at its own)")
+    e.add_argument("--d-max", type=float, nargs="+", default=None,
+                   help="USBL ranges (m) to plan a scenario for (default: 300 500 1000 2000); not with a plan "
+                        "file, which is flown at its own")
     e.add_argument("--methods", nargs="+", default=["ukf_only", "random_beacons", "proposed"],
                    choices=["ukf_only", "random_beacons", "proposed"])
     e.add_argument("--delta", type=flag_number(0.0, 1.0), default=0.1,

@@ -109,6 +109,8 @@ CASES: list[tuple[str, Argv, tuple[str, ...]]] = [
     # quick's beacons lie 30 m below the AUV: each d_max is read as the scenario's, before any planning
     ("evaluate --d-max", lambda f: ["evaluate", "quick", "--d-max", "300", "20", "--out", f.out()],
      ("--d-max", "'usbl.d_max_m'", "20 m")),
+    ("evaluate --d-max with a plan file", lambda f: ["evaluate", str(f.plan), "--d-max", "300", "--out", f.out()],
+     ("--d-max", "plan")),
     ("evaluate --methods", lambda f: ["evaluate", str(f.plan), "--methods", "guess", "--out", f.out()],
      ("--methods",)),
     ("evaluate --delta", lambda f: ["evaluate", str(f.plan), "--delta", "2", "--out", f.out()], ("--delta",)),
