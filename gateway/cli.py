@@ -165,7 +165,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s demo %(levelname)s %(message)s")
     opts = DemoOptions(out=args.out, scale=args.scale, seed=args.seed, beacons=not args.no_beacons,
-                       d_max=args.d_max, progress=not args.no_progress, lockstep=not args.realtime)
+                       d_max=args.d_max, progress=not args.no_progress, lockstep=not args.realtime,
+                       secure=not args.insecure)
     try:
         report = asyncio.run(run_demo(opts))
     except PlanningError as exc:  # the planner's bounds (the flags were checked above)
@@ -267,6 +268,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", type=Path, default=Path("demo_out"))
     d.add_argument("--scale", type=flag_number(0.0, MAX_SCALE, lo_open=True), default=40.0,
                    help="faster-than-real-time factor with --realtime (lockstep runs as fast as it can)")
+    d.add_argument("--insecure", action="store_true",
+                   help="no MAVLink signing, Zenoh without TLS and users (to attach a plain ground station)")
     d.add_argument("--realtime", action="store_true",
                    help="free-running on the wall clock at --scale, as hardware in the loop needs; by default "
                         "the processes run in lockstep, so the figures do not depend on the machine's load")

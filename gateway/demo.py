@@ -25,10 +25,10 @@ from shapely.geometry import Polygon
 from tqdm import tqdm
 
 from gateway.evaluation.run_report import Track, coverage_fraction, plot_run, plural, position_errors
-from gateway.launcher import System, SystemConfig, endpoint
+from gateway.launcher import System, SystemConfig
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
-from links.zenoh_port import ZenohConfig, ZenohPort
+from links.zenoh_port import ZenohPort
 from protocols import payloads
 from protocols.acoustic import ACOUSTIC_ALL, BEACON_DEPLOYED_ALL, BeaconDeployed
 from protocols.geodesy import LocalFrame
@@ -54,6 +54,8 @@ class DemoOptions:
     # lockstep: mission time waits for the slowest process (the figures do not depend on the
     # machine's load); free-running (--realtime): the wall clock at `scale`, as in the field
     lockstep: bool = True
+    # MAVLink signing and Zenoh TLS, users and access control, keys made fresh into out/secrets
+    secure: bool = True
 
 
 @dataclass
@@ -118,14 +120,16 @@ def horizontal_sigma(covariance: tuple[float, ...]) -> float:
 
 
 def honest_fraction(estimates: list[tuple[float, float, float]], confidence: list[tuple[float, float, bool]],
-                    truth: Track) -> float:
-    """Share of estimates whose true error is within 3 reported sigma, or that said they were degraded."""
+                    truth: Track, since: float) -> float:
+    """Share of the estimates from mission time ``since`` whose true error is within 3 reported
+    sigma, or that said they were degraded. Scored from the AUV's start: before it, the vehicle
+    waits at its launch point and every estimate repeats the one draw of its launch fix."""
     if not estimates or len(truth) < 2:
         return math.nan
     t, x, y = np.array(estimates).T
     sigma = np.array([c[1] for c in confidence])
     degraded = np.array([c[2] for c in confidence], dtype=bool)
-    inside = (t >= truth.t[0]) & (t <= truth.t[-1])
+    inside = (t >= max(truth.t[0], since)) & (t <= truth.t[-1])
     error = np.hypot(x - np.interp(t, truth.t, truth.x), y - np.interp(t, truth.t, truth.y))
     honest = (error <= 3.0 * sigma) | degraded
     return float(np.mean(honest[inside])) if inside.any() else math.nan
@@ -150,15 +154,14 @@ async def run_demo(opts: DemoOptions, inject: Injector | None = None) -> dict[st
     # Start at a fixed mission time, so that every run with this seed meets the same sensor
     # errors at the same point of its mission (runs with and without beacons compare).
     config = SystemConfig(opts.out, scenario, plan, opts.scale, opts.seed, start_at_s=START_AT_S,
-                          lockstep=opts.lockstep)
+                          lockstep=opts.lockstep, secure=opts.secure)
     obs = Observation()
     mission_end = START_AT_S + plan.duration_s
     print(f"plan: {len(plan.auv_route)} AUV waypoints, {plan.path_length_m / 1000:.1f} km, "
           f"{len(plan.beacons)} beacons, about {mission_end / 60:.0f} min of mission time "
           f"({mission_end / opts.scale:.0f} s at x{opts.scale:g})", flush=True)
     completed = False
-    observer_cfg = ZenohConfig(listen=(endpoint(config.ports.zenoh_observer),),
-                               connect=(endpoint(config.ports.zenoh_gateway),))
+    observer_cfg = config.observer_zenoh()
     async with System(config) as system, ZenohPort(observer_cfg) as port:
         watcher = asyncio.create_task(observe(port, obs, config.vehicle_id, config.usv_id), name="observer")
         injector = None if inject is None else asyncio.create_task(inject(system, obs), name="injector")
@@ -206,6 +209,7 @@ async def run_demo(opts: DemoOptions, inject: Injector | None = None) -> dict[st
     target = Polygon(plan.target)
     report: dict[str, Any] = {
         "scenario": plan.scenario,
+        "out": str(opts.out),
         "beacons_planned": len(plan.beacons),
         "mission_completed": completed,
         "coverage_fraction": coverage_fraction(truth, target, plan.swath_each_side_m),
@@ -224,23 +228,32 @@ async def run_demo(opts: DemoOptions, inject: Injector | None = None) -> dict[st
         "can_lost": int(counters.get("can_lost", 0)),
         "usbl_pings": int(counters.get("usbl_pings", 0)),
         "usbl_rejected": int(counters.get("usbl_rejected", 0)),
+        "usbl_untrusted": int(counters.get("usbl_untrusted", 0)),
+        "usbl_spoofed": int(counters.get("usbl_spoofed", 0)),
         "compass_rejected": int(counters.get("compass_rejected", 0)),
         "heading_resets": int(counters.get("heading_resets", 0)),
         "position_resets": int(counters.get("position_resets", 0)),
         "can_implausible": int(counters.get("can_implausible", 0)),
         "late_frames": int(counters.get("late_frames", 0)),
         "lockstep": opts.lockstep,
+        "signing": config.signing,
         "max_lag_s": max((float(v.get("max_lag_s", 0.0)) for v in lags.values()), default=0.0),
         "clock": lags,
-        "honest_fraction": honest_fraction(obs.estimate, obs.confidence, truth),
+        "links": {name: link for name, link in gateway_summary.get("links", {}).items() if name != "counters"},
+        "alarms": gateway_summary.get("alarms", []),
+        "missions": gateway_summary.get("mission", {}),
+        "honest_fraction": honest_fraction(obs.estimate, obs.confidence, truth,
+                                           since=START_AT_S + plan.auv_start_delay_s),
         "degraded_estimates": obs.degraded_steps,
         "mission_upload_failures": int(counters.get("mission_upload_failures", 0)),
+        "auv_items_reached": int(counters.get("auv_items_reached", 0)),
         "exit_codes": codes,
         "simulator": {"auv": auv_summary, "usv": usv_summary},
     }
     (opts.out / "report.json").write_text(json.dumps(report, indent=1))
     np.savez_compressed(opts.out / "tracks.npz", auv_truth=np.array(obs.auv_truth),
                         estimate=np.array(obs.estimate), usv_truth=np.array(obs.usv_truth),
+                        estimate_confidence=np.array(obs.confidence, dtype=float),
                         truth_heading=np.array(obs.auv_bias), estimate_heading=np.array(obs.estimate_bias))
     beacons = [(d.lat, d.lon) for d in obs.deployed.values()]
     frame = LocalFrame(*plan.origin)

@@ -229,6 +229,7 @@ class SystemConfig:
     # MAVLink 2 signing on both vehicles' links and Zenoh over TLS with users and access control,
     # with key material made fresh into out/secrets (once per SystemConfig); off: all in the clear
     secure: bool = False
+    gateway_extra: dict[str, Any] = field(default_factory=dict)  # more top-level gateway.toml fields
     _secrets: RunSecrets | None = field(default=None, init=False, repr=False)
 
     def secrets(self) -> RunSecrets:
@@ -244,8 +245,9 @@ class SystemConfig:
 
     def observer_zenoh(self) -> ZenohConfig:
         """The demo's (or a test's) observer: a Zenoh peer with its own, read-only, identity."""
-        table: dict[str, Any] = {"listen": [endpoint(self.ports.zenoh_observer)],
-                                 "connect": [endpoint(self.ports.zenoh_gateway)]}
+        p = self.ports
+        table: dict[str, Any] = {"listen": [endpoint(p.zenoh_observer)],
+                                 "connect": [endpoint(port) for port in (p.zenoh_gateway, p.zenoh_auv, p.zenoh_usv)]}
         if self.secure:
             table = self.secrets().secure_zenoh(table, "observer", zenoh_publishers(self.vehicle_id, self.usv_id))
         return ZenohConfig.read(Reader(table, "observer zenoh"), self.out)
@@ -275,7 +277,10 @@ class SystemConfig:
             "speed_mps": s.auv_speed_mps, "max_turn_rate_dps": AUV_MAX_TURN_RATE_DPS, "lookahead_m": 25.0,
             "seed": self.seed, "initial_position_sigma_m": s.initial_position_sigma_m,
             "initial_heading_sigma_deg": 0.0,
-            "zenoh": {"listen": [endpoint(p.zenoh_auv)], "connect": [endpoint(p.zenoh_gateway)]},
+            # explicit links to every peer it hears from, rather than waiting for gossip to mesh
+            # them (which, over TLS, does not always happen before the mission needs them)
+            "zenoh": {"listen": [endpoint(p.zenoh_auv)],
+                      "connect": [endpoint(p.zenoh_gateway), endpoint(p.zenoh_usv)]},
             "can": can, "sensors": sensors,
             "usbl": {"d_max_m": self.plan.d_max_m, "sound_speed": s.usbl.sound_speed,
                      "rel_sound_speed_error": s.usbl.rel_sound_speed_error,
@@ -300,8 +305,10 @@ class SystemConfig:
             # the simulators' sensors count samples from the mission epoch; in lockstep arrival
             # times carry no information, free-running the gateway estimates the clock offset
             "sensor_time": {"sync": "mission" if self.lockstep else "estimate",
-                            # in lockstep a sender may be a window (plus a published quantum) ahead
-                            "max_skew_s": 2.0 if self.lockstep else 1.0,
+                            # in lockstep a sender may be a window (plus a published quantum) ahead of
+                            # the mission time this process has heard of, and more while a progress
+                            # report is on its way: arrival says little there, so the bound is loose
+                            "max_skew_s": 30.0 if self.lockstep else 1.0,
                             "rate_hz": {"IMU_RATE": s.sensors.imu_rate_hz, "IMU_ATTITUDE": s.sensors.imu_rate_hz,
                                         "DVL_VELOCITY": s.sensors.dvl_rate_hz,
                                         "DVL_STATUS": s.sensors.dvl_rate_hz, "DEPTH": 1.0}},
@@ -310,6 +317,7 @@ class SystemConfig:
             "zenoh": {"listen": [endpoint(p.zenoh_gateway)], "connect": []},
             "mavlink": {"auv_url": f"udpout:127.0.0.1:{p.mavlink_auv}",
                         "usv_url": f"udpout:127.0.0.1:{p.mavlink_usv}"},
+            **self.gateway_extra,
         }
         paths = {"plan": plan_path, "auv": self.out / "sim_auv.toml", "usv": self.out / "sim_usv.toml",
                  "gateway": self.out / "gateway.toml"}

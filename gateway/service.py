@@ -5,9 +5,13 @@ vehicle; waits for both autopilots' heartbeats; uploads both missions (and
 downloads them back to check they landed intact); starts the USV ahead of
 the AUV by the plan's lead; and from the first sensor frame on fuses
 DVL/IMU/compass frames and USBL pings, publishes the estimate on Zenoh and
-feeds it to the AUV autopilot as GPS_INPUT. Bad input is rejected, counted
-and logged; nothing of it stops the service. SIGINT/SIGTERM stop it cleanly
-with its summary written.
+feeds it to the AUV autopilot as GPS_INPUT. Each vehicle's mission is kept
+by a ``gateway.vehicles.VehicleAgent`` (reboots, lost links, missions
+changed behind its back); every link's health is watched
+(``gateway.supervision``). A USBL ping is fused only from a beacon the plan
+placed and the USV reported deployed, at the deployed position. Bad input
+is rejected, counted and logged; nothing of it stops the service.
+SIGINT/SIGTERM stop it cleanly with its summary written.
 """
 
 from __future__ import annotations
@@ -16,27 +20,29 @@ import asyncio
 import json
 import logging
 import math
+import time
 from collections import Counter
 from typing import Any
 
-from gateway.config import GatewayConfig
+from gateway.config import GatewayConfig, mavlink_codec
 from gateway.nav.filter import FilterParams, NavState
 from gateway.nav.fusion import Beacon, Fusion
 from gateway.nav.plausibility import Plausibility, PlausibilityLimits
 from gateway.nav.sensor_time import Rejected, SensorTimeline, TimelineConfig
 from gateway.planning.missions import auv_mission, usv_mission
 from gateway.planning.plan import Plan
+from gateway.supervision import Alarms, LinkHealth, LinkLimits, LinkMonitor, MissionState
+from gateway.vehicles import VehicleAgent
 from links.can_port import CanPort
 from links.clock import Clock, ClockConfig, MissionClock, open_clock
 from links.mavlink_link import MavlinkLink
 from links.process import ready_line, run_until_signalled
-from links.vehicle_client import CommandError, VehicleClient, heartbeat_message
+from links.vehicle_client import VehicleClient, heartbeat_message
 from links.zenoh_port import Subscription, ZenohPort
 from protocols import can_frames, payloads
-from protocols.acoustic import UsblPing, usbl_ping_key
+from protocols.acoustic import BeaconDeployed, UsblPing, beacon_deployed_key, usbl_ping_key
 from protocols.geodesy import LocalFrame
-from protocols.mavlink_codec import AUTO_MODE, MavlinkCodec, mavlink
-from protocols.mission import MissionError, MissionItem
+from protocols.mavlink_codec import AUTO_MODE, mavlink
 from protocols.telemetry import STATUS_KEY, GatewayStatus, NavEstimate, nav_key
 
 log = logging.getLogger("gateway")
@@ -44,7 +50,10 @@ log = logging.getLogger("gateway")
 GPS_INPUT_IGNORE = (mavlink.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ | mavlink.GPS_INPUT_IGNORE_FLAG_VEL_VERT
                     | mavlink.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY | mavlink.GPS_INPUT_IGNORE_FLAG_VDOP
                     | mavlink.GPS_INPUT_IGNORE_FLAG_VERTICAL_ACCURACY)
-UPLOAD_RETRY_S = 2.0
+# Silence (wall seconds) after which a link is stale, then lost: autopilots beat at 1 Hz, the
+# sensors send tens of frames a second, and a USBL is silent whenever no beacon is in range.
+LINK_LIMITS = {"auv": LinkLimits(2.5, 4.0), "usv": LinkLimits(2.5, 4.0), "can": LinkLimits(1.0, 5.0),
+               "usbl": LinkLimits(60.0, 600.0)}
 
 
 class RejectLog:
@@ -83,11 +92,11 @@ class Gateway:
         self._can_heard = -math.inf
         self.fusion: Fusion | None = None
         self.last_state: NavState | None = None
-        self.mission: dict[str, Any] = {
-            "auv_uploaded": False, "usv_uploaded": False, "usv_started": False, "auv_started": False,
-            "auv_seq": 0, "auv_total": 0, "auv_state": 0, "auv_complete": False,
-            "usv_seq": 0, "usv_total": 0, "usv_state": 0, "usv_complete": False,
-        }
+        self.alarms = Alarms()
+        self.monitors = {name: LinkMonitor(name, limits) for name, limits in LINK_LIMITS.items()}
+        self.vehicles: dict[str, VehicleAgent] = {}
+        self.planned_beacons = {b.beacon_id for b in plan.beacons}
+        self.deployed: dict[int, Beacon] = {}
         self._can: CanPort | None = None
         self._zenoh: ZenohPort | None = None
         self._auv_link: MavlinkLink | None = None
@@ -98,13 +107,18 @@ class Gateway:
         c = self.config
         async with (CanPort(c.can) as can_port, ZenohPort(c.zenoh) as zenoh_port,
                     open_clock(self.clock_config, zenoh_port) as clock,
-                    MavlinkLink(c.mavlink.auv_url, MavlinkCodec(c.mavlink.system_id, c.mavlink.component_id)) as auv,
-                    MavlinkLink(c.mavlink.usv_url, MavlinkCodec(c.mavlink.system_id, c.mavlink.component_id)) as usv):
+                    MavlinkLink(c.mavlink.auv_url, mavlink_codec(c, "auv")) as auv,
+                    MavlinkLink(c.mavlink.usv_url, mavlink_codec(c, "usv")) as usv):
             self._can, self._zenoh, self._auv_link, self._usv_link = can_port, zenoh_port, auv, usv
             self.clock = clock
             usbl_sub = zenoh_port.subscribe(usbl_ping_key(c.vehicle_id))
-            auv_client = VehicleClient(auv, c.mavlink.auv_system, 1, "AUV")
-            usv_client = VehicleClient(usv, c.mavlink.usv_system, 1, "USV")
+            deployed_sub = zenoh_port.subscribe(beacon_deployed_key(c.usv_id))
+            for name, link, system, items, mav_type in (
+                    ("usv", usv, c.mavlink.usv_system, usv_mission(self.plan), mavlink.MAV_TYPE_SURFACE_BOAT),
+                    ("auv", auv, c.mavlink.auv_system, auv_mission(self.plan), mavlink.MAV_TYPE_SUBMARINE)):
+                self.vehicles[name] = VehicleAgent(
+                    name, link, VehicleClient(link, system, 1, name.upper()), items, AUTO_MODE[mav_type],
+                    self.monitors[name], self.alarms, clock, self.reject, self.counters, c.upload_attempts)
             ready_line(zenoh=list(c.zenoh.listen))
             log.info("gateway up: CAN %s/%s, Zenoh listen %s, AUV %s, USV %s", c.can.interface,
                      c.can.channel, list(c.zenoh.listen), c.mavlink.auv_url, c.mavlink.usv_url)
@@ -113,10 +127,11 @@ class Gateway:
                     tg.create_task(self._heartbeats(), name="heartbeats"),
                     tg.create_task(self._can_loop(can_port), name="can"),
                     tg.create_task(self._usbl_loop(usbl_sub), name="usbl"),
+                    tg.create_task(self._deployed_loop(deployed_sub), name="beacons"),
                     tg.create_task(self._status_loop(), name="status"),
-                    tg.create_task(self._progress(auv, "auv"), name="auv-progress"),
-                    tg.create_task(self._progress(usv, "usv"), name="usv-progress"),
-                    tg.create_task(self._supervise(auv_client, usv_client), name="supervisor"),
+                    tg.create_task(self._liveness(), name="liveness"),
+                    *(tg.create_task(v.listen(), name=f"{n}-listen") for n, v in self.vehicles.items()),
+                    tg.create_task(self._supervise(), name="supervisor"),
                 ]
                 await stop.wait()
                 log.info("stopping")
@@ -135,8 +150,9 @@ class Gateway:
         state = self.last_state
         return {
             "counters": counters,
-            "mission": dict(self.mission),
-            "links": self._links(),
+            "mission": {name: v.mission.as_status() for name, v in self.vehicles.items()},
+            "links": {**{n: m.as_status() for n, m in self.monitors.items()}, "counters": self._links()},
+            "alarms": self.alarms.raised,
             "clock": self.clock.stats(),
             "final_estimate": None if state is None else {
                 "time": state.time, "x": state.x, "y": state.y, "theta": state.theta,
@@ -152,81 +168,50 @@ class Gateway:
                 link.send(hb)
             await asyncio.sleep(1.0)
 
-    async def _supervise(self, auv: VehicleClient, usv: VehicleClient) -> None:
-        usv_items = usv_mission(self.plan)
+    async def _supervise(self) -> None:
+        """Find and load both vehicles, start them on the plan's schedule, then keep their missions."""
+        auv, usv = self.vehicles["auv"], self.vehicles["usv"]
         # In lockstep, mission time waits while the vehicles are found and loaded: a slow
         # handshake must not let the vehicles' world run on without their missions.
         async with self.clock.holding():
-            await asyncio.gather(self._wait_for(auv), self._wait_for(usv))
+            await asyncio.gather(auv.wait_heartbeat(), usv.wait_heartbeat())
             log.info("both autopilots heard")
-            usv_ok = await self._upload(usv, usv_items, "usv")
-            auv_ok = await self._upload(auv, auv_mission(self.plan), "auv")
-        if not (usv_ok and auv_ok and self.config.start_vehicles):
-            return
-        try:
-            if self.config.start_at_s is not None:
-                await self.clock.sleep_until(self.config.start_at_s)
-            t_usv = self.config.start_at_s if self.config.start_at_s is not None else self.clock.now()
-            if len(usv_items) > 1:  # item 0 is home: a route of only home has nothing to fly
-                async with self.clock.holding(t_usv):
-                    await self._start(usv, AUTO_MODE[mavlink.MAV_TYPE_SURFACE_BOAT])
-                self.mission["usv_started"] = True
-                log.info("USV started at t=%.1f; AUV follows after %.0f s", t_usv, self.plan.auv_start_delay_s)
-            t_auv = t_usv + self.plan.auv_start_delay_s
-            await self.clock.sleep_until(t_auv)
-            async with self.clock.holding(t_auv):
-                await self._start(auv, AUTO_MODE[mavlink.MAV_TYPE_SUBMARINE])
-            self.mission["auv_started"] = True
-            log.info("AUV started at t=%.1f", self.clock.now())
-        except CommandError as exc:
-            self.reject("vehicle_command_failures", exc)
+            await usv.upload_until_done()
+            await auv.upload_until_done()
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(usv.keep(), name="usv-keep")
+            tg.create_task(auv.keep(), name="auv-keep")
+            if self.config.start_vehicles:
+                await self._start_both(auv, usv)
 
-    async def _wait_for(self, vehicle: VehicleClient) -> None:
-        """Wait for a vehicle's heartbeat for as long as it takes, saying so now and then."""
+    async def _start_both(self, auv: VehicleAgent, usv: VehicleAgent) -> None:
+        c = self.config
+        if c.start_at_s is not None:
+            await self.clock.sleep_until(c.start_at_s)
+        t_usv = c.start_at_s if c.start_at_s is not None else self.clock.now()
+        if len(usv.items) > 1:  # item 0 is home: a route of only home has nothing to fly
+            async with self.clock.holding(t_usv):
+                await usv.start()
+            log.info("USV started at t=%.1f; AUV follows after %.0f s", t_usv, self.plan.auv_start_delay_s)
+        t_auv = t_usv + self.plan.auv_start_delay_s
+        await self.clock.sleep_until(t_auv)
+        async with self.clock.holding(t_auv):
+            await auv.start()
+        log.info("AUV started at t=%.1f", t_auv)
+
+    async def _liveness(self) -> None:
         while True:
-            try:
-                await vehicle.wait_heartbeat(self.config.heartbeat_timeout_s)
-                return
-            except CommandError as exc:
-                self.reject("heartbeat_timeouts", f"{exc}; still waiting")
+            now = time.monotonic()
+            for name, monitor in self.monitors.items():
+                if monitor.poll(now) is LinkHealth.LOST and name == "usv":
+                    self._usv_lost()
+            await asyncio.sleep(0.25)
 
-    async def _start(self, vehicle: VehicleClient, auto_mode: int) -> None:
-        await vehicle.arm()
-        await vehicle.set_mode(auto_mode)
-        await vehicle.start_mission()
-
-    async def _upload(self, vehicle: VehicleClient, items: list[MissionItem], name: str) -> bool:
-        """Upload, then download back and compare; retried, failures counted and logged."""
-        for attempt in range(1, self.config.upload_attempts + 1):
-            try:
-                await vehicle.upload(items)
-                back = await vehicle.download()
-                if back != items:
-                    raise MissionError(f"{vehicle.name}: downloaded mission differs from the upload")
-            except MissionError as exc:
-                self.reject("mission_upload_failures", f"{exc} (attempt {attempt})")
-                await asyncio.sleep(UPLOAD_RETRY_S)
-                continue
-            self.mission[f"{name}_uploaded"] = True
-            log.info("%s mission uploaded and verified (%d items)", vehicle.name, len(items))
-            return True
-        log.error("%s mission upload abandoned after %d attempts", vehicle.name, self.config.upload_attempts)
-        return False
-
-    async def _progress(self, link: MavlinkLink, name: str) -> None:
-        listener = link.listen("MISSION_CURRENT", "MISSION_ITEM_REACHED")
-        while True:
-            msg = await listener.get()
-            if msg.get_type() == "MISSION_CURRENT":
-                self.mission[f"{name}_seq"] = msg.seq
-                self.mission[f"{name}_total"] = msg.total
-                self.mission[f"{name}_state"] = msg.mission_state
-                if msg.mission_state == mavlink.MISSION_STATE_COMPLETE and self.mission[f"{name}_started"]:
-                    if not self.mission[f"{name}_complete"]:
-                        log.info("%s mission complete", name.upper())
-                    self.mission[f"{name}_complete"] = True
-            else:
-                self.counters[f"{name}_items_reached"] += 1
+    def _usv_lost(self) -> None:
+        missing = sorted(self.planned_beacons - set(self.deployed))
+        if missing:
+            self.alarms.raise_("usv_lost", f"USV lost before dropping beacon(s) {missing}: the AUV will get no "
+                               "fix from them unless it comes back", self.clock.now())
 
     # -- fusion -----------------------------------------------------------------------
     async def _can_loop(self, port: CanPort) -> None:
@@ -234,6 +219,7 @@ class Gateway:
             msg = await port.receive()
             self.counters["can_frames"] += 1
             self._can_heard = self.clock.now()
+            self.monitors["can"].hear(time.monotonic())
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 self.reject("can_rejected", f"not a sensor frame: {msg}")
                 continue
@@ -274,17 +260,58 @@ class Gateway:
         while True:
             _, payload = await sub.get()
             self.counters["usbl_pings"] += 1
+            self.monitors["usbl"].hear(time.monotonic())
             try:
                 ping = payloads.decode(payload, UsblPing)
             except payloads.PayloadError as exc:
                 self.reject("usbl_rejected", exc)
                 continue
+            beacon = self._trusted_beacon(ping)
+            if beacon is None:
+                continue
             if self.fusion is None:
                 self.counters["usbl_before_fusion"] += 1
                 continue
-            bx, by = self.frame.to_local(ping.beacon_lat, ping.beacon_lon)
-            for state in self.fusion.on_usbl(ping, Beacon(ping.beacon_id, bx, by, ping.beacon_depth)):
+            for state in self.fusion.on_usbl(ping, beacon):
                 self._publish_nav(state)
+
+    def _trusted_beacon(self, ping: UsblPing) -> Beacon | None:
+        """The beacon a ping claims, as the USV deployed it; ``None`` (counted) if it is not ours.
+
+        A ping's own position is never used: anyone who can publish could walk the estimate
+        with it. Only a beacon the plan placed and the USV reported deployed is fused, from
+        the deployment report; a ping that claims another position for it is a spoof.
+        """
+        known = self.deployed.get(ping.beacon_id)
+        if known is None:
+            why = "not deployed (yet)" if ping.beacon_id in self.planned_beacons else "not in the plan"
+            self.reject("usbl_untrusted", f"ping from beacon {ping.beacon_id}: {why}")
+            return None
+        x, y = self.frame.to_local(ping.beacon_lat, ping.beacon_lon)
+        offset = math.hypot(x - known.x, y - known.y, ping.beacon_depth - known.depth)
+        if offset > self.config.beacon_tolerance_m:
+            self.reject("usbl_spoofed", f"ping from beacon {ping.beacon_id} claims a position {offset:.0f} m "
+                        "from where it was deployed")
+            self.alarms.raise_("beacon_spoof", f"pings claim beacon {ping.beacon_id} is elsewhere than deployed",
+                               self.clock.now())
+            return None
+        return known
+
+    async def _deployed_loop(self, sub: Subscription) -> None:
+        while True:
+            _, payload = await sub.get()
+            try:
+                d = payloads.decode(payload, BeaconDeployed)
+            except payloads.PayloadError as exc:
+                self.reject("deployment_rejected", exc)
+                continue
+            if d.beacon_id not in self.planned_beacons:
+                self.reject("deployment_rejected", f"beacon {d.beacon_id} is not in the plan")
+                continue
+            x, y = self.frame.to_local(d.lat, d.lon)
+            if d.beacon_id not in self.deployed:
+                log.info("beacon %d deployed at (%.1f, %.1f)", d.beacon_id, x, y)
+            self.deployed[d.beacon_id] = Beacon(d.beacon_id, x, y, d.depth)
 
     def _publish_nav(self, state: NavState) -> None:
         assert self._zenoh is not None and self._auv_link is not None and self.fusion is not None
@@ -314,6 +341,7 @@ class Gateway:
         for name, link in (("auv", self._auv_link), ("usv", self._usv_link)):
             if link is not None:
                 links.update({f"{name}_rx": link.rx, f"{name}_tx": link.tx, f"{name}_bad_data": link.bad_data})
+                links.update({f"{name}_{k}": v for k, v in link.signing_stats().items()})
         return links
 
     def health(self) -> str:
@@ -331,8 +359,17 @@ class Gateway:
             counters.update(self.fusion.counters)
             counters["degraded_reasons"] = ",".join(self.fusion.degraded_reasons(self.clock.now()))
         counters["health"] = self.health()
-        self._zenoh.put(STATUS_KEY, payloads.encode(GatewayStatus(
-            self.clock.now(), counters, self._links(), dict(self.mission))))
+        counters["alarms"] = len(self.alarms.raised)
+        links = self._links()
+        mission: dict[str, int | float | str | bool] = {"alarms": self.alarms.kinds(),
+                                                         "beacons_deployed": len(self.deployed)}
+        for name, monitor in self.monitors.items():
+            links.update({f"{name}_health": str(monitor.health), f"{name}_changes": monitor.changes})
+        for name, vehicle in self.vehicles.items():
+            mission.update({f"{name}_{k}": v for k, v in vehicle.mission.as_status().items()})
+            mission[f"{name}_complete"] = vehicle.mission.state is MissionState.COMPLETE
+            mission[f"{name}_uploaded"] = vehicle.mission.uploads > 0
+        self._zenoh.put(STATUS_KEY, payloads.encode(GatewayStatus(self.clock.now(), counters, links, mission)))
 
     async def _status_loop(self) -> None:
         # Status is for people and launchers watching: wall-time paced.

@@ -20,7 +20,7 @@ Two clocks behind one interface (:class:`Clock`):
   past the slowest of the others. A starved or stopped process therefore
   holds the others back instead of falling behind them, so a run gives the
   same figures on a busy machine as on an idle one, only slower. A process
-  silent for ``stall_s`` of wall time (dead, or stopped for long) is left out
+  silent for ``stall_s`` (15 s) of wall time (dead, or stopped for long) is left out
   until it speaks again, and counted, so that one crash cannot hang a run.
   A task holds mission time while it sleeps on the clock and while it runs
   without awaiting after waking (a physics step); work that awaits other
@@ -48,7 +48,7 @@ LOCKSTEP_PREFIX = "sim/lockstep/"
 LOCKSTEP_QUANTUM_S = 0.25
 LOCKSTEP_WINDOW_S = 0.5
 LOCKSTEP_HEARTBEAT_S = 0.5
-LOCKSTEP_STALL_S = 5.0
+LOCKSTEP_STALL_S = 15.0
 # A wake-up later than this (mission seconds) counts as late in the free-running clock.
 LATE_TOLERANCE_S = 0.5
 
@@ -271,7 +271,14 @@ class LockstepClock:
         return self.start if math.isinf(value) else value
 
     def arrival(self, wall_timestamp: float) -> float:
-        return self.now()  # arrival carries no information here: the senders' clocks are this one
+        """The furthest any participant is known to be: a frame cannot have been sent much later.
+
+        Wall time carries no information here (the senders' clocks are this one); the reports
+        this process has heard may trail a sender by a window and by their own delivery.
+        """
+        known = [*self._entries.values(), *self._peers.values()]
+        finite = [v for v in known if math.isfinite(v)]
+        return max(finite, default=self.start)
 
     async def sleep_until(self, mission_time: float) -> None:
         task = asyncio.current_task()

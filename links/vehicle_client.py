@@ -136,8 +136,9 @@ class VehicleClient:
         await self.command(mavlink.MAV_CMD_DO_SET_MODE,
                            float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(custom_mode))
 
-    async def start_mission(self) -> None:
-        await self.command(mavlink.MAV_CMD_MISSION_START, 0.0, 0.0)
+    async def start_mission(self, first: int = 0) -> None:
+        """MAV_CMD_MISSION_START from item ``first`` (0: where the autopilot stands)."""
+        await self.command(mavlink.MAV_CMD_MISSION_START, float(first), 0.0)
 
 
 def _command_name(command: int) -> str:

@@ -25,6 +25,7 @@ from protocols.mission import MissionItem, MissionReceiver, MissionStored
 log = logging.getLogger(__name__)
 
 NAV_COMMANDS = {mavlink.MAV_CMD_NAV_WAYPOINT}
+REBOOT_S = 6.0  # of wall time an autopilot is silent while it reboots
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
 
@@ -60,6 +61,7 @@ class MavlinkVehicle:
         self.current = 0
         self.running = False
         self.completed = False
+        self.silent_until = 0.0  # rebooting: no heartbeat, no answer, until then (wall)
         self._prev_xy: tuple[float, float] | None = None
 
     # -- link tasks -----------------------------------------------------------------
@@ -70,8 +72,15 @@ class MavlinkVehicle:
             tg.create_task(self._serve(), name="serve")
             tg.create_task(self._protocol_timer(), name="mission-timer")
 
+    @property
+    def rebooting(self) -> bool:
+        return time.monotonic() < self.silent_until
+
     async def _heartbeat(self) -> None:
         while True:
+            if self.rebooting:
+                await asyncio.sleep(0.1)
+                continue
             base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
                 mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
             state = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
@@ -92,6 +101,8 @@ class MavlinkVehicle:
         listener = self.link.listen(maxsize=4096)
         while True:
             msg = await listener.get()
+            if self.rebooting:
+                continue
             try:
                 self.handle(msg)
             except Exception:  # a bad message must never kill the vehicle
@@ -139,12 +150,23 @@ class MavlinkVehicle:
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             self.custom_mode = int(msg.param2)
         elif cmd == mavlink.MAV_CMD_MISSION_START:
-            if not self.armed or len(self.mission) < 2:
+            first = int(msg.param1)
+            if not self.armed or len(self.mission) < 2 or not 0 <= first < len(self.mission):
                 result = mavlink.MAV_RESULT_DENIED
             else:
+                if first > 0:  # the spec's first_item: resume there
+                    self.current = first
+                    self._prev_xy = None
                 self.custom_mode = AUTO_MODE.get(self.mav_type, self.custom_mode)
                 self.running = True
                 self.completed = False
+        elif cmd == mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and int(msg.param1) == 1:
+            # acknowledged, then gone for a while, then back disarmed, without its mission
+            # (a simulator's way to test what a ground station does when an autopilot reboots)
+            self.link.send(mavlink.MAVLink_command_ack_message(
+                cmd, mavlink.MAV_RESULT_ACCEPTED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+            self.reboot()
+            return
         elif cmd in (mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_CMD_REQUEST_MESSAGE):
             if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) != mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 result = mavlink.MAV_RESULT_UNSUPPORTED
@@ -170,6 +192,17 @@ class MavlinkVehicle:
         else:
             state = mavlink.MISSION_STATE_NOT_STARTED
         self.link.send(mavlink.MAVLink_mission_current_message(self.current, max(nav - 1, 0), state, 0))
+
+    def reboot(self) -> None:
+        """Lose everything a reboot loses; stay silent for ``REBOOT_S`` of wall time."""
+        log.warning("autopilot rebooting")
+        self.armed = self.running = self.completed = False
+        self.custom_mode = 0
+        self.mission = []
+        self.current = 0
+        self._prev_xy = None
+        self.receiver = MissionReceiver(self.link.codec.system_id, self.link.codec.component_id)
+        self.silent_until = time.monotonic() + REBOOT_S
 
     # -- mission execution ------------------------------------------------------------
     @property

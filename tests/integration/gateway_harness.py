@@ -56,8 +56,8 @@ async def running_gateway(tmp_path: Path, auv_class: type[MavlinkVehicle] = Mavl
                           **config_fields: Any) -> AsyncIterator[Harness]:
     scenario = load_scenario("quick")
     plan = dataclasses.replace(make_plan(scenario), **(plan_changes or {}))
-    config = SystemConfig(tmp_path, scenario, plan, scale=scale, seed=1, start_vehicles=False,
-                          can_channel=can_channel, **config_fields)
+    config_fields.setdefault("start_vehicles", False)
+    config = SystemConfig(tmp_path, scenario, plan, scale=scale, seed=1, can_channel=can_channel, **config_fields)
     frame = LocalFrame(*plan.origin)
     t0 = time.time()
     async with (MavlinkLink("udpin:127.0.0.1:0", MavlinkCodec(1, 1)) as auv_link,

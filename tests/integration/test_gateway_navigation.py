@@ -14,7 +14,7 @@ import pytest
 from gateway_harness import Harness, running_gateway
 
 from protocols import can_frames, payloads
-from protocols.acoustic import UsblPing, usbl_ping_key
+from protocols.acoustic import BeaconDeployed, UsblPing, beacon_deployed_key, usbl_ping_key
 from protocols.can_frames import Depth, DvlVelocity, ImuAttitude, ImuRate
 from protocols.telemetry import NavEstimate, nav_key
 
@@ -47,6 +47,10 @@ def ping(h: Harness, t0: float, k: int, extra_range: float = 0.0) -> UsblPing:
 async def drive(h: Harness, t0: float) -> None:
     """Sensor frames and pings on mission time, as the vehicle and the USBL driver would."""
     key = usbl_ping_key(h.config.vehicle_id)
+    # the USV reports the beacon deployed (the gateway fuses no ping from an undeployed beacon)
+    lat, lon = h.frame.to_geo(BEACON[0], BEACON[1])
+    assert 1 in {b.beacon_id for b in h.plan.beacons}
+    h.zenoh.put(beacon_deployed_key(h.config.usv_id), payloads.encode(BeaconDeployed(1, lat, lon, BEACON[2], t0)))
     late: list[UsblPing] = []
     step = 0
     while (t := step * 0.1) <= END:

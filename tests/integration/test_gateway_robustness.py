@@ -48,6 +48,7 @@ async def test_bad_input_is_rejected_counted_logged_and_survived(tmp_path: Path,
         await asyncio.wait_for(auv.went_silent.wait(), 30)
         failed = await h.wait_status(lambda s: s.counters.get("mission_upload_failures", 0) >= 1)
         assert not failed.mission["auv_uploaded"]
+        assert failed.mission["auv_state"] == "uploading"
         auv.silent = False
         await h.wait_status(lambda s: bool(s.mission["auv_uploaded"] and s.mission["usv_uploaded"]))
         assert auv.mission == auv_mission(h.plan)  # stored whole, on the retry
@@ -83,7 +84,7 @@ async def test_bad_input_is_rejected_counted_logged_and_survived(tmp_path: Path,
     assert summary["counters"]["can_rejected"] >= 3
     assert summary["counters"]["usbl_rejected"] == 4
     assert summary["counters"]["mission_upload_failures"] >= 1
-    assert summary["mission"]["auv_uploaded"] and summary["mission"]["usv_uploaded"]
+    assert summary["mission"]["auv"]["state"] == summary["mission"]["usv"]["state"] == "uploaded"
     log = (tmp_path / "gateway.log").read_text()
     assert "no MISSION_REQUEST" in log or "no MISSION" in log
     assert "DVL_VELOCITY" in log and "unknown" in log.lower()

@@ -22,10 +22,9 @@ SLACK = LOCKSTEP_WINDOW_S + LOCKSTEP_QUANTUM_S
 
 @contextlib.asynccontextmanager
 async def clocks(stall_s: float = 5.0) -> AsyncIterator[dict[str, LockstepClock]]:
-    hub = free_tcp_port()
-    configs = [ZenohConfig(listen=(f"tcp/127.0.0.1:{hub}",))]
-    configs += [ZenohConfig(listen=(f"tcp/127.0.0.1:{free_tcp_port()}",), connect=(f"tcp/127.0.0.1:{hub}",))
-                for _ in NAMES[1:]]
+    endpoints = [f"tcp/127.0.0.1:{free_tcp_port()}" for _ in NAMES]
+    # a full mesh, each connecting to the ones before it: every clock hears every other directly
+    configs = [ZenohConfig(listen=(e,), connect=tuple(endpoints[:i])) for i, e in enumerate(endpoints)]
     async with contextlib.AsyncExitStack() as stack:
         ports = [await stack.enter_async_context(ZenohPort(c)) for c in configs]
         found = {name: await stack.enter_async_context(LockstepClock(port, name, NAMES, stall_s=stall_s))

@@ -231,8 +231,9 @@ async def test_mavsdk_mission_server_accepts_gateway_uploads(
     summary_path = tmp_path / "gateway_summary.json"
     assert summary_path.exists(), f"no gateway_summary.json; gateway log ends:\n{log_tail}"
     summary = json.loads(summary_path.read_text())
-    assert summary["mission"]["auv_uploaded"] is True, (summary, status, log_tail)
-    assert summary["mission"]["usv_uploaded"] is True, (summary, status, log_tail)
+    assert summary["mission"]["auv"]["state"] == "uploaded", (summary, status, log_tail)
+    assert summary["mission"]["usv"]["state"] == "uploaded", (summary, status, log_tail)
     assert not summary["counters"].get("mission_upload_failures"), (summary["counters"], log_tail)
-    assert summary["mission"]["auv_started"] is False and summary["mission"]["usv_started"] is False
+    assert summary["mission"]["auv"]["started"] is False and summary["mission"]["usv"]["started"] is False
+    assert summary["alarms"] == [], summary["alarms"]
     assert gateway.summary is not None and gateway.summary["mission"] == summary["mission"]
