@@ -1019,3 +1019,104 @@ def test_codec_never_raises_on_garbage(data: bytes) -> None:
         assert msg.get_type() != "BAD_DATA"
     good = MavlinkCodec(*GCS).encode(mavlink.MAVLink_mission_ack_message(*VEHICLE, 0, 0))
     codec.decode(good)  # still usable afterwards
+
+
+# --------------------------------------------------------------------------
+# Edge cases at each end (issue 16: mutants that survived the suite)
+# --------------------------------------------------------------------------
+
+
+def test_sender_ignores_a_request_beyond_the_count_and_the_upload_goes_on() -> None:
+    """A vehicle asking for an item we never announced (a stale request from an older,
+    longer upload) must not raise out of ``receive``: the gateway catches only
+    ``MissionError``, so an IndexError would take it down."""
+    sender = MissionSender(*VEHICLE, own_system=GCS[0], own_component=GCS[1])
+    items = waypoints(3)
+    sender.upload(items, 0.0)
+    req = mavlink.MAVLink_mission_request_int_message
+    for seq in (3, 4, 0xFFFF):
+        assert sender.receive(msg_from(VEHICLE, req(*GCS, seq, 0)), 0.0) == []
+    assert sender.busy and sender.outcome is None
+    assert sender.deadline == pytest.approx(sender.policy.reply_timeout)  # no progress counted
+    for seq in range(3):
+        (item,) = sender.receive(msg_from(VEHICLE, req(*GCS, seq, 0)), 0.01 * seq)
+        assert MissionItem.from_msg(item) == items[seq]
+    ack = msg_from(VEHICLE, mavlink.MAVLink_mission_ack_message(*GCS, ACCEPTED, 0))
+    assert sender.receive(ack, 0.1) == []
+    assert sender.outcome is not None and sender.outcome.ok
+
+
+def test_sender_answers_out_of_order_requests_and_succeeds_only_after_the_last() -> None:
+    sender = MissionSender(*VEHICLE, own_system=GCS[0], own_component=GCS[1])
+    items = waypoints(3)
+    sender.upload(items, 0.0)
+    req = mavlink.MAVLink_mission_request_int_message
+    ack = msg_from(VEHICLE, mavlink.MAVLink_mission_ack_message(*GCS, ACCEPTED, 0))
+    for seq in (1, 0, 1):  # out of order, then a duplicate
+        (item,) = sender.receive(msg_from(VEHICLE, req(*GCS, seq, 0)), 0.0)
+        assert MissionItem.from_msg(item) == items[seq]
+    assert sender.receive(ack, 0.0) == [] and sender.busy  # item 2 never went out
+    sender.receive(msg_from(VEHICLE, req(*GCS, 2, 0)), 0.0)
+    sender.receive(ack, 0.0)
+    assert sender.outcome is not None and sender.outcome.ok
+
+
+def test_receiver_refuses_a_request_beyond_its_count() -> None:
+    receiver = MissionReceiver(*VEHICLE)
+    receiver.missions[0] = waypoints(3)
+    req = mavlink.MAVLink_mission_request_int_message
+    (last,) = receiver.receive(msg_from(GCS, req(*VEHICLE, 2, 0)), 0.0)
+    assert (last.get_type(), last.seq) == ("MISSION_ITEM_INT", 2)
+    for seq in (3, 100):
+        (bad,) = receiver.receive(msg_from(GCS, req(*VEHICLE, seq, 0)), 0.0)
+        assert (bad.get_type(), bad.type) == ("MISSION_ACK", INVALID_SEQUENCE)
+    assert receiver.missions[0] == waypoints(3)
+
+
+def test_receiver_ignores_duplicates_and_rerequests_out_of_order_items() -> None:
+    receiver = MissionReceiver(*VEHICLE)
+    items = waypoints(4)
+    receiver.receive(msg_from(GCS, mavlink.MAVLink_mission_count_message(*VEHICLE, 4, 0)), 0.0)
+    assert receiver.receive(msg_from(GCS, items[0].to_msg(*VEHICLE)), 0.0)[0].seq == 1
+    assert receiver.receive(msg_from(GCS, items[0].to_msg(*VEHICLE)), 0.0) == []  # duplicate
+    (again,) = receiver.receive(msg_from(GCS, items[3].to_msg(*VEHICLE)), 0.0)  # ahead
+    assert again.seq == 1
+    for i in (1, 2):
+        assert receiver.receive(msg_from(GCS, items[i].to_msg(*VEHICLE)), 0.0)[0].seq == i + 1
+    (ack,) = receiver.receive(msg_from(GCS, items[3].to_msg(*VEHICLE)), 0.0)
+    assert ack.type == ACCEPTED and receiver.missions[0] == items
+
+
+def test_clear_from_another_peer_mid_upload_is_denied_and_the_upload_completes() -> None:
+    receiver = MissionReceiver(*VEHICLE)
+    old, new = waypoints(2), waypoints(3)
+    receiver.missions[0] = list(old)
+    receiver.receive(msg_from(GCS, mavlink.MAVLink_mission_count_message(*VEHICLE, 3, 0)), 0.0)
+    receiver.receive(msg_from(GCS, new[0].to_msg(*VEHICLE)), 0.0)
+    for mission_type in (MAV_MISSION_TYPE_MISSION, MAV_MISSION_TYPE_ALL):
+        clear_all = mavlink.MAVLink_mission_clear_all_message(*VEHICLE, mission_type)
+        (denied,) = receiver.receive(msg_from(OTHER_GCS, clear_all), 0.01)
+        assert (denied.get_type(), denied.type) == ("MISSION_ACK", DENIED)
+        assert (denied.target_system, denied.target_component) == OTHER_GCS
+    assert receiver.uploading() == GCS
+    assert receiver.missions[0] == old  # not cleared under the upload
+    assert [type(e) for e in receiver.take_events()] == []
+    receiver.receive(msg_from(GCS, new[1].to_msg(*VEHICLE)), 0.02)
+    (ack,) = receiver.receive(msg_from(GCS, new[2].to_msg(*VEHICLE)), 0.03)
+    assert ack.type == ACCEPTED and receiver.missions[0] == new
+    assert receiver.take_events() == [MissionStored(0, tuple(new), *GCS)]
+
+
+def test_a_restart_from_the_same_peer_starts_the_upload_over() -> None:
+    receiver = MissionReceiver(*VEHICLE)
+    first, second = waypoints(4), waypoints(2)
+    receiver.receive(msg_from(GCS, mavlink.MAVLink_mission_count_message(*VEHICLE, 4, 0)), 0.0)
+    receiver.receive(msg_from(GCS, first[0].to_msg(*VEHICLE)), 0.0)
+    receiver.receive(msg_from(GCS, first[1].to_msg(*VEHICLE)), 0.0)
+    (req0,) = receiver.receive(
+        msg_from(GCS, mavlink.MAVLink_mission_count_message(*VEHICLE, 2, 0)), 0.1)
+    assert (req0.get_type(), req0.seq) == ("MISSION_REQUEST_INT", 0)  # from the start again
+    assert receiver.receive(msg_from(GCS, second[0].to_msg(*VEHICLE)), 0.1)[0].seq == 1
+    (ack,) = receiver.receive(msg_from(GCS, second[1].to_msg(*VEHICLE)), 0.1)
+    assert ack.type == ACCEPTED
+    assert receiver.missions[0] == second  # two items, none of the first upload's
