@@ -1,0 +1,190 @@
+"""Terms of the filter and the fusion that the easy case leaves untested (issue 16).
+
+Each test feeds the case that exercises its term: a turning vehicle for the
+gyro carry of compass readings, measurements just either side of the gate for
+the gate, a long pass by one beacon for the weighting of repeated fixes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from gateway.nav import models
+from gateway.nav.filter import FilterParams, NavFilter
+from gateway.nav.fusion import Beacon, Fusion
+from protocols.acoustic import UsblPing
+from protocols.can_frames import Depth, DvlVelocity, ImuAttitude, ImuRate, SensorFrame
+from protocols.geodesy import LocalFrame
+
+PARAMS = FilterParams()
+# The gate the README and FilterParams promise: 99.9 % of the chi-square of the measurement's dimension.
+GATE_PROBABILITY = 0.999
+TICKS_PER_S = 10
+SPEED = 2.0
+AUV_DEPTH = 30.0
+BEACON_DEPTH = 130.0
+FRAME = LocalFrame(43.2, 5.3)
+
+
+# --------------------------------------------------------------------------
+# compass readings carried to the step's end by the gyro
+
+
+def _turning_run(yaw_rate: float, seconds: float) -> tuple[Fusion, list[tuple[float, float, float, float]]]:
+    """A vehicle at SPEED turning at ``yaw_rate``; an exact compass read once per step, at the
+    step's start (the reading furthest from the step's end, so the carry is a whole step's turn).
+
+    Returns the fusion and, per closed step, (time, estimated heading, estimated x, estimated y).
+    """
+    fusion = Fusion(0.0, 0.0, 0.0, PARAMS, t0=0.0)
+    out = []
+    for k in range(round(seconds * TICKS_PER_S) + 1):
+        t = k / TICKS_PER_S
+        frames: list[SensorFrame] = [ImuRate(yaw_rate=yaw_rate, pitch_rate=0.0, roll_rate=0.0, sample_count=k)]
+        if k % TICKS_PER_S == 0:
+            heading = float(models.wrap_angle(yaw_rate * t))
+            frames.append(ImuAttitude(heading=heading, roll=0.0, pitch=0.0, sample_count=k))
+            frames.append(Depth(depth=AUV_DEPTH, sample_count=k // TICKS_PER_S))
+        if k % 2 == 0:
+            frames.append(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
+                                      sample_count=k // 2))
+        for frame in frames:
+            for s in fusion.on_frame(frame, t):
+                out.append((s.time, s.theta, s.x, s.y))
+    return fusion, out
+
+
+@pytest.mark.parametrize("yaw_rate", [0.1, -0.15])
+def test_compass_on_a_turning_vehicle_is_carried_to_the_step_end_by_the_gyro(yaw_rate: float) -> None:
+    """A reading taken at a step's start is ``yaw_rate * 1 s`` behind the heading at its end
+    (6 to 9 deg here, against a 1.8 deg compass sigma). Carried the right way by the gyro it
+    agrees with the estimate: every reading is accepted and the heading follows the truth.
+    Carried the wrong way it is twice the turn off: rejected, or pulling the heading back."""
+    fusion, states = _turning_run(yaw_rate, 60.0)
+    assert fusion.counters["compass_rejected"] == 0
+    assert fusion.counters["compass_accepted"] == 60
+    assert fusion.counters["heading_resets"] == 0
+    # the reference: the motion model (turn, then step) run on the true inputs, one step a second
+    ref = np.zeros(5)
+    for t, theta, x, y in states:
+        ref = models.motion(ref, np.array([SPEED, yaw_rate]))
+        assert abs(float(models.wrap_angle(theta - yaw_rate * t))) < math.radians(0.5), t
+        assert abs(float(models.wrap_angle(theta - ref[2]))) < math.radians(0.5), t
+        assert math.dist((x, y), (ref[0], ref[1])) < 0.2, t
+    assert fusion.health() == "ok"
+
+
+# --------------------------------------------------------------------------
+# the gate, from both sides
+
+
+def test_compass_gate_is_the_chi_square_quantile_from_both_sides() -> None:
+    p0 = np.diag([1.0, 1.0, math.radians(2.0) ** 2, math.radians(1.5) ** 2, PARAMS.sigma_scale**2])
+    f = NavFilter(np.zeros(5), p0, PARAMS)
+    # the compass is linear in the state: the innovation variance is exact
+    s = p0[2, 2] + p0[3, 3] + PARAMS.sigma_compass**2
+    edge = math.sqrt(chi2.ppf(GATE_PROBABILITY, 1) * s)  # 3.29 sigma, about 9 deg
+    before = f.snapshot()
+    outside = f.update_compass(edge * 1.01)
+    assert not outside.accepted
+    assert outside.mahalanobis2 == pytest.approx((edge * 1.01) ** 2 / s, rel=1e-6)
+    np.testing.assert_array_equal(f.snapshot()[1], before[1])
+    inside = f.update_compass(edge * 0.99)
+    assert inside.accepted
+    assert f.state().theta + f.state().compass_bias > 0.5 * edge  # fused: the estimate moved towards it
+
+
+BEACON_XY = (80.0, 60.0)
+DZ = 30.0
+
+
+def _fix_at(f: NavFilter, target_d2: float) -> tuple[float, float, float]:
+    """A [slant, azimuth] along the innovation of a fix 20 m off whose squared Mahalanobis
+    distance is within 0.5 % of ``target_d2``, and that distance (the filter left as it was).
+
+    For a given predicted mean and spread, d2 scales as the innovation squared; R depends a
+    little on the measurement itself, so a few fixed-point steps find the scale.
+    """
+    snap = f.snapshot()
+    z = models.usbl_h(np.array([0.0, 20.0, 0.0, 0.0, 0.0]), np.asarray(BEACON_XY), DZ)
+    probe = f.update_usbl(float(z[0]), float(z[1]), np.array(BEACON_XY), DZ)
+    f.restore(snap)
+    predicted, innovation, factor, d2 = z - probe.innovation, probe.innovation, 1.0, probe.mahalanobis2
+    for _ in range(20):
+        factor *= math.sqrt(target_d2 / d2)
+        slant, azimuth = (float(v) for v in predicted + factor * innovation)
+        d2 = f.update_usbl(slant, azimuth, np.array(BEACON_XY), DZ).mahalanobis2
+        f.restore(snap)
+        if abs(d2 / target_d2 - 1.0) < 0.005:
+            return slant, azimuth, d2
+    raise AssertionError(f"no fix at d2 {target_d2} (last {d2})")
+
+
+def test_usbl_gate_is_the_chi_square_quantile_from_both_sides() -> None:
+    p0 = np.diag([4.0, 4.0, math.radians(1.0) ** 2, math.radians(1.5) ** 2, PARAMS.sigma_scale**2])
+    f = NavFilter(np.zeros(5), p0, PARAMS)
+    snap = f.snapshot()
+    gate = float(chi2.ppf(GATE_PROBABILITY, 2))  # 13.8
+    for target, accepted in ((gate * 1.02, False), (gate * 0.98, True)):
+        slant, azimuth, d2 = _fix_at(f, target)
+        assert (d2 <= gate) is accepted
+        result = f.update_usbl(slant, azimuth, np.array(BEACON_XY), DZ)
+        assert result.mahalanobis2 == pytest.approx(d2)
+        assert result.accepted is accepted
+        assert bool(np.trace(f.snapshot()[2][:2, :2]) < np.trace(p0[:2, :2])) is accepted  # fused or not
+        f.restore(snap)
+
+
+# --------------------------------------------------------------------------
+# repeated fixes of one pass, through Fusion
+
+
+def _pass_run(fixes: int) -> list[float]:
+    """A straight run north with an exact compass and ``fixes`` noise-free pings, one a second,
+    from one beacon 150 m east: the position variance towards the beacon after each fix."""
+    fusion = Fusion(0.0, 0.0, 0.0, PARAMS, t0=0.0, sigma_xy0=20.0)
+    lat, lon = FRAME.to_geo(0.0, 150.0)
+    bx, by = FRAME.to_local(lat, lon)
+    beacon = Beacon(7, bx, by, BEACON_DEPTH)
+    dz = BEACON_DEPTH - AUV_DEPTH
+    out = []
+    for k in range(10 * TICKS_PER_S + fixes * TICKS_PER_S + 1):
+        t = k / TICKS_PER_S
+        frames: list[SensorFrame] = [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
+                                     ImuAttitude(heading=0.0, roll=0.0, pitch=0.0, sample_count=k)]
+        if k % 2 == 0:
+            frames.append(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
+                                      sample_count=k // 2))
+        if k % TICKS_PER_S == 0:
+            frames.append(Depth(depth=AUV_DEPTH, sample_count=k // TICKS_PER_S))
+        for frame in frames:
+            fusion.on_frame(frame, t)
+        if k > 10 * TICKS_PER_S and k % TICKS_PER_S == 5:  # mid-step, after 10 s of dead reckoning
+            dx, dy = bx - SPEED * t, by
+            slant = math.sqrt(dx * dx + dy * dy + dz * dz)
+            ping = UsblPing(beacon_id=7, beacon_lat=lat, beacon_lon=lon, beacon_depth=BEACON_DEPTH,
+                            tx_time=t - slant / PARAMS.usbl.sound_speed, rx_time=t,
+                            azimuth=math.atan2(dy, dx), elevation=math.asin(dz / slant), quality=1.0)
+            fusion.on_usbl(ping, beacon)
+            fusion.on_frame(ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k), t + 0.5)
+            out.append(float(fusion.filter.state().covariance[1, 1]))  # east: towards the beacon
+    assert fusion.counters["fixes_accepted"] == fixes and fusion.counters["fixes_rejected"] == 0
+    return out
+
+
+def test_a_pass_by_one_beacon_cannot_average_its_constant_error_away() -> None:
+    """The fixes of a pass share the beacon's constant error: with random and constant parts
+    equal (random_to_constant 1), k fixes hold at most the information of ``1 / (1/2 + 1/(2k))``
+    fixes, so 20 fixes leave at least about half the variance one fix leaves (0.525 of it with
+    a flat prior and a fixed geometry). Fused as independent, 20 would leave a twentieth."""
+    variances = _pass_run(20)
+    assert PARAMS.usbl.random_to_constant == 1.0
+    first, last = variances[0], variances[-1]
+    assert last < first  # a pass still helps
+    assert last > 0.4 * first
+    # and it saturates: the last five fixes change the variance by little
+    assert variances[-5] - last < 0.1 * first
