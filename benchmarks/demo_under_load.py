@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 FIELDS = ("rmse_m", "max_error_m", "compass_rejected", "heading_resets", "max_lag_s", "late_frames",
-          "honest_fraction", "mission_completed", "wall_time_s")
+          "can_lost", "can_socket_drops", "honest_fraction", "mission_completed", "wall_time_s")
 
 
 def _burn() -> None:
@@ -78,10 +78,11 @@ def main() -> int:
     mode = "realtime x40" if args.realtime else "lockstep"
     print(f"\nauvgw demo under load ({mode}, {cores} cores, {args.runs} runs each)\n")
     print(f"{'load':<6}{'run':>4}{'RMSE m':>9}{'max m':>8}{'compass rej':>13}{'resets':>8}{'max lag s':>11}"
-          f"{'late':>6}{'honest':>8}{'done':>6}{'wall s':>8}")
+          f"{'late':>6}{'lost':>6}{'drops':>7}{'honest':>8}{'done':>6}{'wall s':>8}")
     for r in rows:
         print(f"{r['load']:<6}{r['run']:>4}{r['rmse_m']:>9.2f}{r['max_error_m']:>8.2f}{r['compass_rejected']:>13}"
-              f"{r['heading_resets']:>8}{r['max_lag_s']:>11.2f}{r['late_frames']:>6}{r['honest_fraction']:>8.3f}"
+              f"{r['heading_resets']:>8}{r['max_lag_s']:>11.2f}{r['late_frames']:>6}{r['can_lost']:>6}"
+              f"{r['can_socket_drops'] if r['can_socket_drops'] is not None else '-':>7}{r['honest_fraction']:>8.3f}"
               f"{'yes' if r['mission_completed'] else 'NO':>6}{r['wall_time_s']:>8.1f}")
 
     def median(load: str, key: str) -> float:

@@ -129,9 +129,7 @@ def load_config(path: Path) -> GatewayConfig:
 
 def parse_config(data: dict[str, Any], base: Path = Path("."), source: str = "gateway config") -> GatewayConfig:
     r = Reader(data, source, error=ConfigError)
-    version = r.integer("version")
-    if version != CONFIG_VERSION:
-        raise r.fail("version", f"is {version}, this gateway reads version {CONFIG_VERSION}")
+    r.require_version(CONFIG_VERSION, "this gateway")
     mav_table = r.table("mavlink", required=False)
     mavlink = mav_table.dataclass(MavlinkConfig, MAVLINK_LIMITS)
     for key in ("auv_url", "usv_url"):

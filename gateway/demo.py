@@ -226,6 +226,10 @@ async def run_demo(opts: DemoOptions, inject: Injector | None = None) -> dict[st
         "can_frames": int(counters.get("can_frames", 0)),
         "can_rejected": int(counters.get("can_rejected", 0)),
         "can_lost": int(counters.get("can_lost", 0)),
+        # where lost frames would have gone: the kernel's socket buffer, the loop's queue, the sender
+        "can_socket_drops": gateway_summary.get("links", {}).get("counters", {}).get("can_socket_drops"),
+        "can_queue_overflow": gateway_summary.get("links", {}).get("counters", {}).get("can_queue_overflow"),
+        "can_send_errors": auv_summary.get("can_send_errors"),
         "usbl_pings": int(counters.get("usbl_pings", 0)),
         "usbl_rejected": int(counters.get("usbl_rejected", 0)),
         "usbl_untrusted": int(counters.get("usbl_untrusted", 0)),

@@ -109,6 +109,12 @@ class Reader:
             raise self.fail(key, "is missing")
         return value
 
+    def require_version(self, expected: int, reader: str) -> None:
+        """The file's ``version`` field, which ``reader`` (e.g. "this gateway") reads only at ``expected``."""
+        version = self.integer("version")
+        if version != expected:
+            raise self.fail("version", f"is {version}, {reader} reads version {expected}")
+
     def table(self, key: str, required: bool = True) -> Reader:
         value = self._get(key, _REQUIRED if required else {})
         if not isinstance(value, Mapping):

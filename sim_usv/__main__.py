@@ -81,9 +81,7 @@ class UsvSimConfig:
     @classmethod
     def read(cls, path: Path) -> UsvSimConfig:
         r = Reader(read_toml(path, "sim_usv config"), f"sim_usv config {path}")
-        version = r.integer("version")
-        if version != CONFIG_VERSION:
-            raise r.fail("version", f"is {version}, this simulator reads version {CONFIG_VERSION}")
+        r.require_version(CONFIG_VERSION, "this simulator")
         config = cls(
             vehicle_id=r.text("vehicle_id", "usv1"), system_id=r.integer("system_id", 2, lo=1, hi=255),
             mavlink_url=UdpUrl.read(r, "mavlink_url"),

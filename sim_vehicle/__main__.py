@@ -33,7 +33,7 @@ the default shown):
     [can]                                  # any python-can interface
     interface = "udp_multicast"            # needs `auvgw netns`; or "socketcan" with channel "vcan0"
     channel = "239.74.163.2"
-    [sensors]                              # error terms: sim_vehicle.sensors.SensorConfig
+    [sensors]                              # error terms: protocols.sensor_grades.SensorGrades
     dvl_sigma_mps = 0.02
     [usbl]                                 # eq. 9's budget: sim_vehicle.usbl_receiver.UsblConfig
     d_max_m = 120.0                        # required
@@ -67,11 +67,12 @@ from protocols import can_frames, payloads
 from protocols.acoustic import BEACON_TX_ALL, BeaconTx, usbl_ping_key
 from protocols.geodesy import LocalFrame
 from protocols.mavlink_codec import MavlinkCodec, MavlinkSigning, MavMessage, mavlink
+from protocols.sensor_grades import SENSOR_LIMITS, SensorGrades
 from protocols.settings import Limits, Reader, SettingsError, read_toml
 from protocols.telemetry import Truth, truth_key
 from sim_vehicle.autopilot import MavlinkVehicle
 from sim_vehicle.dynamics import Body, TruthHistory, line_of_sight_heading
-from sim_vehicle.sensors import DEPTH_RATE_HZ, SensorConfig, Sensors
+from sim_vehicle.sensors import DEPTH_RATE_HZ, Sensors
 from sim_vehicle.usbl_receiver import UsblConfig, UsblReceiver
 
 log = logging.getLogger("sim_vehicle")
@@ -82,15 +83,11 @@ HISTORY_S = 120.0  # of truth kept: a navigation feed or a beacon's wave is neve
 
 
 CONFIG_VERSION = 1
-SENSOR_LIMITS: Limits = {
-    "dvl_rate_hz": (0.0, 1000.0, True), "imu_rate_hz": (0.0, 1000.0, True),
-    "compass_bias_tau_s": (0.0, math.inf, True), "dvl_dropout_s": (0.0, 86400.0, False),
-    "d_max_m": (0.0, 20000.0, True), "sound_speed": (1300.0, 1700.0, False),
-    "latency_s": (0.0, 60.0, False), "random_to_constant": (0.0, 10.0, False),
-    **{name: (0.0, math.inf, False) for name in (
-        "dvl_sigma_mps", "dvl_scale_factor_sigma", "dvl_dropout_per_hour", "gyro_arw_deg_rt_s",
-        "gyro_bias_deg_s", "compass_sigma_deg", "compass_bias_sigma_deg", "depth_sigma_m",
-        "rel_sound_speed_error", "timing_error_s", "rel_phase_error", "angle_floor_rad")},
+USBL_LIMITS: Limits = {
+    "d_max_m": (0.0, 20000.0, True), "sound_speed": (1300.0, 1700.0, False), "latency_s": (0.0, 60.0, False),
+    "random_to_constant": (0.0, 10.0, False),
+    **{name: (0.0, 1.0, False) for name in ("rel_sound_speed_error", "timing_error_s", "rel_phase_error",
+                                             "angle_floor_rad")},
 }
 
 
@@ -108,7 +105,7 @@ class AuvSimConfig:
     speed_mps: float
     max_turn_rate_dps: float
     lookahead_m: float
-    sensors: SensorConfig
+    sensors: SensorGrades
     usbl: UsblConfig
     seed: int
     initial_position_sigma_m: float = 0.0
@@ -118,9 +115,7 @@ class AuvSimConfig:
     @classmethod
     def read(cls, path: Path) -> AuvSimConfig:
         r = Reader(read_toml(path, "sim_vehicle config"), f"sim_vehicle config {path}")
-        version = r.integer("version")
-        if version != CONFIG_VERSION:
-            raise r.fail("version", f"is {version}, this simulator reads version {CONFIG_VERSION}")
+        r.require_version(CONFIG_VERSION, "this simulator")
         config = cls(
             vehicle_id=r.text("vehicle_id", "auv1"), system_id=r.integer("system_id", 1, lo=1, hi=255),
             mavlink_url=UdpUrl.read(r, "mavlink_url"),
@@ -133,8 +128,8 @@ class AuvSimConfig:
             speed_mps=r.number("speed_mps", 2.0, lo=0.0, hi=10.0, lo_open=True),
             max_turn_rate_dps=r.number("max_turn_rate_dps", 6.0, lo=0.0, hi=90.0, lo_open=True),
             lookahead_m=r.number("lookahead_m", 25.0, lo=0.0, hi=1000.0, lo_open=True),
-            sensors=r.table("sensors", required=False).dataclass(SensorConfig, SENSOR_LIMITS),
-            usbl=r.table("usbl").dataclass(UsblConfig, SENSOR_LIMITS),
+            sensors=r.table("sensors", required=False).dataclass(SensorGrades, SENSOR_LIMITS),
+            usbl=r.table("usbl").dataclass(UsblConfig, USBL_LIMITS),
             seed=r.integer("seed", 0, lo=0),
             initial_position_sigma_m=r.number("initial_position_sigma_m", 0.0, lo=0.0, hi=1000.0),
             initial_heading_sigma_deg=r.number("initial_heading_sigma_deg", 0.0, lo=0.0, hi=180.0),

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from sim_vehicle.sensors import SensorConfig
+from protocols.sensor_grades import SensorGrades
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -37,7 +37,7 @@ def wrap(a: FloatArray) -> FloatArray:
 
 
 def simulate_steps(d_true: FloatArray, omega_true: FloatArray, start: FloatArray,
-                   config: SensorConfig, step_s: float, rng: np.random.Generator) -> StepMeasurements:
+                   config: SensorGrades, step_s: float, rng: np.random.Generator) -> StepMeasurements:
     """Truth and measurements of vehicles that all run the inputs ``d_true``, ``omega_true``.
 
     ``start`` (R, 3) is each run's true initial x, y, theta; the motion is the
@@ -89,7 +89,7 @@ class StepSensors:
 
     CHUNK = 1024
 
-    def __init__(self, config: SensorConfig, runs: int, step_s: float, seed: int) -> None:
+    def __init__(self, config: SensorGrades, runs: int, step_s: float, seed: int) -> None:
         c = config
         self.runs, self.step_s, self.seed = runs, step_s, seed
         constants = np.random.default_rng(np.random.SeedSequence([seed, 0]))

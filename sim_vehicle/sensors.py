@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,24 +25,7 @@ from protocols.can_frames import (
     ImuAttitude,
     ImuRate,
 )
-
-
-@dataclass(frozen=True)
-class SensorConfig:
-    """Error terms of the simulated sensors (a small AUV's DVL, fibre-optic gyro and compass)."""
-
-    dvl_sigma_mps: float = 0.02
-    dvl_scale_factor_sigma: float = 0.001
-    dvl_rate_hz: float = 5.0
-    dvl_dropout_per_hour: float = 0.0
-    gyro_arw_deg_rt_s: float = 0.05
-    gyro_bias_deg_s: float = 0.0005
-    imu_rate_hz: float = 10.0
-    compass_sigma_deg: float = 1.0
-    compass_bias_sigma_deg: float = 1.5
-    compass_bias_tau_s: float = 1800.0
-    depth_sigma_m: float = 0.05
-    dvl_dropout_s: float = 60.0
+from protocols.sensor_grades import SensorGrades
 
 
 def wrap(a: float) -> float:
@@ -100,7 +82,7 @@ DEPTH_RATE_HZ = 1.0
 
 
 class Sensors:
-    def __init__(self, config: SensorConfig, seed: int) -> None:
+    def __init__(self, config: SensorGrades, seed: int) -> None:
         self.c = config
         constants, bias, dropouts = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
         self._gyro_noise = NoiseStream(seed, 1)

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-OURS = ("protocols", "links", "gateway", "sim_vehicle", "sim_usv")
+OURS = ("protocols", "links", "gateway", "sim_vehicle", "sim_usv", "drivers")
 
 # Package (or module prefix) -> the prefixes of ours it may import. The most specific entry wins.
 ALLOWED: dict[str, tuple[str, ...]] = {
@@ -21,9 +21,13 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     # the filter's maths is pure: no I/O, no planner
     "gateway.nav": ("protocols", "gateway.nav"),
     "gateway": ("protocols", "links", "gateway"),
+    # the command line starts the device drivers (``auvgw driver ...``); nothing else of the gateway sees them
+    "gateway.cli": ("protocols", "links", "gateway", "drivers"),
+    # a device driver turns a device's protocol into our frames: codecs and buses only
+    "drivers": ("protocols", "links", "drivers"),
     # the Monte Carlo draws the simulator's own sensor errors, batched (an explicit dependency:
     # the estimator must not be the noise's model by construction)
-    "gateway.evaluation": ("protocols", "links", "gateway", "sim_vehicle.batch", "sim_vehicle.sensors"),
+    "gateway.evaluation": ("protocols", "links", "gateway", "sim_vehicle.batch"),
     "sim_vehicle": ("protocols", "links", "sim_vehicle"),
     # the boat shares the AUV simulator's autopilot and kinematics, nothing else of it
     "sim_usv": ("protocols", "links", "sim_usv", "sim_vehicle.autopilot", "sim_vehicle.dynamics"),
@@ -82,6 +86,8 @@ def test_the_simulators_never_import_the_gateway() -> None:
     ("gateway.nav.fusion", "links.clock.MissionClock"),
     ("protocols.mission", "links.bridge.ThreadBridge"),
     ("links.can_port", "gateway.config.GatewayConfig"),
+    ("drivers.dvl_a50", "gateway.service.Gateway"),
+    ("gateway.service", "drivers.dvl_a50.A50Driver"),
 ])
 def test_the_rule_catches_a_planted_import(module: str, name: str) -> None:
     assert not _allowed(name, _rule(module))

@@ -82,8 +82,8 @@ from gateway.nav.fusion import PASS_GAP_S
 from gateway.nav.models import FloatArray
 from gateway.planning.missions import AUV_ACCEPTANCE_M
 from gateway.planning.plan import Plan, is_swept
+from protocols.sensor_grades import SensorGrades
 from sim_vehicle.batch import StepSensors, usbl_axis_sigma
-from sim_vehicle.sensors import SensorConfig
 
 METHODS = ("ukf_only", "random_beacons", "proposed")
 
@@ -310,7 +310,7 @@ def simulate(plan: Plan, method: str, runs: int, seed: int = 0, *, time_cap: flo
     ap = autopilot or Autopilot()
     params = FilterParams.from_dict(plan.filter_params)
     dt = params.step_s
-    config = SensorConfig(**plan.sensor_grades)
+    config = SensorGrades(**plan.sensor_grades)
     beacons = mission_beacons(plan, method, seed, dt)
     n_max = math.ceil(time_cap * plan.path_length_m / (plan.auv_speed_mps * dt))
     n_max = n_max if max_steps is None else min(n_max, max_steps)

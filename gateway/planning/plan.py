@@ -32,6 +32,7 @@ from gateway.nav.models import horizontal_reach
 from gateway.planning import scenario as sc
 from gateway.planning.bounds import MAX_POLYGON_POINTS
 from gateway.planning.scenario_geojson import checked_polygon, far_problem
+from protocols.sensor_grades import SENSOR_LIMITS, SensorGrades
 from protocols.settings import Limits, Reader, SettingsError
 
 PLAN_SCHEMA = "auvgw.plan/1"
@@ -117,7 +118,7 @@ class Plan:
     concealment_score: float = 0.0
     naive_concealment_score: float = 0.0
     concealment_by_reconstruction: dict[str, float] = field(default_factory=dict)
-    # the scenario's sensor grades (planning.scenario.SensorGrades), for simulations of the plan
+    # the scenario's sensor grades (protocols.sensor_grades.SensorGrades), for simulations of the plan
     sensor_grades: dict[str, float] = field(default_factory=dict)
     # the predicted error at which the plan calibrates: eta * d_max, or less when the coverage asks
     calibration_threshold_m: float = 0.0
@@ -215,7 +216,7 @@ def _read_plan(r: Reader) -> Plan:
                      f"{len(radius_no_fix)}, predicted_time_s {len(times)}: they must match")
     params = r.table("filter_params").dataclass(FilterParams, FILTER_LIMITS)
     grades_r = r.table("sensor_grades", required=False)
-    grades = grades_r.dataclass(sc.SensorGrades, sc.SENSOR_LIMITS)
+    grades = grades_r.dataclass(SensorGrades, SENSOR_LIMITS)
     conceal_r = r.table("concealment_by_reconstruction", required=False)
     plan = Plan(
         scenario=r.text("scenario"), origin=origin, seed=r.integer("seed", lo=0, hi=SEED_MAX),

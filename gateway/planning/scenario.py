@@ -35,7 +35,8 @@ from gateway.planning.bounds import MAP_RADIUS_M, MAX_OBSTACLES, MAX_POLYGON_POI
 from gateway.planning.lanes import free_area
 from gateway.planning.scenario_geojson import checked_polygon, far_problem, geometry_from_geojson
 from protocols.geodesy import LocalFrame
-from protocols.settings import Limits, Reader, SettingsError, with_values
+from protocols.sensor_grades import SENSOR_LIMITS, SensorGrades
+from protocols.settings import Reader, SettingsError, with_values
 
 SCHEMA_VERSION = 1
 KNOT = 1852.0 / 3600.0
@@ -54,16 +55,6 @@ USV_SPEED_KN_LIMITS = (0.0, 40.0, True)
 SWATH_LIMITS = (0.0, 1000.0, True)
 HEADING_LIMITS = (-360.0, 360.0, False)
 INITIAL_HEADING_SIGMA_LIMITS = (0.0, 180.0, True)
-# Every grade is >= 0, a rate or a time constant > 0 (it divides); each at most far beyond any sensor
-# that navigates at all (past those the predicted error overflows instead of saying what is wrong).
-SENSOR_LIMITS: Limits = {
-    "dvl_sigma_mps": (0.0, 10.0, False), "dvl_scale_factor_sigma": (0.0, 1.0, False),
-    "dvl_rate_hz": (0.0, 1000.0, True), "dvl_dropout_per_hour": (0.0, 3600.0, False),
-    "gyro_arw_deg_rt_s": (0.0, 100.0, False), "gyro_bias_deg_s": (0.0, 10.0, False),
-    "imu_rate_hz": (0.0, 1000.0, True), "compass_sigma_deg": (0.0, 180.0, False),
-    "compass_bias_sigma_deg": (0.0, 180.0, False), "compass_bias_tau_s": (0.0, 1e7, True),
-    "depth_sigma_m": (0.0, 100.0, False),
-}
 
 
 def _within(limits: tuple[float, float, bool]) -> dict[str, Any]:
@@ -78,23 +69,6 @@ class Override:
     field: str  # dotted, as in the file
     value: Any
     given_as: str  # where it came from, named in its errors
-
-
-@dataclass(frozen=True)
-class SensorGrades:
-    """Error terms of the AUV's sensors, shared by the planner's prediction and the simulator."""
-
-    dvl_sigma_mps: float = 0.02
-    dvl_scale_factor_sigma: float = 0.001
-    dvl_rate_hz: float = 5.0
-    dvl_dropout_per_hour: float = 0.0
-    gyro_arw_deg_rt_s: float = 0.05
-    gyro_bias_deg_s: float = 0.0005
-    imu_rate_hz: float = 10.0
-    compass_sigma_deg: float = 1.0
-    compass_bias_sigma_deg: float = 1.5
-    compass_bias_tau_s: float = 1800.0
-    depth_sigma_m: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -268,9 +242,7 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
                    given_as: dict[str, str] | None = None) -> Scenario:
     """The scenario of a parsed TOML document; ``given_as`` names the fields set from elsewhere (flags)."""
     root = _Reader(data, "", source, given_as)
-    version = root.integer("version")
-    if version != SCHEMA_VERSION:
-        raise root.fail("version", f"is {version}, this planner reads version {SCHEMA_VERSION}")
+    root.require_version(SCHEMA_VERSION, "this planner")
     name = root.text("name")
     origin = root.table("origin")
     try:

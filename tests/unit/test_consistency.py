@@ -25,8 +25,8 @@ from gateway.nav.batched import BatchedNavFilter
 from gateway.nav.models import pass_inflation
 from gateway.nav.prediction import sample_path
 from gateway.planning.scenario import load_scenario
+from protocols.sensor_grades import SensorGrades
 from sim_vehicle.batch import simulate_steps, usbl_axis_sigma
-from sim_vehicle.sensors import SensorConfig
 
 RUNS = 300
 BEACONS = (np.array([700.0, 20.0]), np.array([1400.0, 300.0]))
@@ -36,7 +36,7 @@ BEACON_DEPTH, AUV_DEPTH = 60.0, 30.0
 def mean_nees(with_fixes: bool) -> np.ndarray:
     scenario = load_scenario("quick")
     params, usbl = scenario.filter_params(), scenario.usbl
-    config = SensorConfig(**{k: getattr(scenario.sensors, k) for k in scenario.sensors.__dataclass_fields__})
+    config = SensorGrades(**{k: getattr(scenario.sensors, k) for k in scenario.sensors.__dataclass_fields__})
     pts = []
     for k in range(3):
         a, b = (0.0, 1500.0) if k % 2 == 0 else (1500.0, 0.0)

@@ -15,9 +15,9 @@ from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 from gateway.planning.plan import Plan
 from gateway.planning.planner import make_plan
-from gateway.planning.scenario import SensorGrades, load_scenario
+from gateway.planning.scenario import load_scenario
+from protocols.sensor_grades import SensorGrades
 from sim_vehicle.batch import StepSensors
-from sim_vehicle.sensors import SensorConfig
 
 
 @functools.cache
@@ -100,7 +100,7 @@ def test_methods_share_their_sensor_noise_until_the_first_fix() -> None:
 
 
 def test_step_sensors_draw_the_same_noise_whatever_the_motion() -> None:
-    config = SensorConfig(**dataclasses.asdict(load_scenario("paper").sensors))
+    config = SensorGrades(**dataclasses.asdict(load_scenario("paper").sensors))
     a, b = StepSensors(config, 5, 1.0, 3), StepSensors(config, 5, 1.0, 3)
     for k in range(3 * StepSensors.CHUNK // 2):
         theta = np.full(5, 0.01 * k)
@@ -112,7 +112,7 @@ def test_step_sensors_draw_the_same_noise_whatever_the_motion() -> None:
 
 
 def test_step_sensors_have_the_statistics_of_the_simulators_error_terms() -> None:
-    config = SensorConfig(**dataclasses.asdict(load_scenario("paper").sensors))
+    config = SensorGrades(**dataclasses.asdict(load_scenario("paper").sensors))
     runs, steps = 2000, 400
     s = StepSensors(config, runs, 1.0, 0)
     omega = np.zeros((steps, runs))

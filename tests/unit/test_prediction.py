@@ -11,8 +11,8 @@ from gateway.nav.batched import BatchedNavFilter
 from gateway.nav.filter import FilterParams
 from gateway.nav.prediction import NominalPath, dead_reckoning_moments, predict_error, sample_path
 from gateway.planning.scenario import load_scenario
+from protocols.sensor_grades import SensorGrades
 from sim_vehicle.batch import simulate_steps
-from sim_vehicle.sensors import SensorConfig
 
 SIGMA_D = 0.1  # m per 1 s step: table 1's sigma_v = 0.1 m/s
 SIGMA_W = math.radians(0.5)  # rad per step: table 1's sigma_theta = 0.5 deg
@@ -135,7 +135,7 @@ def test_predicted_95th_percentile_matches_the_simulated_sensors_within_20_perce
     a 10 km lawnmower."""
     scenario = load_scenario("quick")
     params = scenario.filter_params()
-    config = SensorConfig(**{k: getattr(scenario.sensors, k) for k in scenario.sensors.__dataclass_fields__})
+    config = SensorGrades(**{k: getattr(scenario.sensors, k) for k in scenario.sensors.__dataclass_fields__})
     path = lawnmower_10km()
     runs, n = 1000, len(path.u)
     p0 = scenario.initial_covariance()
