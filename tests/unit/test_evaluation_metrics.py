@@ -268,3 +268,22 @@ def test_calibration_success_within_the_window() -> None:
     assert result.rate == pytest.approx(5 / 12)
     none_planned = calibration_success([], obtained, window=5)
     assert np.isnan(none_planned.rate) and np.isnan(none_planned.per_run).all()
+
+
+def test_reversing_over_unswept_ground_counts_zero_not_minus_one() -> None:
+    """A vehicle driving backwards (heading north, travelling south) sweeps its ping line
+    backwards: over ground never swept forwards that is no pass, and must not be a negative
+    one, or it would pull the mean coverage of the run below what it swept forwards."""
+    grid = target_grid(SQUARE, 10.0)
+    forwards = lane((-20.0, 12.0), (120.0, 12.0))  # north along east 12: columns 0..2
+    backwards = lane((120.0, 72.0), (-20.0, 72.0))
+    backwards[:, 2] = 0.0  # heading north while travelling south: columns 5..9
+    turn = np.array([[130.0, 42.0, 0.0]])
+    track = np.concatenate([forwards, turn, backwards])
+    sonar = np.ones(len(track), dtype=bool)
+    sonar[len(forwards)] = False
+    counts = coverage_counts(grid, track[None], 20.0, sonar_on=sonar)
+    assert counts.min() == 0
+    np.testing.assert_array_equal(counts[0], columns_only(grid, [0, 1, 2]))
+    np.testing.assert_allclose(mean_coverage(counts, grid.inside).values, [0.3])
+    np.testing.assert_allclose(covered_once_fraction(counts, grid.inside).values, [0.3])
