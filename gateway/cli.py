@@ -197,6 +197,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from drivers import dvl_a50
     from gateway.evaluation.monte_carlo import MAX_RUNS
     from gateway.planning.bounds import MAX_DECOYS
     from gateway.planning.plan import SEED_MAX
@@ -280,6 +281,12 @@ def build_parser() -> argparse.ArgumentParser:
     # the one bus the launcher writes; another name would only skip the namespace, then be refused
     d.add_argument("--can", default="udp_multicast", choices=("udp_multicast",), help=argparse.SUPPRESS)
     d.set_defaults(func=_cmd_demo)
+
+    r = sub.add_parser("driver", help="run a real device's driver (drivers/): its protocol to CAN or Zenoh")
+    devices = r.add_subparsers(dest="device", required=True)
+    a50 = devices.add_parser("dvl-a50", help="Water Linked DVL A50 (JSON over TCP) to DVL_VELOCITY/DVL_STATUS")
+    dvl_a50.add_arguments(a50)
+    a50.set_defaults(func=dvl_a50.main)
 
     n = sub.add_parser("netns", help="run a command in a loopback-only network namespace")
     n.add_argument("command", nargs=argparse.REMAINDER)
