@@ -27,7 +27,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "drivers": ("protocols", "links", "drivers"),
     # the Monte Carlo draws the simulator's own sensor errors, batched (an explicit dependency:
     # the estimator must not be the noise's model by construction)
-    "gateway.evaluation": ("protocols", "links", "gateway", "sim_vehicle.batch", "sim_vehicle.sensors"),
+    "gateway.evaluation": ("protocols", "links", "gateway", "sim_vehicle.batch"),
     "sim_vehicle": ("protocols", "links", "sim_vehicle"),
     # the boat shares the AUV simulator's autopilot and kinematics, nothing else of it
     "sim_usv": ("protocols", "links", "sim_usv", "sim_vehicle.autopilot", "sim_vehicle.dynamics"),
