@@ -291,17 +291,9 @@ def _assert_spd(slant: float, azimuth: float, dz: float) -> None:
 @example(slant=500.0, azimuth=math.pi / 2, dz_frac=0.1)
 @given(slant=st.floats(1.0, 5000.0), azimuth=st.floats(-math.pi, math.pi), dz_frac=st.floats(0.0, 0.95))
 def test_usbl_noise_is_symmetric_positive_definite(slant: float, azimuth: float, dz_frac: float) -> None:
-    _assert_spd(slant, azimuth, dz_frac * slant)
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.floats(1.0, 5000.0), st.floats(-math.pi, math.pi), st.floats(0.0, 0.95))
-def test_usbl_noise_is_symmetric_positive_definite_off_the_array_axes(
-        slant: float, azimuth: float, dz_frac: float) -> None:
-    """The part of the property that holds today: away from the axes (see the xfail above)."""
-    off_axis = abs(math.remainder(azimuth, math.pi / 2))
-    if off_axis < 0.01:
-        azimuth += 0.02
+    """On the array's axes too (the explicit examples): the angle floor keeps R definite there.
+    An off-axis variant of this test, kept while the on-axis case was expected to fail, is gone:
+    this one covers it."""
     _assert_spd(slant, azimuth, dz_frac * slant)
 
 
