@@ -33,7 +33,6 @@ import asyncio
 import contextlib
 import heapq
 import itertools
-import json
 import logging
 import math
 import time
@@ -41,9 +40,11 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from protocols import payloads
+from protocols.telemetry import LOCKSTEP_ALL, LockstepProgress, lockstep_key
+
 log = logging.getLogger(__name__)
 
-LOCKSTEP_PREFIX = "sim/lockstep/"
 # Published progress is rounded down to this grid (fewer messages; a process may lag by one quantum more).
 LOCKSTEP_QUANTUM_S = 0.25
 LOCKSTEP_WINDOW_S = 0.5
@@ -173,7 +174,7 @@ class LockstepClock:
         self.stalls = 0
 
     async def __aenter__(self) -> LockstepClock:
-        sub = self._port.subscribe(LOCKSTEP_PREFIX + "*")
+        sub = self._port.subscribe(LOCKSTEP_ALL)
         self._task = asyncio.create_task(self._serve(sub), name=f"lockstep-{self.name}")
         self._publish(force=True)
         return self
@@ -196,13 +197,13 @@ class LockstepClock:
         async def listen() -> None:
             while True:
                 key, payload = await sub.get()
-                name = key[len(LOCKSTEP_PREFIX):]
+                name = key.rsplit("/", 1)[-1]
                 if name == self.name or name not in self._others:
                     continue
                 try:
-                    progress = float(json.loads(payload)["progress"])
-                except (ValueError, KeyError, TypeError):
-                    log.warning("lockstep: ignoring a malformed report on %s", key)
+                    progress = payloads.decode(payload, LockstepProgress).progress
+                except payloads.PayloadError as exc:
+                    log.warning("lockstep: ignoring a report on %s: %s", key, exc)
                     continue
                 self._heard[name] = time.monotonic()
                 if name in self._stalled:
@@ -245,8 +246,7 @@ class LockstepClock:
         if not force and progress == self._published:
             return
         self._published = progress
-        self._port.put(LOCKSTEP_PREFIX + self.name,
-                       json.dumps({"schema": "auvgw.lockstep/1", "progress": progress}).encode())
+        self._port.put(lockstep_key(self.name), payloads.encode(LockstepProgress(progress)))
 
     def _wake(self) -> None:
         horizon = self.horizon()

@@ -62,3 +62,19 @@ class Truth:
     theta: float
     speed: float
     compass_bias: float  # the simulated compass's bias at that time (rad)
+
+
+def lockstep_key(name: str) -> str:
+    """A lockstep participant's progress (simulation only: ``links.clock.LockstepClock``)."""
+    return f"sim/lockstep/{name}"
+
+
+LOCKSTEP_ALL = "sim/lockstep/*"
+
+
+@dataclass(frozen=True, slots=True)
+class LockstepProgress:
+    """How far (mission time) a lockstep participant has done its work."""
+
+    SCHEMA: ClassVar[str] = "auvgw.lockstep/1"
+    progress: float
