@@ -238,6 +238,8 @@ class Gateway:
             self.reject("can_untimed", f"{name}: {timed.reason}")
             return
         self.counters["can_lost"] += timed.lost
+        # done with its time, fused or not: a lockstep run must not wait on frames this refuses
+        self.clock.report("can", timed.time)
         reason = self.plausibility.check(frame, timed.time)
         if reason is not None:
             self.reject("can_implausible", f"{name}: {reason}")
@@ -247,7 +249,6 @@ class Gateway:
             self.fusion = self._start_fusion(t)
         for state in self.fusion.on_frame(frame, t):  # counts a frame its step has passed as late
             self._publish_nav(state)
-        self.clock.report("can", t)
 
     def _start_fusion(self, t: float) -> Fusion:
         start = self.plan.auv_route[0]
