@@ -166,7 +166,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                         format="%(asctime)s demo %(levelname)s %(message)s")
     opts = DemoOptions(out=args.out, scale=args.scale, seed=args.seed, beacons=not args.no_beacons,
                        d_max=args.d_max, progress=not args.no_progress, lockstep=not args.realtime,
-                       secure=not args.insecure)
+                       secure=not args.insecure, devices=args.devices)
     try:
         report = asyncio.run(run_demo(opts))
     except PlanningError as exc:  # the planner's bounds (the flags were checked above)
@@ -278,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--d-max", type=float, default=None, help="USBL effective range (m), overrides usbl.d_max_m")
     d.add_argument("--no-beacons", action="store_true", help="run the same mission without beacons")
     d.add_argument("--no-progress", action="store_true")
+    d.add_argument("--devices", default="simulated", choices=("simulated", "real-protocols"),
+                   help="real-protocols: the simulated DVL speaks the Water Linked A50's TCP protocol and the "
+                        "real driver (auvgw driver dvl-a50) puts it on CAN")
     # the one bus the launcher writes; another name would only skip the namespace, then be refused
     d.add_argument("--can", default="udp_multicast", choices=("udp_multicast",), help=argparse.SUPPRESS)
     d.set_defaults(func=_cmd_demo)

@@ -56,6 +56,7 @@ class DemoOptions:
     lockstep: bool = True
     # MAVLink signing and Zenoh TLS, users and access control, keys made fresh into out/secrets
     secure: bool = True
+    devices: str = "simulated"  # or "real-protocols": the DVL as an A50 on TCP, bridged by its real driver
 
 
 @dataclass
@@ -154,7 +155,7 @@ async def run_demo(opts: DemoOptions, inject: Injector | None = None) -> dict[st
     # Start at a fixed mission time, so that every run with this seed meets the same sensor
     # errors at the same point of its mission (runs with and without beacons compare).
     config = SystemConfig(opts.out, scenario, plan, opts.scale, opts.seed, start_at_s=START_AT_S,
-                          lockstep=opts.lockstep, secure=opts.secure)
+                          lockstep=opts.lockstep, secure=opts.secure, devices=opts.devices)
     obs = Observation()
     mission_end = START_AT_S + plan.duration_s
     print(f"plan: {len(plan.auv_route)} AUV waypoints, {plan.path_length_m / 1000:.1f} km, "
@@ -252,6 +253,8 @@ async def run_demo(opts: DemoOptions, inject: Injector | None = None) -> dict[st
         "mission_upload_failures": int(counters.get("mission_upload_failures", 0)),
         "auv_items_reached": int(counters.get("auv_items_reached", 0)),
         "exit_codes": codes,
+        "devices": opts.devices,
+        "drivers": {name: system.summary(name.replace("-", "_")) for name in system.drivers},
         "simulator": {"auv": auv_summary, "usv": usv_summary},
     }
     (opts.out / "report.json").write_text(json.dumps(report, indent=1))

@@ -230,6 +230,10 @@ class SystemConfig:
     # with key material made fresh into out/secrets (once per SystemConfig); off: all in the clear
     secure: bool = False
     gateway_extra: dict[str, Any] = field(default_factory=dict)  # more top-level gateway.toml fields
+    # "simulated": the simulators write CAN and Zenoh themselves; "real-protocols": sim_vehicle exposes its
+    # DVL as a Water Linked A50 (TCP on 127.0.0.1) and the real driver (drivers/dvl_a50.py) bridges it to CAN
+    devices: str = "simulated"
+    dvl_a50_port: int = field(default_factory=lambda: free_tcp_port())
     _secrets: RunSecrets | None = field(default=None, init=False, repr=False)
 
     def secrets(self) -> RunSecrets:
@@ -288,6 +292,8 @@ class SystemConfig:
                      "random_to_constant": s.usbl.random_to_constant,
                      "angle_floor_rad": s.usbl.angle_floor_rad},
         }
+        if self.devices == "real-protocols":
+            auv["devices"] = {"dvl": "a50", "dvl_port": self.dvl_a50_port}
         usv = {
             "version": 1, "vehicle_id": self.usv_id, "system_id": 2,
             "mavlink_url": f"udpin:127.0.0.1:{p.mavlink_usv}",
@@ -354,6 +360,9 @@ class System:
                 await self.processes["gateway"].wait_ready()
             self.processes["sim_usv"] = await spawn(
                 "sim_usv", ["-m", "sim_usv", "--config", str(self.paths["usv"]), *self._clock_args()], logs)
+            if self.config.devices == "real-protocols":  # the driver first: sim_vehicle is ready once it connected
+                self.processes["dvl_a50"] = await spawn("dvl_a50", self._driver_args(), logs)
+                await self.processes["dvl_a50"].wait_ready()
             self.processes["sim_vehicle"] = await spawn(
                 "sim_vehicle", ["-m", "sim_vehicle", "--config", str(self.paths["auv"]), *self._clock_args()],
                 logs)
@@ -368,10 +377,22 @@ class System:
                         tb: TracebackType | None) -> None:
         await self.stop()
 
+    def _driver_args(self) -> list[str]:
+        """``auvgw driver dvl-a50`` on the emulator: its counter counts the simulator's samples from t0."""
+        c = self.config
+        return ["-m", "gateway.cli", "driver", "dvl-a50", "--host", "127.0.0.1", "--port", str(c.dvl_a50_port),
+                "--period-ms", repr(1000.0 / c.scenario.sensors.dvl_rate_hz), "--epoch", repr(self.t0),
+                "--can-interface", c.can_interface, "--can-channel", c.can_channel]
+
+    @property
+    def drivers(self) -> list[str]:
+        """The device drivers this run started (report.json names them)."""
+        return ["dvl-a50"] if self.config.devices == "real-protocols" else []
+
     async def stop(self) -> dict[str, int]:
         """SIGTERM the gateway first (it says goodbye to the vehicles), then the simulators."""
         codes: dict[str, int] = {}
-        for name in ("gateway", "sim_vehicle", "sim_usv"):
+        for name in ("gateway", "dvl_a50", "sim_vehicle", "sim_usv"):
             if name in self.processes:
                 codes[name] = await self.processes[name].stop()
         return codes

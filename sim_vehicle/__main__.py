@@ -37,6 +37,14 @@ the default shown):
     dvl_sigma_mps = 0.02
     [usbl]                                 # eq. 9's budget: sim_vehicle.usbl_receiver.UsblConfig
     d_max_m = 120.0                        # required
+    [devices]                              # how each sensor reaches the gateway
+    dvl = "can"                            # or "a50": a Water Linked A50 TCP server on 127.0.0.1
+    dvl_port = 0                           # its port (0: the OS chooses); ready once a driver connected
+
+With ``dvl = "a50"`` the DVL's pings go out as A50 velocity reports (time of
+validity: the mission epoch plus the sample's mission time, in Unix
+microseconds) and ``auvgw driver dvl-a50 --epoch T0 --period-ms 1000/rate``
+puts them on CAN, counted exactly as the simulator would have.
 
 Prints one JSON line ``{"ready": true, "mavlink_port": N}`` on stdout once
 its links are up (the launcher's readiness signal), runs until SIGINT or
@@ -48,9 +56,11 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import logging
 import math
 import sys
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -70,6 +80,7 @@ from protocols.mavlink_codec import MavlinkCodec, MavlinkSigning, MavMessage, ma
 from protocols.sensor_grades import SENSOR_LIMITS, SensorGrades
 from protocols.settings import Limits, Reader, SettingsError, read_toml
 from protocols.telemetry import Truth, truth_key
+from sim_vehicle.a50_emulator import A50Emulator
 from sim_vehicle.autopilot import MavlinkVehicle
 from sim_vehicle.dynamics import Body, TruthHistory, line_of_sight_heading
 from sim_vehicle.sensors import DEPTH_RATE_HZ, Sensors
@@ -111,6 +122,8 @@ class AuvSimConfig:
     initial_position_sigma_m: float = 0.0
     initial_heading_sigma_deg: float = 0.0
     signing: MavlinkSigning | None = None  # key_file: sign, and refuse unsigned or wrongly signed commands
+    dvl_device: str = "can"  # [devices] dvl: "can" (frames on the bus) or "a50" (an A50 TCP server)
+    dvl_port: int = 0
 
     @classmethod
     def read(cls, path: Path) -> AuvSimConfig:
@@ -134,9 +147,17 @@ class AuvSimConfig:
             initial_position_sigma_m=r.number("initial_position_sigma_m", 0.0, lo=0.0, hi=1000.0),
             initial_heading_sigma_deg=r.number("initial_heading_sigma_deg", 0.0, lo=0.0, hi=180.0),
             signing=read_signing_key(r, "key_file", Path(path).parent),
+            **_devices(r.table("devices", required=False)),
         )
         r.check_unknown()
         return config
+
+
+def _devices(t: Reader) -> dict[str, Any]:
+    out = {"dvl_device": t.text("dvl", "can", choices=("can", "a50")),
+           "dvl_port": t.integer("dvl_port", 0, lo=0, hi=65535)}
+    t.check_unknown()
+    return out
 
 
 class AuvSim:
@@ -163,6 +184,7 @@ class AuvSim:
         self.nav_feeds = 0
         self.beacons: dict[int, tuple[float, float, float]] = {}
         self.pings_published = 0
+        self.a50: A50Emulator | None = None
 
     def autopilot_position(self) -> tuple[float, float]:
         if self.nav_xy is None:
@@ -184,11 +206,16 @@ class AuvSim:
         async with (MavlinkLink(self.c.mavlink_url, codec) as link,
                     ZenohPort(self.c.zenoh) as zenoh_port,
                     open_clock(self.clock_config, zenoh_port) as clock,
-                    CanPort(self.c.can) as can_port):
+                    CanPort(self.c.can) as can_port,
+                    A50Emulator(self.c.dvl_port) if self.c.dvl_device == "a50" else _no_device() as a50):
             self.clock = clock
+            self.a50 = a50
             vehicle = MavlinkVehicle(link, mavlink.MAV_TYPE_SUBMARINE, self.frame, on_message=self.on_message)
             beacon_sub = zenoh_port.subscribe(BEACON_TX_ALL)
-            ready_line(mavlink_port=link.local_port)
+            if a50 is not None:  # its pings must reach a driver from the first: ready once one connected
+                log.info("DVL as an A50 on 127.0.0.1:%d: waiting for its driver", a50.port)
+                await a50.wait_clients(1)
+            ready_line(mavlink_port=link.local_port, **({"dvl_a50_port": a50.port} if a50 else {}))
             async with asyncio.TaskGroup() as tg:
                 tasks = [
                     tg.create_task(vehicle.run(), name="mavlink-vehicle"),
@@ -206,6 +233,7 @@ class AuvSim:
                 "compass_bias_deg": math.degrees(self.sensors.compass_bias),
                 "can_send_errors": can_port.send_errors, "clock": clock.stats(),
                 "signing": link.signing_stats(),
+                **({"dvl_a50_reports": a50.sent, "dvl_a50_clients_dropped": a50.clients_dropped} if a50 else {}),
             }
 
     async def _physics(self, vehicle: MavlinkVehicle, can_port: CanPort, zenoh_port: ZenohPort) -> None:
@@ -242,8 +270,12 @@ class AuvSim:
             can_port.send(*can_frames.encode(self.sensors.imu_rate(t, b.yaw_rate)))
             can_port.send(*can_frames.encode(self.sensors.compass(t, b.theta)))
         elif name == "dvl":
-            for frame in self.sensors.dvl(t, b.speed):
-                can_port.send(*can_frames.encode(frame))
+            velocity, status = self.sensors.dvl(t, b.speed)
+            if self.a50 is not None:  # the real driver puts it on CAN
+                self.a50.send_ping(velocity, status, round((self.clock_config.t0 + t) * 1e6))
+            else:
+                for frame in (velocity, status):
+                    can_port.send(*can_frames.encode(frame))
         elif name == "depth":
             can_port.send(*can_frames.encode(self.sensors.depth(t, self.c.depth_m)))
         else:
@@ -273,6 +305,11 @@ class AuvSim:
             await self.clock.sleep_until(arrival + self.c.usbl.latency_s)
             zenoh_port.put(key, payloads.encode(ping))
             self.pings_published += 1
+
+
+@contextlib.asynccontextmanager
+async def _no_device() -> AsyncIterator[None]:
+    yield None
 
 
 def main(argv: list[str] | None = None) -> int:

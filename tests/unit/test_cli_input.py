@@ -129,6 +129,7 @@ CASES: list[tuple[str, Argv, tuple[str, ...]]] = [
     ("demo --scale", lambda f: ["demo", "--scale", "-inf", "--out", f.out()], ("--scale",)),
     ("demo --realtime", lambda f: ["demo", "--realtime=1", "--out", f.out()], ("--realtime",)),
     ("demo --seed", lambda f: ["demo", "--seed", "1.5", "--out", f.out()], ("--seed",)),
+    ("demo --devices", lambda f: ["demo", "--devices", "real", "--out", f.out()], ("--devices", "real-protocols")),
     ("demo --d-max", lambda f: ["demo", "--d-max", "25", "--out", f.out()], ("--d-max", "'usbl.d_max_m'", "30 m")),
     ("demo --no-beacons", lambda f: ["demo", "--no-beacons=1", "--out", f.out()], ("--no-beacons",)),
     ("demo --no-progress", lambda f: ["demo", "--no-progress=1", "--out", f.out()], ("--no-progress",)),
