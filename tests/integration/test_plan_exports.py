@@ -5,8 +5,11 @@ from __future__ import annotations
 import asyncio
 import json
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
+from figure_content import colour_share, data_lines, ink_share, read_png, saved_figures
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk_helpers import FIELDS, assert_same_items, route_mavsdk_logs, wire_fields
@@ -52,13 +55,42 @@ def without_current(item: object) -> tuple[int | float | str, ...]:
 SCENARIOS = [("quick", None), ("paper", 300.0)]
 
 
+def check_plan_figure(plan: Any, fig: Any, png: Path) -> None:
+    """plan.png: the map (routes, a marker and a range circle per beacon) and the predicted
+    error along the path, with and without the beacons, read from the Figure and the PNG."""
+    map_ax, err_ax = fig.axes
+    auv, usv = data_lines(map_ax)
+    assert np.column_stack([auv.get_ydata(), auv.get_xdata()]).tolist() == [[w.x, w.y] for w in plan.auv_route]
+    assert len(usv.get_xdata()) == len(plan.usv_route)
+    markers = [line for line in map_ax.get_lines() if line.get_marker() == "^"]
+    assert sorted((float(m.get_ydata()[0]), float(m.get_xdata()[0])) for m in markers) == sorted(
+        (b.x, b.y) for b in plan.beacons)
+    assert [type(p).__name__ for p in map_ax.patches].count("Circle") == len(plan.beacons)
+    without, with_beacons = data_lines(err_ax)
+    np.testing.assert_allclose(without.get_ydata(), plan.predicted_radius_no_fix_m)
+    np.testing.assert_allclose(with_beacons.get_ydata(), plan.predicted_radius_m)
+    assert max(plan.predicted_radius_m) < max(plan.predicted_radius_no_fix_m)  # the beacons help
+    rules = [line for line in err_ax.get_lines() if line not in (without, with_beacons)]
+    assert len(rules) == 1 + len(plan.beacons)  # V_max and a line at each planned fix
+    ymin, ymax = err_ax.get_ylim()
+    assert ymin <= min(plan.predicted_radius_m)
+    assert ymax >= max(plan.predicted_radius_no_fix_m)
+    rgb = read_png(png)
+    assert 0.05 < ink_share(rgb) < 0.9  # 0.16 quick, 0.10 paper
+    left, right = rgb[:, : rgb.shape[1] // 2], rgb[:, rgb.shape[1] // 2 :]
+    assert colour_share(left, "#dde8f0") > 0.02  # the target area on the map (0.22 quick, 0.05 paper)
+    assert colour_share(right, "#d62728") > 1e-3 and colour_share(right, "#1f77b4") > 1e-3  # both curves
+
+
 @pytest.mark.asyncio
 @pytest.mark.parametrize(("name", "d_max"), SCENARIOS)
 async def test_qgc_plans_load_in_mavsdk_as_the_missions_we_upload(tmp_path: Path, name: str,
                                                                   d_max: float | None) -> None:
     plan = make_plan(load_scenario(name), d_max=d_max)
     assert plan.beacons
-    paths = write_plan_outputs(plan, tmp_path)
+    with saved_figures() as figures:
+        paths = write_plan_outputs(plan, tmp_path)
+    check_plan_figure(plan, figures["plan.png"], paths["plan.png"])
     for name, expected in (("auv.plan", auv_mission(plan)), ("usv.plan", usv_mission(plan))):
         imported = await import_with_mavsdk(paths[name])
         # MAVSDK puts plannedHomePosition in as item 0 for ArduPilot (in MAV_FRAME_GLOBAL_INT)
@@ -73,7 +105,6 @@ async def test_qgc_plans_load_in_mavsdk_as_the_missions_we_upload(tmp_path: Path
     assert kinds.count("beacon") == len(plan.beacons) and kinds.count("usv_route") == 1
     lon, lat = geo["features"][0]["geometry"]["coordinates"][0][0]
     assert abs(lat - plan.origin[0]) < 0.1 and abs(lon - plan.origin[1]) < 0.1  # [lon, lat] order
-    assert paths["plan.png"].stat().st_size > 20_000
 
 
 @pytest.mark.asyncio
