@@ -238,17 +238,19 @@ class Gateway:
             self.reject("can_untimed", f"{name}: {timed.reason}")
             return
         self.counters["can_lost"] += timed.lost
-        # done with its time, fused or not: a lockstep run must not wait on frames this refuses
-        self.clock.report("can", timed.time)
         reason = self.plausibility.check(frame, timed.time)
         if reason is not None:
             self.reject("can_implausible", f"{name}: {reason}")
+            self.clock.report("can", timed.time)  # done with it: a lockstep run must not wait on it
             return
         t = timed.time
         if self.fusion is None:
             self.fusion = self._start_fusion(t)
         for state in self.fusion.on_frame(frame, t):  # counts a frame its step has passed as late
             self._publish_nav(state)
+        # Only now, with the estimate published and the autopilot fed: in lockstep the vehicle must
+        # not run on past a navigation feed it is owed (reporting first made a run's error 2x).
+        self.clock.report("can", t)
 
     def _start_fusion(self, t: float) -> Fusion:
         start = self.plan.auv_route[0]
