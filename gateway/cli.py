@@ -197,7 +197,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from drivers import dvl_a50
+    from drivers import dvl_a50, usbl_evologics
     from gateway.evaluation.monte_carlo import MAX_RUNS
     from gateway.planning.bounds import MAX_DECOYS
     from gateway.planning.plan import SEED_MAX
@@ -290,6 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
     a50 = devices.add_parser("dvl-a50", help="Water Linked DVL A50 (JSON over TCP) to DVL_VELOCITY/DVL_STATUS")
     dvl_a50.add_arguments(a50)
     a50.set_defaults(func=dvl_a50.main)
+    usbl = devices.add_parser("usbl-evologics",
+                              help="EvoLogics S2C USBL modem, passive (AT notifications over TCP) to auvgw.usbl_ping/1")
+    usbl_evologics.add_arguments(usbl)
+    usbl.set_defaults(func=usbl_evologics.main)
 
     n = sub.add_parser("netns", help="run a command in a loopback-only network namespace")
     n.add_argument("command", nargs=argparse.REMAINDER)
