@@ -1,0 +1,29 @@
+"""Every link in README.md and docs/ resolves inside the repository: a user clones the project alone."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCUMENTS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+
+
+@pytest.mark.parametrize("document", DOCUMENTS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_relative_link_resolves_inside_the_repository(document: Path) -> None:
+    broken = []
+    for target in LINK.findall(document.read_text()):
+        if re.match(r"[a-z]+://|mailto:|#", target):
+            continue  # not a file of ours (no such link is expected; none may point outside)
+        path = (document.parent / target.split("#", 1)[0]).resolve()
+        if not path.exists() or ROOT not in (path, *path.parents):
+            broken.append(target)
+    assert broken == []
+
+
+def test_nothing_links_to_an_outside_address() -> None:
+    outside = [(d.name, t) for d in DOCUMENTS for t in LINK.findall(d.read_text()) if re.match(r"[a-z]+://", t)]
+    assert outside == []
