@@ -234,6 +234,7 @@ class SystemConfig:
     # DVL as a Water Linked A50 (TCP on 127.0.0.1) and the real driver (drivers/dvl_a50.py) bridges it to CAN
     devices: str = "simulated"
     dvl_a50_port: int = field(default_factory=lambda: free_tcp_port())
+    usbl_s2c_port: int = field(default_factory=lambda: free_tcp_port())
     _secrets: RunSecrets | None = field(default=None, init=False, repr=False)
 
     def secrets(self) -> RunSecrets:
@@ -293,7 +294,8 @@ class SystemConfig:
                      "angle_floor_rad": s.usbl.angle_floor_rad},
         }
         if self.devices == "real-protocols":
-            auv["devices"] = {"dvl": "a50", "dvl_port": self.dvl_a50_port}
+            auv["devices"] = {"dvl": "a50", "dvl_port": self.dvl_a50_port, "usbl": "s2c",
+                              "usbl_port": self.usbl_s2c_port}
         usv = {
             "version": 1, "vehicle_id": self.usv_id, "system_id": 2,
             "mavlink_url": f"udpin:127.0.0.1:{p.mavlink_usv}",
@@ -329,7 +331,17 @@ class SystemConfig:
                  "gateway": self.out / "gateway.toml"}
         if self.secure:
             self._make_secure(auv, usv, gateway)
-        for name, table in (("auv", auv), ("usv", usv), ("gateway", gateway)):
+        tables = [("auv", auv), ("usv", usv), ("gateway", gateway)]
+        if self.devices == "real-protocols":  # the USBL driver publishes the pings as the AUV's identity
+            zenoh = {"listen": [], "connect": [endpoint(p.zenoh_gateway)]}
+            if self.secure:
+                zenoh = self.secrets().secure_zenoh(zenoh, "sim_vehicle",
+                                                    zenoh_publishers(self.vehicle_id, self.usv_id))
+            paths["usbl_driver"] = self.out / "usbl_driver.toml"
+            tables.append(("usbl_driver", {"version": 1, "usbl": {
+                "host": "127.0.0.1", "port": self.usbl_s2c_port, "vehicle_id": self.vehicle_id,
+                "backoff_max_s": 1.0}, "zenoh": zenoh}))
+        for name, table in tables:
             paths[name].write_text(dumps_toml(table))
         return paths
 
@@ -362,7 +374,11 @@ class System:
                 "sim_usv", ["-m", "sim_usv", "--config", str(self.paths["usv"]), *self._clock_args()], logs)
             if self.config.devices == "real-protocols":  # the driver first: sim_vehicle is ready once it connected
                 self.processes["dvl_a50"] = await spawn("dvl_a50", self._driver_args(), logs)
-                await self.processes["dvl_a50"].wait_ready()
+                self.processes["usbl_evologics"] = await spawn(
+                    "usbl_evologics", ["-m", "gateway.cli", "driver", "usbl-evologics", "--config",
+                                       str(self.paths["usbl_driver"])], logs)
+                for name in ("dvl_a50", "usbl_evologics"):
+                    await self.processes[name].wait_ready()
             self.processes["sim_vehicle"] = await spawn(
                 "sim_vehicle", ["-m", "sim_vehicle", "--config", str(self.paths["auv"]), *self._clock_args()],
                 logs)
@@ -387,12 +403,12 @@ class System:
     @property
     def drivers(self) -> list[str]:
         """The device drivers this run started (report.json names them)."""
-        return ["dvl-a50"] if self.config.devices == "real-protocols" else []
+        return ["dvl-a50", "usbl-evologics"] if self.config.devices == "real-protocols" else []
 
     async def stop(self) -> dict[str, int]:
         """SIGTERM the gateway first (it says goodbye to the vehicles), then the simulators."""
         codes: dict[str, int] = {}
-        for name in ("gateway", "dvl_a50", "sim_vehicle", "sim_usv"):
+        for name in ("gateway", "dvl_a50", "usbl_evologics", "sim_vehicle", "sim_usv"):
             if name in self.processes:
                 codes[name] = await self.processes[name].stop()
         return codes

@@ -40,11 +40,15 @@ the default shown):
     [devices]                              # how each sensor reaches the gateway
     dvl = "can"                            # or "a50": a Water Linked A50 TCP server on 127.0.0.1
     dvl_port = 0                           # its port (0: the OS chooses); ready once a driver connected
+    usbl = "zenoh"                         # or "s2c": an EvoLogics S2C USBL's AT interface on 127.0.0.1
+    usbl_port = 0                          # as dvl_port
 
 With ``dvl = "a50"`` the DVL's pings go out as A50 velocity reports (time of
 validity: the mission epoch plus the sample's mission time, in Unix
 microseconds) and ``auvgw driver dvl-a50 --epoch T0 --period-ms 1000/rate``
-puts them on CAN, counted exactly as the simulator would have.
+puts them on CAN, counted exactly as the simulator would have. With
+``usbl = "s2c"`` each ping heard goes out as the modem's RECVIM and
+USBLANGLES lines, and ``auvgw driver usbl-evologics`` publishes it on Zenoh.
 
 Prints one JSON line ``{"ready": true, "mavlink_port": N}`` on stdout once
 its links are up (the launcher's readiness signal), runs until SIGINT or
@@ -83,6 +87,7 @@ from protocols.telemetry import Truth, truth_key
 from sim_vehicle.a50_emulator import A50Emulator
 from sim_vehicle.autopilot import MavlinkVehicle
 from sim_vehicle.dynamics import Body, TruthHistory, line_of_sight_heading
+from sim_vehicle.s2c_emulator import S2cEmulator
 from sim_vehicle.sensors import DEPTH_RATE_HZ, Sensors
 from sim_vehicle.usbl_receiver import UsblConfig, UsblReceiver
 
@@ -124,6 +129,8 @@ class AuvSimConfig:
     signing: MavlinkSigning | None = None  # key_file: sign, and refuse unsigned or wrongly signed commands
     dvl_device: str = "can"  # [devices] dvl: "can" (frames on the bus) or "a50" (an A50 TCP server)
     dvl_port: int = 0
+    usbl_device: str = "zenoh"  # [devices] usbl: "zenoh" (pings published) or "s2c" (an S2C modem's TCP interface)
+    usbl_port: int = 0
 
     @classmethod
     def read(cls, path: Path) -> AuvSimConfig:
@@ -155,7 +162,9 @@ class AuvSimConfig:
 
 def _devices(t: Reader) -> dict[str, Any]:
     out = {"dvl_device": t.text("dvl", "can", choices=("can", "a50")),
-           "dvl_port": t.integer("dvl_port", 0, lo=0, hi=65535)}
+           "dvl_port": t.integer("dvl_port", 0, lo=0, hi=65535),
+           "usbl_device": t.text("usbl", "zenoh", choices=("zenoh", "s2c")),
+           "usbl_port": t.integer("usbl_port", 0, lo=0, hi=65535)}
     t.check_unknown()
     return out
 
@@ -185,6 +194,7 @@ class AuvSim:
         self.beacons: dict[int, tuple[float, float, float]] = {}
         self.pings_published = 0
         self.a50: A50Emulator | None = None
+        self.s2c: S2cEmulator | None = None
 
     def autopilot_position(self) -> tuple[float, float]:
         if self.nav_xy is None:
@@ -207,15 +217,20 @@ class AuvSim:
                     ZenohPort(self.c.zenoh) as zenoh_port,
                     open_clock(self.clock_config, zenoh_port) as clock,
                     CanPort(self.c.can) as can_port,
-                    A50Emulator(self.c.dvl_port) if self.c.dvl_device == "a50" else _no_device() as a50):
+                    A50Emulator(self.c.dvl_port) if self.c.dvl_device == "a50" else _no_device() as a50,
+                    S2cEmulator(self.c.usbl_port) if self.c.usbl_device == "s2c" else _no_device() as s2c):
             self.clock = clock
-            self.a50 = a50
+            self.a50, self.s2c = a50, s2c
             vehicle = MavlinkVehicle(link, mavlink.MAV_TYPE_SUBMARINE, self.frame, on_message=self.on_message)
             beacon_sub = zenoh_port.subscribe(BEACON_TX_ALL)
             if a50 is not None:  # its pings must reach a driver from the first: ready once one connected
                 log.info("DVL as an A50 on 127.0.0.1:%d: waiting for its driver", a50.port)
                 await a50.wait_clients(1)
-            ready_line(mavlink_port=link.local_port, **({"dvl_a50_port": a50.port} if a50 else {}))
+            if s2c is not None:
+                log.info("USBL as an S2C modem on 127.0.0.1:%d: waiting for its driver", s2c.port)
+                await s2c.wait_clients(1)
+            ready_line(mavlink_port=link.local_port, **({"dvl_a50_port": a50.port} if a50 else {}),
+                       **({"usbl_s2c_port": s2c.port} if s2c else {}))
             async with asyncio.TaskGroup() as tg:
                 tasks = [
                     tg.create_task(vehicle.run(), name="mavlink-vehicle"),
@@ -303,7 +318,10 @@ class AuvSim:
             if ping is None:
                 continue
             await self.clock.sleep_until(arrival + self.c.usbl.latency_s)
-            zenoh_port.put(key, payloads.encode(ping))
+            if self.s2c is not None:  # the real driver publishes it
+                self.s2c.send_ping(ping, seq=tx.seq)
+            else:
+                zenoh_port.put(key, payloads.encode(ping))
             self.pings_published += 1
 
 

@@ -1,4 +1,4 @@
-"""sim_vehicle's DVL as an A50, bridged to CAN by the real driver process the launcher starts.
+"""sim_vehicle's DVL as an A50 (and USBL as an S2C modem), bridged by the real driver processes the launcher starts.
 
 Run as ``auvgw netns -- python -m pytest -q -p no:cacheprovider tests/integration/test_dvl_a50_system.py``.
 """
@@ -36,8 +36,9 @@ async def test_the_driver_bridges_the_emulated_a50_to_can_with_the_simulators_co
     statuses = 0
     async with CanPort(CanConfig("udp_multicast", CHANNEL)) as can:
         async with System(config, with_gateway=False) as system:
-            assert system.drivers == ["dvl-a50"]
-            assert system.processes["sim_vehicle"].ready["dvl_a50_port"] == config.dvl_a50_port
+            assert system.drivers == ["dvl-a50", "usbl-evologics"]
+            ready = system.processes["sim_vehicle"].ready
+            assert (ready["dvl_a50_port"], ready["usbl_s2c_port"]) == (config.dvl_a50_port, config.usbl_s2c_port)
             async with asyncio.timeout(30):
                 while len(velocities) < 10:
                     msg = await can.receive()
@@ -68,7 +69,9 @@ def test_an_unknown_dvl_device_is_refused_naming_the_field(tmp_path: Path) -> No
     scenario = load_scenario("quick")
     config = SystemConfig(tmp_path, scenario, make_plan(scenario), scale=1.0, seed=1, devices="real-protocols")
     paths = config.write()
-    assert AuvSimConfig.read(paths["auv"]).dvl_device == "a50"
+    auv = AuvSimConfig.read(paths["auv"])
+    assert (auv.dvl_device, auv.usbl_device) == ("a50", "s2c")
+    assert f"port = {config.usbl_s2c_port}" in paths["usbl_driver"].read_text()
     text = paths["auv"].read_text().replace('dvl = "a50"', 'dvl = "a51"')
     paths["auv"].write_text(text)
     with pytest.raises(SettingsError, match=r"'devices\.dvl'"):
