@@ -169,7 +169,9 @@ def _corner(delta: float) -> tuple[float, float]:
     delta = abs(delta)
     if delta < 1e-12:
         return 0.0, 0.0
-    k = float(_handle_table()[min(round(math.degrees(delta)), 179)])
+    # the table starts at 1 deg (its entry 0 is never computed): a corner that turns by less than
+    # half a degree takes 1 deg's handle ratio, which is near that of every small deflection
+    k = float(_handle_table()[min(max(round(math.degrees(delta)), 1), 179)])
     kappa = float(_max_curvature(_corner_control(np.array([delta]), np.array([[k]])), _T_FINE)[0, 0])
     return kappa * CURVATURE_SAFETY, k
 

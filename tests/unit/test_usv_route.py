@@ -20,6 +20,7 @@ from gateway.planning.usv_curves import (
     Line,
     UsvRouteError,
     clearance_tolerance,
+    corner_cut,
     leg_margin,
     segment_curvature,
     segment_heading,
@@ -308,3 +309,30 @@ def test_routes_of_the_shipped_scenarios_keep_every_promise(name: str, d_max: fl
     route = plan_usv_route(sc.usv_start, drops, deadlines, sc.obstacles, sc.obstacle_margin_m, SPEED,
                            sc.usv_turn_radius_m, np.random.default_rng(0))
     check_route(route, sc.usv_start, drops, deadlines, sc.obstacles, sc.obstacle_margin_m, sc.usv_turn_radius_m)
+
+
+# --------------------------------------------------------------------------
+# corners that barely turn (issue 16: the generated example that failed)
+
+
+def test_a_corner_that_barely_turns_is_cut_by_almost_nothing() -> None:
+    """The handle table starts at 1 deg; below half a degree the corner used its entry 0, never
+    computed (a zero handle): an infinite cut, so a route through near-collinear stops either had
+    no room to smooth or came out as NaN. The cut must shrink with the deflection."""
+    cuts = [corner_cut(math.radians(deg), 15.0) for deg in (1e-7, 0.01, 0.3, 0.49, 0.51, 1.0, 5.0)]
+    assert all(math.isfinite(c) for c in cuts)
+    assert cuts == sorted(cuts) and cuts[0] < 1e-6
+    assert cuts[3] == pytest.approx(cuts[4] * 0.49 / 0.51, rel=0.05)  # no jump at half a degree
+
+
+def test_generated_near_collinear_stops_give_a_finite_route() -> None:
+    """The example hypothesis found: start, a drop and another drop almost on one line (the start's
+    and a drop's east coordinates are subnormal floats, so the route deflects by 1e-9 rad there)."""
+    start = (0.0, 2.6999276835412664e-225)
+    drops = [(1e-06, 1853.026946509925), (1306.5516891535565, 0.9), (1.1125369292536007e-308, 973.8245931637375)]
+    deadlines = [2.069501061685778e-234, 1288.6402044055997, 203.70190950339565]
+    margin, turn_radius, seed = 20.322364600500272, 21.98175943268404, 5
+    route = plan_usv_route(start, drops, deadlines, (), margin, SPEED, turn_radius, np.random.default_rng(seed))
+    assert math.isfinite(route.length_m)
+    check_route(route, start, drops, deadlines, (), margin, turn_radius)
+
