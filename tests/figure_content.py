@@ -48,7 +48,7 @@ def ink_share(rgb: np.ndarray, background: str = "white") -> float:
     return float(np.mean(np.any(np.abs(rgb - bg) > 0.02, axis=2)))
 
 
-def colour_share(rgb: np.ndarray, colour: str, tolerance: float = 0.06) -> float:
+def colour_share(rgb: np.ndarray, colour: str | tuple[float, float, float], tolerance: float = 0.06) -> float:
     """Share of the pixels within ``tolerance`` (per channel) of ``colour``."""
     c = np.asarray(colors.to_rgb(colour))
     return float(np.mean(np.all(np.abs(rgb - c) <= tolerance, axis=2)))

@@ -9,7 +9,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
+from figure_content import colour_share, ink_share, read_png
 
 from gateway.launcher import System, SystemConfig, endpoint
 from gateway.planning.missions import auv_mission, usv_mission
@@ -62,8 +64,33 @@ def _demo(out: Path, *extra: str) -> dict[str, Any]:
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert "AUV acoustic transmissions" in result.stdout
     report: dict[str, Any] = json.loads((out / "report.json").read_text())
-    assert (out / "map.png").stat().st_size > 10_000
+    check_demo_map(out, beacons=report["beacons_deployed"] > 0)
     return report
+
+
+# run_report.run_figure's colours
+TRUE_TRACK, ESTIMATE, USV_TRACK, TARGET = "#1f77b4", "#d62728", "#2ca02c", "#dde8f0"
+
+
+def check_demo_map(out: Path, beacons: bool) -> None:
+    """map.png as written: the target, the true track and the estimate drawn over it, the USV's
+    track exactly when it moved to drop beacons; and the tracks it was drawn from span the target."""
+    rgb = read_png(out / "map.png")
+    assert 0.1 < ink_share(rgb) < 0.95
+    assert colour_share(rgb, TARGET) > 0.05  # the target area fills much of the map
+    assert colour_share(rgb, TRUE_TRACK) > 2e-3  # the true track (lanes across the target)
+    # the estimate, drawn at alpha 0.8: on white it is a paler red
+    r, g, b = (0.8 * c + 0.2 for c in (0xD6 / 255, 0x27 / 255, 0x28 / 255))
+    assert colour_share(rgb, ESTIMATE) + colour_share(rgb, (r, g, b)) > 1e-3
+    assert (colour_share(rgb, USV_TRACK) > 1e-4) is beacons
+    tracks = np.load(out / "tracks.npz")
+    truth, estimate = np.asarray(tracks["auv_truth"]), np.asarray(tracks["estimate"])
+    assert len(truth) > 100 and len(estimate) > 100
+    plan = json.loads((out / "plan.json").read_text())
+    target = np.asarray(plan["target"], dtype=float)
+    for axis, column in ((0, 1), (1, 2)):  # north, east: the track sweeps the target's extent
+        lo, hi = target[:, axis].min(), target[:, axis].max()
+        assert np.ptp(truth[:, column]) > 0.8 * (hi - lo)
 
 
 def test_demo_with_beacons_bounds_the_error_that_dead_reckoning_lets_grow(

@@ -89,11 +89,13 @@ async def test_outlier_spike_late_fix_and_lost_bottom_lock(tmp_path: Path, isola
                 estimates.append(payloads.decode((await nav.get())[1], NavEstimate))
 
         collector = asyncio.create_task(collect())
-        t0 = h.clock.now() + 2.0
-        await drive(h, t0)
-        status = await h.wait_status(lambda s: s.time > t0 + END)
-        collector.cancel()
-        await asyncio.gather(collector, return_exceptions=True)
+        try:
+            t0 = h.clock.now() + 2.0
+            await drive(h, t0)
+            status = await h.wait_status(lambda s: s.time > t0 + END)
+        finally:  # also when driving or waiting fails: no task left behind
+            collector.cancel()
+            await asyncio.gather(collector, return_exceptions=True)
 
     c = status.counters
     by_time = {round(e.time - t0): e for e in estimates}
