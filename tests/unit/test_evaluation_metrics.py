@@ -287,3 +287,18 @@ def test_reversing_over_unswept_ground_counts_zero_not_minus_one() -> None:
     np.testing.assert_array_equal(counts[0], columns_only(grid, [0, 1, 2]))
     np.testing.assert_allclose(mean_coverage(counts, grid.inside).values, [0.3])
     np.testing.assert_allclose(covered_once_fraction(counts, grid.inside).values, [0.3])
+
+
+def test_zero_window_and_zero_max_count_are_valid_edges() -> None:
+    """A window of 0 s is inclusive (a fix exactly at the planned time counts); a histogram capped
+    at 0 has one bin, every target cell; only negative values are refused."""
+    result = calibration_success([100.0, 200.0], [[100.0, 201.0]], window=0.0)
+    np.testing.assert_array_equal(result.hits, [[True, False]])
+    with pytest.raises(ValueError, match="window"):
+        calibration_success([100.0], [[100.0]], window=-1.0)
+    counts = np.array([[[0, 1, 2], [1, 1, 5]]], dtype=np.int16)
+    mask = np.ones((2, 3), dtype=bool)
+    np.testing.assert_allclose(coverage_histogram(counts, mask, max_count=0), [6.0])
+    np.testing.assert_allclose(coverage_histogram(np.zeros_like(counts), mask), [6.0])  # all cells unseen
+    with pytest.raises(ValueError, match="max_count"):
+        coverage_histogram(counts, mask, max_count=-1)
