@@ -1,0 +1,271 @@
+"""Mutation score of the pure core: how many small planted bugs its fast unit tests catch.
+
+Not part of CI (a full run takes hours). Each mutant is one small change to one
+module (a comparison loosened or flipped, an arithmetic operator swapped, a sign
+dropped, ``and``/``or`` swapped, a number nudged, a boolean flipped, ``+=`` made
+``-=``), written into a scratch copy of the tree; that module's fast unit tests
+(``TESTS`` below, no processes) run against it with ``pytest -x`` and a timeout.
+A mutant is killed when they fail (or time out: an endless loop is caught
+too), survives when they pass. Prints one line per module, the survivors with
+their place, and as its last line one JSON object of the figures.
+
+Why a mutator of our own and not mutmut, cosmic-ray or pytest-gremlins: none
+is installed here, and each brings what this job does not need: mutmut 3
+rewrites every function of the package into a trampoline and runs the whole
+suite through its own runner (our integration tests start processes and need
+a network namespace), cosmic-ray needs a session database and a config per
+module, pytest-gremlins mutates whatever the collected tests import. Here the
+unit of work is "this module against these test files", which is forty lines
+of ``ast`` and a subprocess; the operators are the classic ones (Offutt's
+sufficient set: relational, arithmetic, logical connector, unary, constant).
+Mutations inside log calls, messages (f-strings), docstrings and annotations
+are not generated: they change no behaviour a unit test should pin.
+
+Equivalent mutants (no test could kill them: the program behaves the same)
+are excluded by hand in ``EQUIVALENT``, each with its reason; the share is
+killed / (generated - equivalent).
+
+    python benchmarks/mutation.py                               # every module, every mutant (hours)
+    python benchmarks/mutation.py --module protocols/mission.py --sample 60 --seed 1
+    python benchmarks/mutation.py --sample 40 --list-survivors  # 40 mutants per module
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import copy
+import json
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Module -> its fast unit tests (no processes, no sockets).
+_NAV_FUSION = ["tests/unit/test_filter_fusion.py", "tests/unit/test_fusion_recovery.py",
+               "tests/unit/test_fusion_terms.py"]
+TESTS: dict[str, list[str]] = {
+    "protocols/mission.py": ["tests/unit/test_mission_protocol.py"],
+    "protocols/can_frames.py": ["tests/unit/test_can_frames.py"],
+    "gateway/nav/filter.py": _NAV_FUSION,
+    "gateway/nav/fusion.py": _NAV_FUSION,
+    "gateway/nav/models.py": ["tests/unit/test_geodesy_models.py", "tests/unit/test_usbl_geometry.py",
+                              *_NAV_FUSION],
+    "gateway/nav/batched.py": ["tests/unit/test_batched_filter.py"],
+    "gateway/nav/error_segments.py": ["tests/unit/test_error_segments.py"],
+    "gateway/nav/prediction.py": ["tests/unit/test_prediction.py"],
+    "gateway/nav/plausibility.py": ["tests/unit/test_plausibility.py"],
+    "gateway/nav/sensor_time.py": ["tests/unit/test_sensor_time.py"],
+    "gateway/planning/lanes.py": ["tests/unit/test_lane_spacing.py", "tests/unit/test_planner.py"],
+    "gateway/evaluation/coverage.py": ["tests/unit/test_evaluation_metrics.py"],
+    "gateway/evaluation/metrics.py": ["tests/unit/test_evaluation_metrics.py"],
+}
+
+# (module, line, mutation) -> why no test can tell the mutant from the original.
+EQUIVALENT: dict[tuple[str, int, str], str] = {
+    ("gateway/evaluation/metrics.py", 21, "Constant: 1e-12 -> 2e-12"):
+        "_ROUNDING only absorbs round-off of a fraction equal to 1 - delta; 1e-12 or 2e-12, both are far "
+        "above that round-off (1e-16) and far below any real difference between two fractions",
+    ("gateway/evaluation/metrics.py", 171, "Constant: 1 -> 2"):
+        "reshape(-1) -> reshape(-2): numpy >= 2 takes any negative size as the one unknown dimension",
+    ("gateway/evaluation/metrics.py", 175, "Constant: 1 -> 2"):
+        "reshape(-1) -> reshape(-2): numpy >= 2 takes any negative size as the one unknown dimension",
+}
+
+_COMPARE = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
+            ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is, ast.In: ast.NotIn, ast.NotIn: ast.In}
+_BINOP = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult, ast.FloorDiv: ast.Div,
+          ast.Mod: ast.FloorDiv, ast.Pow: ast.Mult}
+_SYMBOL = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!=",
+           ast.Is: "is", ast.IsNot: "is not", ast.In: "in", ast.NotIn: "not in", ast.Add: "+", ast.Sub: "-",
+           ast.Mult: "*", ast.Div: "/", ast.FloorDiv: "//", ast.Mod: "%", ast.Pow: "**", ast.And: "and",
+           ast.Or: "or"}
+_LOG_NAMES = {"log", "logger", "logging"}
+
+
+@dataclass(frozen=True)
+class Mutant:
+    module: str
+    index: int  # the index-th mutable node in walk order
+    line: int
+    description: str
+
+
+def _skipped_nodes(tree: ast.AST) -> set[int]:
+    """ids of nodes inside annotations, docstrings, f-strings and log calls."""
+    skip: set[int] = set()
+
+    def mark(node: ast.AST | None) -> None:
+        if node is not None:
+            skip.update(id(n) for n in ast.walk(node))
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.arg | ast.AnnAssign):
+            mark(node.annotation)
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            mark(node.returns)
+        if isinstance(node, ast.JoinedStr):
+            mark(node)
+        if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
+            mark(node)  # docstrings
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
+                and isinstance(node.func.value, ast.Name) and node.func.value.id in _LOG_NAMES:
+            mark(node)
+    return skip
+
+
+def _mutations(node: ast.AST) -> Iterator[tuple[str, ast.AST]]:
+    """(description, replacement node) for every mutation of ``node`` itself."""
+    if isinstance(node, ast.Compare) and len(node.ops) == 1 and type(node.ops[0]) in _COMPARE:
+        op = type(node.ops[0])
+        new = copy.copy(node)
+        new.ops = [_COMPARE[op]()]
+        yield f"{_SYMBOL[op]} -> {_SYMBOL[_COMPARE[op]]}", new
+    elif isinstance(node, ast.BinOp) and type(node.op) in _BINOP:
+        op = type(node.op)
+        new_bin = copy.copy(node)
+        new_bin.op = _BINOP[op]()
+        yield f"{_SYMBOL[op]} -> {_SYMBOL[_BINOP[op]]}", new_bin
+    elif isinstance(node, ast.AugAssign) and type(node.op) in (ast.Add, ast.Sub):
+        new_aug = copy.copy(node)
+        new_aug.op = ast.Sub() if isinstance(node.op, ast.Add) else ast.Add()
+        yield f"{_SYMBOL[type(node.op)]}= -> {_SYMBOL[type(new_aug.op)]}=", new_aug
+    elif isinstance(node, ast.BoolOp):
+        new_bool = copy.copy(node)
+        new_bool.op = ast.Or() if isinstance(node.op, ast.And) else ast.And()
+        yield f"{_SYMBOL[type(node.op)]} -> {_SYMBOL[type(new_bool.op)]}", new_bool
+    elif isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.Not):
+        yield f"drop unary {'-' if isinstance(node.op, ast.USub) else 'not'}", node.operand
+    elif isinstance(node, ast.Constant) and type(node.value) in (int, float, bool):
+        v = node.value
+        if isinstance(v, bool):
+            yield f"{v} -> {not v}", ast.Constant(not v)
+        elif isinstance(v, int):
+            yield f"{v} -> {v + 1}", ast.Constant(v + 1)
+        else:
+            new_v = 2.0 * v if v != 0.0 else 1.0
+            yield f"{v!r} -> {new_v!r}", ast.Constant(new_v)
+
+
+def _sites(source: str) -> list[tuple[ast.AST, str, ast.AST]]:
+    """Every (node, description, replacement) of a module, in a fixed order."""
+    tree = ast.parse(source)
+    skip = _skipped_nodes(tree)
+    return [(node, d, new) for node in ast.walk(tree) if id(node) not in skip for d, new in _mutations(node)]
+
+
+def enumerate_mutants(module: str) -> list[Mutant]:
+    source = (ROOT / module).read_text()
+    return [Mutant(module, i, getattr(node, "lineno", 0), f"{type(node).__name__}: {d}")
+            for i, (node, d, _) in enumerate(_sites(source))]
+
+
+def mutated_source(module: str, index: int) -> str:
+    tree = ast.parse((ROOT / module).read_text())
+    skip = _skipped_nodes(tree)
+    sites = [(node, new) for node in ast.walk(tree) if id(node) not in skip for _, new in _mutations(node)]
+    target, replacement = sites[index]
+    for parent in ast.walk(tree):
+        for name, value in ast.iter_fields(parent):
+            if value is target:
+                setattr(parent, name, replacement)
+                return ast.unparse(ast.fix_missing_locations(tree))
+            if isinstance(value, list):
+                for k, item in enumerate(value):
+                    if item is target:
+                        value[k] = replacement
+                        return ast.unparse(ast.fix_missing_locations(tree))
+    raise RuntimeError(f"mutation site {index} of {module} not found")
+
+
+def _pytest(scratch: Path, tests: list[str], timeout: float) -> tuple[bool, float]:
+    """(tests passed, seconds); a timeout counts as failed."""
+    started = time.monotonic()
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "--hypothesis-seed=0",
+           "-o", "addopts=", *tests]
+    try:
+        result = subprocess.run(cmd, cwd=scratch, capture_output=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return False, time.monotonic() - started
+    return result.returncode == 0, time.monotonic() - started
+
+
+def _scratch_tree() -> Path:
+    scratch = Path(tempfile.mkdtemp(prefix="auvgw-mutation-"))
+    for name in ("protocols", "links", "gateway", "sim_vehicle", "sim_usv", "tests", "pyproject.toml"):
+        src = ROOT / name
+        if src.is_dir():
+            shutil.copytree(src, scratch / name, ignore=shutil.ignore_patterns("__pycache__", "*_out"))
+        elif src.exists():
+            shutil.copy2(src, scratch / name)
+    return scratch
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--module", action="append", choices=sorted(TESTS), help="only these (repeatable)")
+    parser.add_argument("--sample", type=int, default=0, help="at most this many mutants per module, at random")
+    parser.add_argument("--seed", type=int, default=0, help="the sample's random seed")
+    parser.add_argument("--list-survivors", action="store_true", help="print every surviving mutant")
+    args = parser.parse_args(argv)
+    modules = args.module or sorted(TESTS)
+    scratch = _scratch_tree()
+    figures: dict[str, float | int | str] = {}
+    try:
+        print(f"{'module':36s} {'mutants':>7s} {'equiv':>5s} {'killed':>6s} {'survived':>8s} {'share':>6s}"
+              f" {'s/mutant':>8s}")
+        for module in modules:
+            tests = TESTS[module]
+            ok, baseline = _pytest(scratch, tests, timeout=1200.0)
+            if not ok:
+                raise SystemExit(f"{module}: its tests fail unmutated ({' '.join(tests)}): fix that first")
+            mutants = enumerate_mutants(module)
+            if args.sample and len(mutants) > args.sample:
+                mutants = sorted(random.Random(f"{args.seed}:{module}").sample(mutants, args.sample),
+                                 key=lambda m: m.index)
+            original = (scratch / module).read_text()
+            killed, survivors, equivalent, spent = 0, [], 0, 0.0
+            for m in mutants:
+                if (m.module, m.line, m.description) in EQUIVALENT:
+                    equivalent += 1
+                    continue
+                (scratch / module).write_text(mutated_source(module, m.index))
+                try:
+                    passed, seconds = _pytest(scratch, tests, timeout=3.0 * baseline + 10.0)
+                finally:
+                    (scratch / module).write_text(original)
+                spent += seconds
+                if passed:
+                    survivors.append(m)
+                else:
+                    killed += 1
+            scored = len(mutants) - equivalent
+            share = killed / scored if scored else 1.0
+            per = spent / max(scored, 1)
+            print(f"{module:36s} {len(mutants):7d} {equivalent:5d} {killed:6d} {len(survivors):8d} "
+                  f"{share:6.1%} {per:8.1f}", flush=True)
+            if args.list_survivors:
+                for m in survivors:
+                    print(f"    survived {m.module}:{m.line} #{m.index} {m.description}", flush=True)
+            key = module.removesuffix(".py").replace("/", "_").removeprefix("gateway_").removeprefix("protocols_")
+            figures[f"killed_share_{key}"] = round(share, 4)
+            figures[f"mutants_scored_{key}"] = scored
+            figures[f"mutants_survived_{key}"] = len(survivors)
+            figures[f"baseline_tests_s_{key}"] = round(baseline, 1)
+        figures["sample_per_module"] = args.sample or "all"
+        figures["seed"] = args.seed
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    print(json.dumps(figures))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
