@@ -77,7 +77,7 @@ EQUIVALENT: dict[tuple[str, int, str], str] = {
         "reshape(-1) -> reshape(-2): numpy >= 2 takes any negative size as the one unknown dimension",
     ("gateway/evaluation/metrics.py", 175, "Constant: 1 -> 2"):
         "reshape(-1) -> reshape(-2): numpy >= 2 takes any negative size as the one unknown dimension",
-    ("gateway/evaluation/coverage.py", 190, "Compare: >= -> >"):
+    ("gateway/evaluation/coverage.py", 193, "Compare: >= -> >"):
         "only a step whose mean ping line is at exactly 45 deg to the grid differs (which axis it is scanned "
         "along); the footprint model allows either (module docstring: a centre on such a line may fall to "
         "either side), so a test may not prefer one",

@@ -97,6 +97,9 @@ def target_grid(target: Polygon | Sequence[tuple[float, float]], cell_size: floa
     """A grid of ``cell_size`` cells over the target polygon (vertices as (north, east) metres)."""
     if not cell_size > 0.0:
         raise ValueError(f"cell_size must be positive metres, got {cell_size}")
+    if not isinstance(target, Polygon) and len(target) < 3:  # shapely would say "a linearring requires 4"
+        raise ValueError(f"the target polygon has no area: it has {len(target)} vertices, give at least three "
+                         "that enclose ground")
     polygon = target if isinstance(target, Polygon) else Polygon(target)
     if polygon.is_empty or polygon.area <= 0.0:
         raise ValueError("the target polygon has no area: give at least three vertices that enclose ground")

@@ -302,3 +302,13 @@ def test_zero_window_and_zero_max_count_are_valid_edges() -> None:
     np.testing.assert_allclose(coverage_histogram(np.zeros_like(counts), mask), [6.0])  # all cells unseen
     with pytest.raises(ValueError, match="max_count"):
         coverage_histogram(counts, mask, max_count=-1)
+
+
+@pytest.mark.parametrize("target", [
+    [(0.0, 0.0), (100.0, 0.0)],  # fewer than three points
+    [(0.0, 0.0), (50.0, 50.0), (100.0, 100.0)],  # three on one line: zero area
+    [(10.0, 10.0)] * 4,  # one point
+])
+def test_a_target_without_area_has_no_grid(target: list[tuple[float, float]]) -> None:
+    with pytest.raises(ValueError, match="no area"):
+        target_grid(target, 10.0)
