@@ -138,7 +138,7 @@ class Gateway:
                 for task in tasks:
                     task.cancel()
             self._publish_status()
-        summary = self.summary()
+            summary = self.summary()  # while the links are open: the kernel's counters go with them
         if c.summary is not None:
             c.summary.write_text(json.dumps(summary, indent=1))
         return summary
