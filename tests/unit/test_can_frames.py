@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from typing import Any
@@ -412,3 +413,13 @@ def test_a_dvl_status_without_altitude_round_trips() -> None:
     frame = decode(*encode(DvlStatus(0.025, None, 7)))
     assert frame == DvlStatus(0.025, None, 7)
     assert decode(DVL_STATUS_ID, encode(DvlStatus(0.0, 12.34, 7))[1]) == DvlStatus(0.0, 12.34, 7)
+
+
+def test_decoded_frames_are_immutable() -> None:
+    """Frames are values handed from the CAN thread to the filter: nothing may change one on the way."""
+    frames: list[Any] = [ImuRate(0.1, 0.0, 0.0, 1), ImuAttitude(0.2, 0.0, 0.0, 1),
+                         DvlVelocity(1.0, 0.0, 0.0, True, True, 1), DvlStatus(0.01, 20.0, 1), Depth(30.0, 1)]
+    for frame in frames:
+        field = dataclasses.fields(frame)[0].name
+        with pytest.raises(AttributeError):
+            setattr(frame, field, 0)

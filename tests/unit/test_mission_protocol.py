@@ -9,6 +9,7 @@ in the loop.  Time is a fake clock that jumps to the earliest deadline.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 import random
@@ -1120,3 +1121,24 @@ def test_a_restart_from_the_same_peer_starts_the_upload_over() -> None:
     (ack,) = receiver.receive(msg_from(GCS, second[1].to_msg(*VEHICLE)), 0.1)
     assert ack.type == ACCEPTED
     assert receiver.missions[0] == second  # two items, none of the first upload's
+
+
+def test_item_coordinates_are_refused_below_the_int32_range_too() -> None:
+    MissionItem(0, 0, 16, 0, 1, 0, 0, 0, 0, -(2**31), 2**31 - 1, 0)  # both ends of int32 fit
+    for x, y in ((-(2**31) - 1, 0), (0, -(2**31) - 1), (0, 2**31)):
+        with pytest.raises(ValueError, match="x" if x else "y"):
+            MissionItem(0, 0, 16, 0, 1, 0, 0, 0, 0, x, y, 0)
+
+
+def test_a_vehicle_silent_after_the_next_to_last_request_names_the_item_awaited() -> None:
+    net, sender, _ = pair(drop=silent_from("vehicle", 2))  # it asks for items 0 and 1, then falls silent
+    outcome = upload(net, sender, waypoints(3))
+    assert outcome.error == "upload to 1/1: no MISSION_REQUEST for item 2 after 5 retries"
+
+
+def test_the_protocol_events_are_immutable() -> None:
+    events: list[Any] = [MissionStored(0, tuple(waypoints(1)), *GCS), MissionCleared(0), UploadFailed(0, "why")]
+    for event in events:
+        field = dataclasses.fields(event)[0].name
+        with pytest.raises(AttributeError):
+            setattr(event, field, None)
