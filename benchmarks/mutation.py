@@ -117,6 +117,8 @@ def _skipped_nodes(tree: ast.AST) -> set[int]:
             mark(node.returns)
         if isinstance(node, ast.JoinedStr):
             mark(node)
+        if isinstance(node, ast.keyword) and node.arg == "slots":
+            mark(node)  # @dataclass(slots=...): memory layout, not behaviour (frozen still holds)
         if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
             mark(node)  # docstrings
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
@@ -189,16 +191,17 @@ def mutated_source(module: str, index: int) -> str:
     raise RuntimeError(f"mutation site {index} of {module} not found")
 
 
-def _pytest(scratch: Path, tests: list[str], timeout: float) -> tuple[bool, float]:
-    """(tests passed, seconds); a timeout counts as failed."""
+def _pytest(scratch: Path, tests: list[str], timeout: float) -> tuple[bool, float, str]:
+    """(tests passed, seconds, the end of pytest's output); a timeout counts as failed."""
     started = time.monotonic()
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "--hypothesis-seed=0",
            "-o", "addopts=", *tests]
     try:
         result = subprocess.run(cmd, cwd=scratch, capture_output=True, timeout=timeout)
     except subprocess.TimeoutExpired:
-        return False, time.monotonic() - started
-    return result.returncode == 0, time.monotonic() - started
+        return False, time.monotonic() - started, f"timed out after {timeout:.0f} s"
+    tail = (result.stdout + result.stderr).decode(errors="replace")[-2000:]
+    return result.returncode == 0, time.monotonic() - started, tail
 
 
 def _scratch_tree() -> Path:
@@ -227,9 +230,9 @@ def main(argv: list[str] | None = None) -> int:
               f" {'s/mutant':>8s}")
         for module in modules:
             tests = TESTS[module]
-            ok, baseline = _pytest(scratch, tests, timeout=1200.0)
+            ok, baseline, output = _pytest(scratch, tests, timeout=1200.0)
             if not ok:
-                raise SystemExit(f"{module}: its tests fail unmutated ({' '.join(tests)}): fix that first")
+                raise SystemExit(f"{module}: its tests fail unmutated ({' '.join(tests)}): fix that first\n{output}")
             mutants = enumerate_mutants(module)
             if args.sample and len(mutants) > args.sample:
                 mutants = sorted(random.Random(f"{args.seed}:{module}").sample(mutants, args.sample),
@@ -242,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 (scratch / module).write_text(mutated_source(module, m.index))
                 try:
-                    passed, seconds = _pytest(scratch, tests, timeout=3.0 * baseline + 10.0)
+                    passed, seconds, _ = _pytest(scratch, tests, timeout=3.0 * baseline + 10.0)
                 finally:
                     (scratch / module).write_text(original)
                 spent += seconds
