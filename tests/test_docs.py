@@ -18,7 +18,9 @@ def test_every_relative_link_resolves_inside_the_repository(document: Path) -> N
     for target in LINK.findall(document.read_text()):
         if re.match(r"[a-z]+://|mailto:|#", target):
             continue  # not a file of ours (no such link is expected; none may point outside)
-        path = (document.parent / target.split("#", 1)[0]).resolve()
+        # "/x" is the repository's root (as GitHub renders it), anything else relative to the document
+        file = target.split("#", 1)[0]
+        path = (ROOT / file.lstrip("/") if file.startswith("/") else document.parent / file).resolve()
         if not path.exists() or ROOT not in (path, *path.parents):
             broken.append(target)
     assert broken == []
