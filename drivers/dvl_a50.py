@@ -2,14 +2,10 @@
 
 The codec, the counter derived from the DVL's time of validity and the
 reasons a report is dropped are in ``protocols/dvl_a50.py``; this module
-owns the socket. One task (kept, cancelled and awaited by the context
-manager) connects to the DVL, sends ``get_config`` once per connection,
-reads lines and writes a ``DVL_VELOCITY`` and a ``DVL_STATUS`` frame per
-ping. When the link drops (closed, reset, or silent for ``silence_s``) it
-reconnects with exponential backoff (``backoff_initial_s`` doubling up to
-``backoff_max_s``; back to the start once a connection delivered a line).
-A partial line in flight when the link dropped is lost and counted
-(``partial_lines``, ``bytes_lost``); every complete line is used.
+owns the socket, through ``drivers.line_device.LineDevice`` (reconnection
+with backoff, the line cut by a dropped link counted): it sends
+``get_config`` once per connection and writes a ``DVL_VELOCITY`` and a
+``DVL_STATUS`` frame per ping.
 
 Nothing here knows whether the far end is a DVL or ``sim_vehicle``'s
 emulator: both are a TCP server on the configured host and port.
@@ -19,17 +15,15 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import logging
 import math
 import time
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import TracebackType
 from typing import Any, Protocol
 
+from drivers.line_device import LineDevice, LinkCounts, LinkSettings
 from links.can_port import CanConfig
 from protocols import dvl_a50
 from protocols.can_frames import encode
@@ -87,120 +81,34 @@ class A50Config:
 
 
 @dataclass
-class A50Counts:
-    connects: int = 0
-    connect_failures: int = 0
-    disconnects: int = 0
-    silences: int = 0
-    lines: int = 0
+class A50Counts(LinkCounts):
     pings: int = 0  # reports sent as frames (usable or not)
     invalid: int = 0  # of them, velocity_valid false: sent with the flags clear, never as a velocity
     frames_sent: int = 0
     dead_reckoning: int = 0
     responses: int = 0
-    partial_lines: int = 0  # lines cut by a dropped link
-    bytes_lost: int = 0
-    dropped: Counter[str] = field(default_factory=Counter)
-
-    def as_dict(self) -> dict[str, Any]:
-        out = {k: v for k, v in vars(self).items() if k != "dropped"}
-        out["dropped"] = dict(sorted(self.dropped.items()))
-        return out
 
 
-class A50Driver:
+class A50Driver(LineDevice[A50Counts]):
     """Async context manager: entering starts the connection task, leaving cancels and awaits it."""
 
     def __init__(self, config: A50Config, sink: FrameSink,
                  clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__("DVL A50", LinkSettings(config.host, config.port, config.backoff_initial_s,
+                                                 config.backoff_max_s, config.silence_s), A50Counts())
         self.config = config
         self._sink = sink
         self._clock = clock
-        self.counts = A50Counts()
         self.dvl_config: Any = None  # get_config's result, when the DVL answered
-        self._framer = dvl_a50.LineFramer()
         self._mapping = self._new_mapping()
-        self._task: asyncio.Task[None] | None = None
-        self._changed = asyncio.Condition()
 
     def _new_mapping(self) -> dvl_a50.CounterMapping:
         c = self.config
         return dvl_a50.CounterMapping(c.period_s, round(c.epoch_unix_s * 1e6), c.jump_tolerance_s)
 
-    async def __aenter__(self) -> A50Driver:
-        self._task = asyncio.create_task(self._run(), name="dvl-a50")
-        return self
-
-    async def __aexit__(self, et: type[BaseException] | None, e: BaseException | None,
-                        tb: TracebackType | None) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-
-    async def wait_until(self, predicate: Callable[[A50Counts], bool]) -> None:
-        """Wait until the counts satisfy ``predicate`` (for a supervisor or a test; wrap in a timeout)."""
-        async with self._changed:
-            await self._changed.wait_for(lambda: predicate(self.counts))
-
-    async def _notify(self) -> None:
-        async with self._changed:
-            self._changed.notify_all()
-
-    async def _run(self) -> None:
-        c = self.config
-        delay = c.backoff_initial_s
-        while True:
-            try:
-                reader, writer = await asyncio.open_connection(c.host, c.port)
-            except OSError as exc:
-                self.counts.connect_failures += 1
-                log.warning("DVL A50 %s:%d: cannot connect (%s); retry in %.2f s", c.host, c.port, exc, delay)
-                await self._notify()
-                await asyncio.sleep(delay)
-                delay = min(2.0 * delay, c.backoff_max_s)
-                continue
-            self.counts.connects += 1
-            log.info("DVL A50 %s:%d: connected", c.host, c.port)
-            await self._notify()
-            lines_before = self.counts.lines
-            try:
-                await self._session(reader, writer)
-            finally:
-                lost = self._framer.reset()
-                if lost:
-                    self.counts.partial_lines += 1
-                    self.counts.bytes_lost += lost
-                writer.close()
-                with contextlib.suppress(OSError):
-                    await writer.wait_closed()
-            self.counts.disconnects += 1
-            if self.counts.lines > lines_before:
-                delay = c.backoff_initial_s
-            log.warning("DVL A50 %s:%d: link lost (%d bytes of a line in flight); reconnect in %.2f s",
-                        c.host, c.port, lost, delay)
-            await self._notify()
-            await asyncio.sleep(delay)
-            delay = min(2.0 * delay, c.backoff_max_s)
-
-    async def _session(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        try:
-            writer.write(dvl_a50.command_line("get_config"))
-            await writer.drain()
-            while True:
-                try:
-                    async with asyncio.timeout(self.config.silence_s):
-                        data = await reader.read(65536)
-                except TimeoutError:
-                    self.counts.silences += 1
-                    return
-                if not data:
-                    return
-                for item in self._framer.receive(data):
-                    self._handle(item)
-                await self._notify()
-        except OSError as exc:  # reset by peer, broken pipe
-            log.info("DVL A50: %s", exc)
+    async def _greet(self, writer: asyncio.StreamWriter) -> None:
+        writer.write(dvl_a50.command_line("get_config"))
+        await writer.drain()
 
     def _drop(self, dropped: dvl_a50.Dropped) -> None:
         self.counts.dropped[dropped.reason] += 1

@@ -6,28 +6,24 @@ in ``protocols/evologics_usbl.py``. This module owns the modem's TCP link
 such as ``ser2net`` looks the same) and the Zenoh publisher. It sends the
 modem nothing at all: no AT command, and certainly nothing acoustic.
 
-Reconnects with exponential backoff when the link drops, like the A50
-driver; a line cut by the drop is lost and counted, and a message whose
+Reconnects with exponential backoff when the link drops
+(``drivers.line_device.LineDevice``, as the A50 driver); a line cut by the drop is lost and counted, and a message whose
 angles were in flight stays unpaired (counted when the next one replaces it).
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
-from collections import Counter
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import TracebackType
 from typing import Any, Protocol
 
+from drivers.line_device import LineDevice, LinkCounts, LinkSettings
 from links.zenoh_port import ZenohConfig
 from protocols import evologics_usbl, payloads
 from protocols.acoustic import usbl_ping_key
 from protocols.dvl_a50 import Dropped as FramerDropped
-from protocols.dvl_a50 import LineFramer
 from protocols.settings import Reader, SettingsError, read_toml
 
 log = logging.getLogger(__name__)
@@ -78,99 +74,21 @@ class UsblConfig:
 
 
 @dataclass
-class UsblCounts:
-    connects: int = 0
-    connect_failures: int = 0
-    disconnects: int = 0
-    lines: int = 0
+class UsblCounts(LinkCounts):
     pings: int = 0
-    partial_lines: int = 0
-    bytes_lost: int = 0
-    dropped: Counter[str] = field(default_factory=Counter)
-
-    def as_dict(self) -> dict[str, Any]:
-        out = {k: v for k, v in vars(self).items() if k != "dropped"}
-        out["dropped"] = dict(sorted(self.dropped.items()))
-        return out
 
 
-class EvologicsUsblDriver:
+class EvologicsUsblDriver(LineDevice[UsblCounts]):
     """Async context manager: entering starts the listening task, leaving cancels and awaits it."""
 
     def __init__(self, config: UsblConfig, publisher: Publisher) -> None:
+        super().__init__("USBL", LinkSettings(config.host, config.port, config.backoff_initial_s,
+                                              config.backoff_max_s, config.silence_s), UsblCounts())
         self.config = config
         self._publisher = publisher
         self._key = usbl_ping_key(config.vehicle_id)
-        self.counts = UsblCounts()
-        self._framer = LineFramer()
         self._assembler = evologics_usbl.PingAssembler(config.clock_offset_s, config.mounting_yaw_deg,
                                                        config.max_accuracy)
-        self._task: asyncio.Task[None] | None = None
-        self._changed = asyncio.Condition()
-
-    async def __aenter__(self) -> EvologicsUsblDriver:
-        self._task = asyncio.create_task(self._run(), name="usbl-evologics")
-        return self
-
-    async def __aexit__(self, et: type[BaseException] | None, e: BaseException | None,
-                        tb: TracebackType | None) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-
-    async def wait_until(self, predicate: Callable[[UsblCounts], bool]) -> None:
-        async with self._changed:
-            await self._changed.wait_for(lambda: predicate(self.counts))
-
-    async def _notify(self) -> None:
-        async with self._changed:
-            self._changed.notify_all()
-
-    async def _run(self) -> None:
-        c = self.config
-        delay = c.backoff_initial_s
-        while True:
-            try:
-                reader, writer = await asyncio.open_connection(c.host, c.port)
-            except OSError as exc:
-                self.counts.connect_failures += 1
-                log.warning("USBL %s:%d: cannot connect (%s); retry in %.2f s", c.host, c.port, exc, delay)
-                await self._notify()
-                await asyncio.sleep(delay)
-                delay = min(2.0 * delay, c.backoff_max_s)
-                continue
-            self.counts.connects += 1
-            await self._notify()
-            lines_before = self.counts.lines
-            try:
-                while True:
-                    try:
-                        async with asyncio.timeout(c.silence_s):
-                            data = await reader.read(65536)
-                    except TimeoutError:
-                        break
-                    if not data:
-                        break
-                    for item in self._framer.receive(data):
-                        self._handle(item)
-                    await self._notify()
-            except OSError as exc:
-                log.info("USBL: %s", exc)
-            finally:
-                lost = self._framer.reset()
-                if lost:
-                    self.counts.partial_lines += 1
-                    self.counts.bytes_lost += lost
-                writer.close()
-                with contextlib.suppress(OSError):
-                    await writer.wait_closed()
-            self.counts.disconnects += 1
-            if self.counts.lines > lines_before:
-                delay = c.backoff_initial_s
-            await self._notify()
-            await asyncio.sleep(delay)
-            delay = min(2.0 * delay, c.backoff_max_s)
 
     def _handle(self, item: bytes | FramerDropped) -> None:
         if isinstance(item, FramerDropped):
