@@ -28,6 +28,7 @@ killed / (generated - equivalent).
     python benchmarks/mutation.py                               # every module, every mutant (hours)
     python benchmarks/mutation.py --module protocols/mission.py --sample 60 --seed 1
     python benchmarks/mutation.py --sample 40 --list-survivors  # 40 mutants per module
+    python benchmarks/mutation.py --module gateway/nav/filter.py --index 17 --index 42  # recheck two
 """
 
 from __future__ import annotations
@@ -77,6 +78,9 @@ EQUIVALENT: dict[tuple[str, int, str], str] = {
         "reshape(-1) -> reshape(-2): numpy >= 2 takes any negative size as the one unknown dimension",
     ("gateway/evaluation/metrics.py", 175, "Constant: 1 -> 2"):
         "reshape(-1) -> reshape(-2): numpy >= 2 takes any negative size as the one unknown dimension",
+    ("protocols/mission.py", 432, "Constant: 0 -> 1"):
+        "MissionSender.__init__'s _count is never read before download() sets it to 0 again (and "
+        "MISSION_COUNT to the vehicle's count): only the download handlers read it",
     ("gateway/evaluation/coverage.py", 193, "Compare: >= -> >"):
         "only a step whose mean ping line is at exactly 45 deg to the grid differs (which axis it is scanned "
         "along); the footprint model allows either (module docstring: a centre on such a line may fall to "
@@ -221,7 +225,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sample", type=int, default=0, help="at most this many mutants per module, at random")
     parser.add_argument("--seed", type=int, default=0, help="the sample's random seed")
     parser.add_argument("--list-survivors", action="store_true", help="print every surviving mutant")
+    parser.add_argument("--index", type=int, action="append",
+                        help="only the mutant of this index (repeatable, with one --module): to recheck survivors")
     args = parser.parse_args(argv)
+    if args.index and len(args.module or []) != 1:
+        parser.error("--index needs exactly one --module")
     modules = args.module or sorted(TESTS)
     scratch = _scratch_tree()
     figures: dict[str, float | int | str] = {}
@@ -234,7 +242,9 @@ def main(argv: list[str] | None = None) -> int:
             if not ok:
                 raise SystemExit(f"{module}: its tests fail unmutated ({' '.join(tests)}): fix that first\n{output}")
             mutants = enumerate_mutants(module)
-            if args.sample and len(mutants) > args.sample:
+            if args.index:
+                mutants = [m for m in mutants if m.index in set(args.index)]
+            elif args.sample and len(mutants) > args.sample:
                 mutants = sorted(random.Random(f"{args.seed}:{module}").sample(mutants, args.sample),
                                  key=lambda m: m.index)
             original = (scratch / module).read_text()
@@ -266,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
             figures[f"mutants_scored_{key}"] = scored
             figures[f"mutants_survived_{key}"] = len(survivors)
             figures[f"baseline_tests_s_{key}"] = round(baseline, 1)
-        figures["sample_per_module"] = args.sample or "all"
+        figures["sample_per_module"] = f"indices {sorted(args.index)}" if args.index else args.sample or "all"
         figures["seed"] = args.seed
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

@@ -374,6 +374,30 @@ def test_out_of_range_values_do_not_encode(frame: SensorFrame, field: str) -> No
     assert _as_signals(frame)[0] in message
 
 
+
+# Signals whose range is their integer's full width: a frame with that one field set.
+_FULL_WIDTH_SIGNALS: list[tuple[str, str, Any]] = [
+    ("IMU_RATE", "YawRate", lambda v: ImuRate(v, 0.0, 0.0, 0)),
+    ("DVL_VELOCITY", "Vx", lambda v: DvlVelocity(v, 0.0, 0.0, True, True, 0)),
+    ("DVL_STATUS", "FigureOfMerit", lambda v: DvlStatus(v, None, 0)),
+    ("DEPTH", "Depth", lambda v: Depth(v, 0)),
+]
+
+
+@pytest.mark.parametrize(("name", "signal", "make"), _FULL_WIDTH_SIGNALS)
+def test_the_dbc_range_edges_encode_and_one_step_beyond_is_refused(
+        db: Database, name: str, signal: str, make: Any) -> None:
+    """The DBC's minimum and maximum (cantools) are sent exactly; one scale step beyond is a
+    FrameEncodeError naming the field, not struct's own error from packing a raw that does not
+    fit (which the drivers do not catch)."""
+    sig = db.get_message_by_name(name).get_signal_by_name(signal)
+    for edge, beyond in ((sig.minimum, sig.minimum - sig.scale), (sig.maximum, sig.maximum + sig.scale)):
+        decoded = db.decode_message(name, encode(make(edge))[1])
+        assert decoded[signal] == pytest.approx(edge, abs=sig.scale * 1e-3)
+        with pytest.raises(FrameEncodeError, match=name):
+            encode(make(beyond))
+
+
 def test_heading_encode_error_says_to_wrap() -> None:
     with pytest.raises(FrameEncodeError, match=r"wrap the heading to \(-pi, pi\]"):
         encode(ImuAttitude(4.0, 0.0, 0.0, 0))

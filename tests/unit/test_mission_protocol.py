@@ -1142,3 +1142,17 @@ def test_the_protocol_events_are_immutable() -> None:
         field = dataclasses.fields(event)[0].name
         with pytest.raises(AttributeError):
             setattr(event, field, None)
+
+
+def test_a_vehicle_that_asks_for_the_last_item_first_completes_the_upload() -> None:
+    """A request for item 1 before item 0 is progress like any other: the ACK after both
+    went out completes the upload (a sender that took it for a repeat would wait forever)."""
+    sender = MissionSender(*VEHICLE, own_system=GCS[0], own_component=GCS[1])
+    items = waypoints(2)
+    sender.upload(items, 0.0)
+    req = mavlink.MAVLink_mission_request_int_message
+    for seq in (1, 0):
+        (item,) = sender.receive(msg_from(VEHICLE, req(*GCS, seq, 0)), 0.0)
+        assert MissionItem.from_msg(item) == items[seq]
+    sender.receive(msg_from(VEHICLE, mavlink.MAVLink_mission_ack_message(*GCS, ACCEPTED, 0)), 0.0)
+    assert sender.outcome is not None and sender.outcome.ok
