@@ -1,4 +1,4 @@
-"""``auvgw``: the command line of the planner, the gateway and the demo.
+"""``auvgw``: the command line of the planner, the gateway, the demo and the replay.
 
 Every value on it is checked before any work starts, and a bad one is one
 line on stderr naming the flag or the field, and exit 2 (as a bad file is).
@@ -18,6 +18,7 @@ import logging
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
 
@@ -146,7 +147,37 @@ def _cmd_gateway(args: argparse.Namespace) -> int:
     except (SettingsError, ValueError) as exc:
         print(f"auvgw gateway: {exc}", file=sys.stderr)
         return 2
+    if args.foxglove is not None:
+        config = replace(config, live_view=replace(config.live_view, enabled=True, port=args.foxglove))
+    if args.no_record:
+        config = replace(config, recording=replace(config.recording, enabled=False))
     return run_gateway(config, plan, clock)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from gateway.recording.replay import run_replay
+    from protocols.settings import SettingsError
+
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr, format="auvgw replay: %(message)s")
+    try:
+        _out_dir(args.out)
+        report = run_replay(args.recording, args.out, args.set)
+    except (SettingsError, ValueError) as exc:
+        print(f"auvgw replay: {exc}", file=sys.stderr)
+        return 2
+    ended = report["ended"]
+    diff = report["max_position_difference_m"]
+    print(f"replayed {sum(report['inputs'].values())} inputs from {len(report['files'])} file(s): "
+          f"{report['replayed_estimates']} estimates, {report['compared_estimates']} compared with the recording, "
+          f"max position difference {'n/a' if diff is None else f'{diff:.3g} m'}")
+    if ended["complete"]:
+        print("recording complete")
+    else:
+        last = ended["last_log_time_s"]
+        print(f"recording cut: {ended['file']} ends at byte {ended['at_byte']}, after {ended['messages']} messages"
+              + ("" if last is None else f", the last at mission time {last:.3f} s"))
+    print(f"{args.out / 'replay.json'}, {args.out / 'estimates.csv'}, {args.out / 'replay.png'}")
+    return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -263,7 +294,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--config", type=Path, required=True)
     add_clock_arguments(g, t0_required=False)
     g.add_argument("--log-level", default="INFO", type=str.upper, choices=LOG_LEVELS)
+    g.add_argument("--foxglove", type=flag_integer(0, 65535), default=None, metavar="PORT",
+                   help="serve the live view to Foxglove on this port (0: any free one), whatever [live_view] says")
+    g.add_argument("--no-record", action="store_true", help="no flight recording, whatever [recording] says")
     g.set_defaults(func=_cmd_gateway)
+
+    rp = sub.add_parser("replay", help="a flight recording's inputs through the gateway's fusion, offline")
+    rp.add_argument("recording", type=Path, nargs="+",
+                    help="the recording: its .mcap parts in order, or the folder holding them (its newest flight)")
+    rp.add_argument("--out", type=Path, default=Path("replay_out"))
+    rp.add_argument("--set", action="append", default=[], metavar="filter.FIELD=VALUE",
+                    help="run the filter with this parameter changed (repeatable; filter.usbl.FIELD for the "
+                         "USBL's), e.g. --set filter.sigma_compass=0.03")
+    rp.set_defaults(func=_cmd_replay)
 
     d = sub.add_parser("demo", help="plan the quick scenario and run it on the simulators")
     d.add_argument("--out", type=Path, default=Path("demo_out"))

@@ -12,7 +12,7 @@ by publishing the same CAN frames (``protocols/auv_nav.dbc``) and the same
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -81,6 +81,64 @@ MAVLINK_LIMITS = {name: (1.0, 255.0, False) for name in ("system_id", "component
 
 
 @dataclass(frozen=True)
+class NavigationSettings:
+    """What the input path (``gateway.navigation``) takes from the configuration.
+
+    A flight recording carries these (``to_dict``, the gateway TOML's own keys), so that a
+    replay times, checks and trusts its inputs exactly as the gateway did.
+    """
+
+    sensor_latency_s: dict[str, float] = field(default_factory=dict)
+    sensor_time: SensorTimeConfig = field(default_factory=SensorTimeConfig)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    # a ping whose claimed beacon position is farther than this from the deployment is a spoof
+    beacon_tolerance_m: float = 25.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"sensor_latency_s": dict(self.sensor_latency_s), "sensor_time": asdict(self.sensor_time),
+                "vehicle": asdict(self.vehicle), "beacon_tolerance_m": self.beacon_tolerance_m}
+
+    @classmethod
+    def read(cls, r: Reader) -> NavigationSettings:
+        """From the gateway TOML's keys in ``r`` (or a recording's copy of them)."""
+        return cls(
+            sensor_latency_s=r.numbers_by_name("sensor_latency_s", tuple(FRAME_NAMES.values()), 0.0, 10.0),
+            sensor_time=_sensor_time(r.table("sensor_time", required=False)),
+            vehicle=r.table("vehicle", required=False).dataclass(VehicleConfig, VEHICLE_LIMITS),
+            beacon_tolerance_m=r.number("beacon_tolerance_m", 25.0, lo=0.0, hi=10000.0, lo_open=True))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str) -> NavigationSettings:
+        r = Reader(data, source, error=ConfigError)
+        settings = cls.read(r)
+        r.check_unknown()
+        return settings
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    """The flight recorder (``gateway.recording.recorder``): every input and output to MCAP."""
+
+    enabled: bool = True
+    folder: Path = Path("recording")
+    max_file_mb: float = 256.0  # a file this large is closed and the next one started
+    flush_s: float = 1.0  # at most this much of the recording is lost if the gateway is killed
+    candump: bool = False  # also every CAN frame as a candump log (can-utils, SavvyCAN)
+
+
+@dataclass(frozen=True)
+class LiveViewConfig:
+    """The Foxglove WebSocket live view (``gateway.recording.live_view``), off by default.
+
+    The AUV never transmits, so this serves the bench, a tethered test or a replay, not a dive.
+    """
+
+    enabled: bool = False
+    port: int = 8765  # Foxglove's default; 0: any free port (the ready line says which)
+    host: str = "127.0.0.1"
+
+
+@dataclass(frozen=True)
 class GatewayConfig:
     vehicle_id: str
     usv_id: str
@@ -89,16 +147,14 @@ class GatewayConfig:
     can: CanConfig
     zenoh: ZenohConfig
     mavlink: MavlinkConfig
-    sensor_latency_s: dict[str, float] = field(default_factory=dict)
-    sensor_time: SensorTimeConfig = field(default_factory=SensorTimeConfig)
-    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    navigation: NavigationSettings = field(default_factory=NavigationSettings)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
+    live_view: LiveViewConfig = field(default_factory=LiveViewConfig)
     heartbeat_timeout_s: float = 60.0
     upload_attempts: int = 5
     start_vehicles: bool = True
     start_at_s: float | None = None  # mission time to start the USV at; None: as soon as ready
     status_period_s: float = 0.5
-    # a ping whose claimed beacon position is farther than this from the deployment is a spoof
-    beacon_tolerance_m: float = 25.0
     auv_signing: MavlinkSigning | None = None  # from mavlink.auv_key_file; None: unsigned
     usv_signing: MavlinkSigning | None = None
 
@@ -143,9 +199,9 @@ def parse_config(data: dict[str, Any], base: Path = Path("."), source: str = "ga
         summary=base / summary if summary else None,
         can=CanConfig.read(r.table("can", required=False)),
         zenoh=ZenohConfig.read(r.table("zenoh", required=False), base), mavlink=mavlink,
-        sensor_latency_s=r.numbers_by_name("sensor_latency_s", tuple(FRAME_NAMES.values()), 0.0, 10.0),
-        sensor_time=_sensor_time(r.table("sensor_time", required=False)),
-        vehicle=r.table("vehicle", required=False).dataclass(VehicleConfig, VEHICLE_LIMITS),
+        navigation=NavigationSettings.read(r),
+        recording=_recording(r.table("recording", required=False), base),
+        live_view=_live_view(r.table("live_view", required=False)),
         heartbeat_timeout_s=r.number("heartbeat_timeout_s", 60.0, lo=0.0, hi=3600.0, lo_open=True),
         upload_attempts=r.integer("upload_attempts", 5, lo=1, hi=100),
         start_vehicles=r.flag("start_vehicles", True),
@@ -153,7 +209,6 @@ def parse_config(data: dict[str, Any], base: Path = Path("."), source: str = "ga
         auv_signing=read_signing_key(mav_table, "auv_key_file", base, SIGNING_LINK_IDS["auv"]),
         usv_signing=read_signing_key(mav_table, "usv_key_file", base, SIGNING_LINK_IDS["usv"]),
         status_period_s=r.number("status_period_s", 0.5, lo=0.01, hi=60.0),
-        beacon_tolerance_m=r.number("beacon_tolerance_m", 25.0, lo=0.0, hi=10000.0, lo_open=True),
     )
     r.check_unknown()
     return config
@@ -167,5 +222,21 @@ def _sensor_time(r: Reader) -> SensorTimeConfig:
         max_delay_s=r.number("max_delay_s", 300.0, lo=0.0, hi=86400.0, lo_open=True),
         max_skew_s=r.number("max_skew_s", 1.0, lo=0.0, hi=3600.0),
         stale_s=r.number("stale_s", 2.0, lo=0.0, hi=3600.0, lo_open=True))
+    r.check_unknown()
+    return config
+
+
+def _recording(r: Reader, base: Path) -> RecordingConfig:
+    config = RecordingConfig(
+        enabled=r.flag("enabled", True), folder=base / r.text("folder", "recording"),
+        max_file_mb=r.number("max_file_mb", 256.0, lo=0.01, hi=1e6),
+        flush_s=r.number("flush_s", 1.0, lo=0.01, hi=60.0), candump=r.flag("candump", False))
+    r.check_unknown()
+    return config
+
+
+def _live_view(r: Reader) -> LiveViewConfig:
+    config = LiveViewConfig(enabled=r.flag("enabled", False), port=r.integer("port", 8765, lo=0, hi=65535),
+                            host=r.text("host", "127.0.0.1"))
     r.check_unknown()
     return config

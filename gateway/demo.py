@@ -10,6 +10,7 @@ from a deployed beacon).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
@@ -26,8 +27,12 @@ from tqdm import tqdm
 
 from gateway.evaluation.run_report import Track, coverage_fraction, plot_run, plural, position_errors
 from gateway.launcher import System, SystemConfig
+from gateway.planning.export import geojson
+from gateway.planning.plan import Plan
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
+from gateway.recording.flight_log import BEACONS_MAP, PLAN_MAP, TRUTH_FIX, FlightLog, beacons_geojson
+from gateway.recording.live_view import LiveView
 from links.zenoh_port import ZenohPort
 from protocols import payloads
 from protocols.acoustic import ACOUSTIC_ALL, BEACON_DEPLOYED_ALL, BeaconDeployed
@@ -57,6 +62,7 @@ class DemoOptions:
     # MAVLink signing and Zenoh TLS, users and access control, keys made fresh into out/secrets
     secure: bool = True
     devices: str = "simulated"  # or "real-protocols": the DVL as an A50 on TCP, bridged by its real driver
+    foxglove: int | None = None  # serve the live view (estimate, truth, beacons, route) on this port; 0: any
 
 
 @dataclass
@@ -76,7 +82,10 @@ class Observation:
     degraded_steps: int = 0
 
 
-async def observe(port: ZenohPort, obs: Observation, vehicle_id: str, usv_id: str) -> None:
+Heard = Callable[[str, Any], None]  # (subscription name, decoded payload): the live view's feed
+
+
+async def observe(port: ZenohPort, obs: Observation, vehicle_id: str, usv_id: str, heard: Heard | None = None) -> None:
     subs = {
         "auv": port.subscribe(truth_key(vehicle_id)),
         "usv": port.subscribe(truth_key(usv_id)),
@@ -89,30 +98,57 @@ async def observe(port: ZenohPort, obs: Observation, vehicle_id: str, usv_id: st
     async def pump(name: str) -> None:
         sub = subs[name]
         async for key, payload in sub:
+            message: Any = None
             if name in ("auv", "usv"):
-                t = payloads.decode(payload, Truth)
+                message = t = payloads.decode(payload, Truth)
                 if name == "auv":
                     obs.auv_truth.append((t.time, t.x, t.y))
                     obs.auv_bias.append((t.time, t.compass_bias, t.theta))
                 else:
                     obs.usv_truth.append((t.time, t.x, t.y))
             elif name == "nav":
-                n = payloads.decode(payload, NavEstimate)
+                message = n = payloads.decode(payload, NavEstimate)
                 obs.estimate.append((n.time, n.x, n.y))
                 obs.confidence.append((n.time, horizontal_sigma(n.covariance), n.health != "ok"))
                 obs.estimate_bias.append((n.time, n.compass_bias, n.theta))
                 obs.degraded_steps += n.health != "ok"
             elif name == "status":
-                obs.status = payloads.decode(payload, GatewayStatus)
+                message = obs.status = payloads.decode(payload, GatewayStatus)
             elif name == "deployed":
-                d = payloads.decode(payload, BeaconDeployed)
+                message = d = payloads.decode(payload, BeaconDeployed)
                 obs.deployed[d.beacon_id] = d
             else:
                 obs.acoustic_keys[key] = obs.acoustic_keys.get(key, 0) + 1
+            if heard is not None and message is not None:
+                heard(name, message)
 
     async with asyncio.TaskGroup() as tg:
         for name in subs:
             tg.create_task(pump(name), name=f"observe-{name}")
+
+
+class DemoView:
+    """The live view of the demo: what its observer hears, plus truth, the plan and the beacons on the map."""
+
+    def __init__(self, plan: Plan, view: LiveView) -> None:
+        self.frame = LocalFrame(*plan.origin)
+        self.flight = FlightLog([view])
+        self.deployed: dict[int, BeaconDeployed] = {}
+        self.range_m = plan.d_max_m
+        self.flight.geojson(PLAN_MAP, geojson(plan), 0.0)
+
+    def __call__(self, name: str, message: Any) -> None:
+        if isinstance(message, Truth):
+            lat, lon = self.frame.to_geo(message.x, message.y)
+            self.flight.vehicle_fix(TRUTH_FIX[name], message.time, lat, lon, message.depth)
+        elif isinstance(message, NavEstimate):
+            self.flight.estimate(message)
+        elif isinstance(message, GatewayStatus):
+            self.flight.status(message)
+        elif isinstance(message, BeaconDeployed):
+            self.deployed[message.beacon_id] = message
+            beacons = [(d.beacon_id, d.lat, d.lon, d.depth) for d in self.deployed.values()]
+            self.flight.geojson(BEACONS_MAP, beacons_geojson(beacons, self.range_m), message.time)
 
 
 def horizontal_sigma(covariance: tuple[float, ...]) -> float:
@@ -163,8 +199,15 @@ async def run_demo(opts: DemoOptions, inject: Injector | None = None) -> dict[st
           f"({mission_end / opts.scale:.0f} s at x{opts.scale:g})", flush=True)
     completed = False
     observer_cfg = config.observer_zenoh()
-    async with System(config) as system, ZenohPort(observer_cfg) as port:
-        watcher = asyncio.create_task(observe(port, obs, config.vehicle_id, config.usv_id), name="observer")
+    async with contextlib.AsyncExitStack() as stack:
+        system = await stack.enter_async_context(System(config))
+        port = await stack.enter_async_context(ZenohPort(observer_cfg))
+        view = None
+        if opts.foxglove is not None:
+            live = stack.enter_context(LiveView("127.0.0.1", opts.foxglove, "auvgw demo"))
+            print(f"live view: {live.url} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
+            view = DemoView(plan, live)
+        watcher = asyncio.create_task(observe(port, obs, config.vehicle_id, config.usv_id, view), name="observer")
         injector = None if inject is None else asyncio.create_task(inject(system, obs), name="injector")
         bar = tqdm(total=round(mission_end), unit="s", desc="mission time", disable=not opts.progress,
                    dynamic_ncols=True, mininterval=1.0 if sys.stderr.isatty() else 10.0)
@@ -255,6 +298,7 @@ async def run_demo(opts: DemoOptions, inject: Injector | None = None) -> dict[st
         "exit_codes": codes,
         "devices": opts.devices,
         "drivers": {name: system.summary(name.replace("-", "_")) for name in system.drivers},
+        "recording": gateway_summary.get("recording"),
         "simulator": {"auv": auv_summary, "usv": usv_summary},
     }
     (opts.out / "report.json").write_text(json.dumps(report, indent=1))

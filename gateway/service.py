@@ -17,20 +17,35 @@ SIGINT/SIGTERM stop it cleanly with its summary written.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
 import time
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
+import can
+
 from gateway.config import GatewayConfig, mavlink_codec
-from gateway.nav.filter import FilterParams, NavState
-from gateway.nav.fusion import Beacon, Fusion
-from gateway.nav.plausibility import Plausibility, PlausibilityLimits
-from gateway.nav.sensor_time import Rejected, SensorTimeline, TimelineConfig
+from gateway.nav.filter import NavState
+from gateway.navigation import Navigation, RawFrame
+from gateway.planning.export import geojson
 from gateway.planning.missions import auv_mission, usv_mission
 from gateway.planning.plan import Plan
+from gateway.recording.flight_log import (
+    BEACONS_MAP,
+    PLAN_MAP,
+    RECORDING_FORMAT,
+    USV_FIX,
+    FlightLog,
+    LogRecords,
+    Sink,
+    beacons_geojson,
+)
+from gateway.recording.live_view import LiveView
+from gateway.recording.recorder import McapRecorder
 from gateway.supervision import Alarms, LinkHealth, LinkLimits, LinkMonitor, MissionState
 from gateway.vehicles import VehicleAgent
 from links.can_port import CanPort
@@ -39,10 +54,10 @@ from links.mavlink_link import MavlinkLink
 from links.process import ready_line, run_until_signalled
 from links.vehicle_client import VehicleClient, heartbeat_message
 from links.zenoh_port import Subscription, ZenohPort
-from protocols import can_frames, payloads
-from protocols.acoustic import BeaconDeployed, UsblPing, beacon_deployed_key, usbl_ping_key
+from protocols import payloads
+from protocols.acoustic import beacon_deployed_key, usbl_ping_key
 from protocols.geodesy import LocalFrame
-from protocols.mavlink_codec import AUTO_MODE, mavlink
+from protocols.mavlink_codec import AUTO_MODE, MavMessage, mavlink
 from protocols.telemetry import STATUS_KEY, GatewayStatus, NavEstimate, nav_key
 
 log = logging.getLogger("gateway")
@@ -69,6 +84,12 @@ class RejectLog:
             log.error("%s #%d: %s", kind, n, reason)
 
 
+def recording_metadata(config: GatewayConfig, plan: Plan) -> dict[str, str]:
+    """What a replay needs to run the input path as the gateway did (``gateway.recording.replay``)."""
+    return {"format": RECORDING_FORMAT, "vehicle_id": config.vehicle_id, "plan": plan.to_json(),
+            "navigation": json.dumps(config.navigation.to_dict())}
+
+
 class Gateway:
     def __init__(self, config: GatewayConfig, plan: Plan, clock_config: ClockConfig) -> None:
         self.config = config
@@ -76,27 +97,18 @@ class Gateway:
         self.clock_config = clock_config
         self.clock: Clock = MissionClock(clock_config.t0, clock_config.scale)
         self.frame = LocalFrame(*plan.origin)
-        self.params = FilterParams.from_dict(plan.filter_params)
         self.counters: Counter[str] = Counter()
         self.reject = RejectLog(self.counters)
-        st = config.sensor_time
-        self.timelines = {
-            fid: SensorTimeline(TimelineConfig(
-                rate_hz=st.rate_hz[name], modulus=can_frames.SAMPLE_COUNT_MODULUS[fid], sync=st.sync,
-                latency_s=config.sensor_latency_s.get(name, 0.0), max_delay_s=st.max_delay_s,
-                max_skew_s=st.max_skew_s))
-            for fid, name in can_frames.FRAME_NAMES.items()}
-        v = config.vehicle
-        self.plausibility = Plausibility(PlausibilityLimits.for_vehicle(
-            v.cruise_speed_mps, math.radians(v.max_turn_rate_dps), v.water_depth_m))
-        self._can_heard = -math.inf
-        self.fusion: Fusion | None = None
-        self.last_state: NavState | None = None
         self.alarms = Alarms()
+        self.nav = Navigation(plan, config.navigation, self.reject,
+                              lambda kind, message: self.alarms.raise_(kind, message, self.clock.now()), self.counters)
+        self._can_heard = -math.inf
+        self.last_state: NavState | None = None
         self.monitors = {name: LinkMonitor(name, limits) for name, limits in LINK_LIMITS.items()}
         self.vehicles: dict[str, VehicleAgent] = {}
-        self.planned_beacons = {b.beacon_id for b in plan.beacons}
-        self.deployed: dict[int, Beacon] = {}
+        self.recorder: McapRecorder | None = None
+        self.live_view: LiveView | None = None
+        self.flight = FlightLog([])
         self._can: CanPort | None = None
         self._zenoh: ZenohPort | None = None
         self._auv_link: MavlinkLink | None = None
@@ -104,6 +116,30 @@ class Gateway:
 
     # -- lifecycle ------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> dict[str, Any]:
+        with contextlib.ExitStack() as outputs:
+            sinks: list[Sink] = []
+            if self.config.recording.enabled:
+                self.recorder = outputs.enter_context(McapRecorder(self.config.recording,
+                                                                   recording_metadata(self.config, self.plan)))
+                sinks.append(self.recorder)
+            if self.config.live_view.enabled:
+                lv = self.config.live_view
+                name = f"auvgw gateway {self.config.vehicle_id}"
+                self.live_view = outputs.enter_context(LiveView(lv.host, lv.port, name))
+                sinks.append(self.live_view)
+            self.flight = FlightLog(sinks)
+            self.alarms.listeners.append(self.flight.alarm)
+            records = LogRecords(self.flight, lambda: self.clock.now())
+            logging.getLogger().addHandler(records)
+            try:
+                summary = await self._run(stop)
+            finally:
+                logging.getLogger().removeHandler(records)
+        if self.config.summary is not None:
+            self.config.summary.write_text(json.dumps(summary, indent=1))
+        return summary
+
+    async def _run(self, stop: asyncio.Event) -> dict[str, Any]:
         c = self.config
         async with (CanPort(c.can) as can_port, ZenohPort(c.zenoh) as zenoh_port,
                     open_clock(self.clock_config, zenoh_port) as clock,
@@ -111,6 +147,9 @@ class Gateway:
                     MavlinkLink(c.mavlink.usv_url, mavlink_codec(c, "usv")) as usv):
             self._can, self._zenoh, self._auv_link, self._usv_link = can_port, zenoh_port, auv, usv
             self.clock = clock
+            for name, link in (("auv", auv), ("usv", usv)):
+                link.taps.append(self._mavlink_tap(name))
+            self.flight.geojson(PLAN_MAP, geojson(self.plan), clock.now())
             usbl_sub = zenoh_port.subscribe(usbl_ping_key(c.vehicle_id))
             deployed_sub = zenoh_port.subscribe(beacon_deployed_key(c.usv_id))
             for name, link, system, items, mav_type in (
@@ -119,7 +158,8 @@ class Gateway:
                 self.vehicles[name] = VehicleAgent(
                     name, link, VehicleClient(link, system, 1, name.upper()), items, AUTO_MODE[mav_type],
                     self.monitors[name], self.alarms, clock, self.reject, self.counters, c.upload_attempts)
-            ready_line(zenoh=list(c.zenoh.listen))
+            ready_line(zenoh=list(c.zenoh.listen), live_view=None if self.live_view is None else self.live_view.url,
+                       recording=None if self.recorder is None else str(self.recorder.files[0]))
             log.info("gateway up: CAN %s/%s, Zenoh listen %s, AUV %s, USV %s", c.can.interface,
                      c.can.channel, list(c.zenoh.listen), c.mavlink.auv_url, c.mavlink.usv_url)
             async with asyncio.TaskGroup() as tg:
@@ -132,21 +172,19 @@ class Gateway:
                     tg.create_task(self._liveness(), name="liveness"),
                     *(tg.create_task(v.listen(), name=f"{n}-listen") for n, v in self.vehicles.items()),
                     tg.create_task(self._supervise(), name="supervisor"),
+                    tg.create_task(self._flush_recording(), name="recorder"),
                 ]
                 await stop.wait()
                 log.info("stopping")
                 for task in tasks:
                     task.cancel()
             self._publish_status()
-            summary = self.summary()  # while the links are open: the kernel's counters go with them
-        if c.summary is not None:
-            c.summary.write_text(json.dumps(summary, indent=1))
-        return summary
+            return self.summary()  # while the links are open: the kernel's counters go with them
 
     def summary(self) -> dict[str, Any]:
         counters = dict(self.counters)
-        if self.fusion is not None:
-            counters.update(self.fusion.counters)
+        if self.nav.fusion is not None:
+            counters.update(self.nav.fusion.counters)
         state = self.last_state
         return {
             "counters": counters,
@@ -154,6 +192,8 @@ class Gateway:
             "links": {**{n: m.as_status() for n, m in self.monitors.items()}, "counters": self._links()},
             "alarms": self.alarms.raised,
             "clock": self.clock.stats(),
+            "recording": None if self.recorder is None else self.recorder.stats(),
+            "live_view": None if self.live_view is None else self.live_view.url,
             "final_estimate": None if state is None else {
                 "time": state.time, "x": state.x, "y": state.y, "theta": state.theta,
                 "horizontal_sigma_m": state.horizontal_sigma},
@@ -208,7 +248,7 @@ class Gateway:
             await asyncio.sleep(0.25)
 
     def _usv_lost(self) -> None:
-        missing = sorted(self.planned_beacons - set(self.deployed))
+        missing = sorted(self.nav.planned_beacons - set(self.nav.deployed))
         if missing:
             self.alarms.raise_("usv_lost", f"USV lost before dropping beacon(s) {missing}: the AUV will get no "
                                "fix from them unless it comes back", self.clock.now())
@@ -220,116 +260,77 @@ class Gateway:
             self.counters["can_frames"] += 1
             self._can_heard = self.clock.now()
             self.monitors["can"].hear(time.monotonic())
-            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-                self.reject("can_rejected", f"not a sensor frame: {msg}")
-                continue
-            try:
-                frame = can_frames.decode(msg.arbitration_id, bytes(msg.data))
-            except can_frames.FrameDecodeError as exc:
-                self.reject("can_rejected", exc)
-                continue
-            self._take_frame(msg.arbitration_id, frame, self.clock.arrival(msg.timestamp))
+            self._take_frame(msg)
 
-    def _take_frame(self, arbitration_id: int, frame: can_frames.SensorFrame, arrival: float) -> None:
-        """A decoded frame: its time of validity from its own counter, checked, then fused."""
-        name = can_frames.FRAME_NAMES[arbitration_id]
-        timed = self.timelines[arbitration_id].observe(frame.sample_count, arrival)
-        if isinstance(timed, Rejected):
-            self.reject("can_untimed", f"{name}: {timed.reason}")
-            return
-        self.counters["can_lost"] += timed.lost
-        reason = self.plausibility.check(frame, timed.time)
-        if reason is not None:
-            self.reject("can_implausible", f"{name}: {reason}")
-            self.clock.report("can", timed.time)  # done with it: a lockstep run must not wait on it
-            return
-        t = timed.time
-        if self.fusion is None:
-            self.fusion = self._start_fusion(t)
-        for state in self.fusion.on_frame(frame, t):  # counts a frame its step has passed as late
+    def _take_frame(self, msg: can.Message) -> None:
+        raw = RawFrame(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame,
+                       msg.is_error_frame)
+        arrival = self.clock.arrival(msg.timestamp)
+        result = self.nav.on_can(raw, arrival)
+        self.flight.can_frame(raw, msg.timestamp, arrival, result)
+        if self.recorder is not None:
+            self.recorder.can_message(msg)
+        for state in result.states:
             self._publish_nav(state)
-        # Only now, with the estimate published and the autopilot fed: in lockstep the vehicle must
-        # not run on past a navigation feed it is owed (reporting first made a run's error 2x).
-        self.clock.report("can", t)
-
-    def _start_fusion(self, t: float) -> Fusion:
-        start = self.plan.auv_route[0]
-        log.info("fusion starts at t=%.2f from the launch fix (%.1f, %.1f)", t, start.x, start.y)
-        return Fusion(start.x, start.y, math.radians(self.plan.auv_start_heading_deg), self.params, t,
-                      sigma_xy0=self.plan.initial_position_sigma_m,
-                      sigma_theta0=math.radians(self.plan.initial_heading_sigma_deg))
+        if result.time is not None:
+            # Only now, with the estimate published and the autopilot fed: in lockstep the vehicle
+            # must not run on past a navigation feed it is owed (reporting first made a run's error 2x).
+            self.clock.report("can", result.time)
 
     async def _usbl_loop(self, sub: Subscription) -> None:
         while True:
             _, payload = await sub.get()
             self.counters["usbl_pings"] += 1
             self.monitors["usbl"].hear(time.monotonic())
-            try:
-                ping = payloads.decode(payload, UsblPing)
-            except payloads.PayloadError as exc:
-                self.reject("usbl_rejected", exc)
-                continue
-            beacon = self._trusted_beacon(ping)
-            if beacon is None:
-                continue
-            if self.fusion is None:
-                self.counters["usbl_before_fusion"] += 1
-                continue
-            for state in self.fusion.on_usbl(ping, beacon):
+            outcome, states = self.nav.on_usbl(payload)
+            self.flight.usbl_ping(payload, outcome, self.clock.now())
+            for state in states:
                 self._publish_nav(state)
-
-    def _trusted_beacon(self, ping: UsblPing) -> Beacon | None:
-        """The beacon a ping claims, as the USV deployed it; ``None`` (counted) if it is not ours.
-
-        A ping's own position is never used: anyone who can publish could walk the estimate
-        with it. Only a beacon the plan placed and the USV reported deployed is fused, from
-        the deployment report; a ping that claims another position for it is a spoof.
-        """
-        known = self.deployed.get(ping.beacon_id)
-        if known is None:
-            why = "not deployed (yet)" if ping.beacon_id in self.planned_beacons else "not in the plan"
-            self.reject("usbl_untrusted", f"ping from beacon {ping.beacon_id}: {why}")
-            return None
-        x, y = self.frame.to_local(ping.beacon_lat, ping.beacon_lon)
-        offset = math.hypot(x - known.x, y - known.y, ping.beacon_depth - known.depth)
-        if offset > self.config.beacon_tolerance_m:
-            self.reject("usbl_spoofed", f"ping from beacon {ping.beacon_id} claims a position {offset:.0f} m "
-                        "from where it was deployed")
-            self.alarms.raise_("beacon_spoof", f"pings claim beacon {ping.beacon_id} is elsewhere than deployed",
-                               self.clock.now())
-            return None
-        return known
 
     async def _deployed_loop(self, sub: Subscription) -> None:
         while True:
             _, payload = await sub.get()
-            try:
-                d = payloads.decode(payload, BeaconDeployed)
-            except payloads.PayloadError as exc:
-                self.reject("deployment_rejected", exc)
-                continue
-            if d.beacon_id not in self.planned_beacons:
-                self.reject("deployment_rejected", f"beacon {d.beacon_id} is not in the plan")
-                continue
-            x, y = self.frame.to_local(d.lat, d.lon)
-            if d.beacon_id not in self.deployed:
-                log.info("beacon %d deployed at (%.1f, %.1f)", d.beacon_id, x, y)
-            self.deployed[d.beacon_id] = Beacon(d.beacon_id, x, y, d.depth)
+            outcome = self.nav.on_deployed(payload)
+            now = self.clock.now()
+            self.flight.deployment(payload, outcome, now)
+            if outcome == "accepted":
+                self.flight.geojson(BEACONS_MAP, self._beacons_map(), now)
+
+    def _beacons_map(self) -> dict[str, Any]:
+        beacons = [(b.beacon_id, *self.frame.to_geo(b.x, b.y), b.depth) for b in self.nav.deployed.values()]
+        return beacons_geojson(beacons, self.plan.d_max_m)
+
+    def _mavlink_tap(self, vehicle: str) -> Callable[[str, MavMessage], None]:
+        def tap(way: str, msg: MavMessage) -> None:
+            now = self.clock.now()
+            self.flight.mavlink(vehicle, way, msg, now)
+            if vehicle == "usv" and way == "rx" and msg.get_type() == "GLOBAL_POSITION_INT":
+                self.flight.vehicle_fix(USV_FIX, now, msg.lat * 1e-7, msg.lon * 1e-7, 0.0)
+        return tap
 
     def _publish_nav(self, state: NavState) -> None:
-        assert self._zenoh is not None and self._auv_link is not None and self.fusion is not None
+        fusion = self.nav.fusion
+        assert self._zenoh is not None and self._auv_link is not None and fusion is not None
         self.last_state = state
         lat, lon = self.frame.to_geo(state.x, state.y)
         cov = state.covariance[:3, :3]
-        self._zenoh.put(nav_key(self.config.vehicle_id), payloads.encode(NavEstimate(
-            state.time, state.x, state.y, state.theta, tuple(float(v) for v in cov.ravel()),
-            lat, lon, self.fusion.depth, state.compass_bias, self.fusion.health())))
+        estimate = NavEstimate(state.time, state.x, state.y, state.theta, tuple(float(v) for v in cov.ravel()),
+                               lat, lon, fusion.depth, state.compass_bias, fusion.health())
+        self._zenoh.put(nav_key(self.config.vehicle_id), payloads.encode(estimate))
+        self.flight.estimate(estimate)
         self.counters["nav_published"] += 1
         if self.config.mavlink.nav_feed:
             yaw_cdeg = round(math.degrees(state.theta) % 360.0 * 100.0) or 36000
             self._auv_link.send(mavlink.MAVLink_gps_input_message(
                 int(state.time * 1e6), 0, GPS_INPUT_IGNORE, 0, 0, 3, round(lat * 1e7), round(lon * 1e7),
-                -self.fusion.depth, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, state.horizontal_sigma, 0.0, 0, yaw_cdeg))
+                -fusion.depth, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, state.horizontal_sigma, 0.0, 0, yaw_cdeg))
+
+    async def _flush_recording(self) -> None:
+        if self.recorder is None:
+            return
+        while True:  # wall-time paced: what a killed gateway can lose is wall time
+            await asyncio.sleep(self.config.recording.flush_s)
+            self.recorder.flush()
 
     # -- status -----------------------------------------------------------------------
     def _links(self) -> dict[str, int | float | str | bool]:
@@ -349,30 +350,34 @@ class Gateway:
 
     def health(self) -> str:
         """``degraded`` while the filter says so or no sensor frame came for ``sensor_time.stale_s``."""
-        if self.fusion is None:
+        fusion = self.nav.fusion
+        if fusion is None:
             return "waiting"
         now = self.clock.now()
-        stale = now - self._can_heard > self.config.sensor_time.stale_s
-        return "degraded" if stale else self.fusion.health(now)
+        stale = now - self._can_heard > self.config.navigation.sensor_time.stale_s
+        return "degraded" if stale else fusion.health(now)
 
     def _publish_status(self) -> None:
         assert self._zenoh is not None
         counters: dict[str, int | float | str | bool] = dict(self.counters)
-        if self.fusion is not None:
-            counters.update(self.fusion.counters)
-            counters["degraded_reasons"] = ",".join(self.fusion.degraded_reasons(self.clock.now()))
+        fusion = self.nav.fusion
+        if fusion is not None:
+            counters.update(fusion.counters)
+            counters["degraded_reasons"] = ",".join(fusion.degraded_reasons(self.clock.now()))
         counters["health"] = self.health()
         counters["alarms"] = len(self.alarms.raised)
         links = self._links()
         mission: dict[str, int | float | str | bool] = {"alarms": self.alarms.kinds(),
-                                                         "beacons_deployed": len(self.deployed)}
+                                                         "beacons_deployed": len(self.nav.deployed)}
         for name, monitor in self.monitors.items():
             links.update({f"{name}_health": str(monitor.health), f"{name}_changes": monitor.changes})
         for name, vehicle in self.vehicles.items():
             mission.update({f"{name}_{k}": v for k, v in vehicle.mission.as_status().items()})
             mission[f"{name}_complete"] = vehicle.mission.state is MissionState.COMPLETE
             mission[f"{name}_uploaded"] = vehicle.mission.uploads > 0
-        self._zenoh.put(STATUS_KEY, payloads.encode(GatewayStatus(self.clock.now(), counters, links, mission)))
+        status = GatewayStatus(self.clock.now(), counters, links, mission)
+        self._zenoh.put(STATUS_KEY, payloads.encode(status))
+        self.flight.status(status)
 
     async def _status_loop(self) -> None:
         # Status is for people and launchers watching: wall-time paced.

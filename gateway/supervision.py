@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import enum
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 log = logging.getLogger("gateway")
@@ -124,6 +125,7 @@ class Alarms:
 
     raised: list[dict[str, str | float]] = field(default_factory=list)
     repeats: dict[str, int] = field(default_factory=dict)
+    listeners: list[Callable[[dict[str, str | float]], None]] = field(default_factory=list)  # the flight log
 
     def raise_(self, kind: str, message: str, at: float) -> None:
         key = f"{kind}: {message}"
@@ -131,7 +133,10 @@ class Alarms:
             self.repeats[key] += 1
             return
         self.repeats[key] = 1
-        self.raised.append({"kind": kind, "message": message, "time": round(at, 3)})
+        alarm: dict[str, str | float] = {"kind": kind, "message": message, "time": round(at, 3)}
+        self.raised.append(alarm)
+        for listener in self.listeners:
+            listener(alarm)
         log.error("ALARM %s: %s", kind, message)
 
     def kinds(self) -> str:

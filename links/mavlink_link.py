@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
 
@@ -96,6 +97,8 @@ class MavlinkLink(asyncio.DatagramProtocol):
         self._transport: asyncio.DatagramTransport | None = None
         self._peers: dict[tuple[str, int], float] = {}
         self._listeners: list[Listener] = []
+        # called with ("rx" | "tx", message) for every message accepted or sent: the flight recorder
+        self.taps: list[Callable[[str, MavMessage], None]] = []
         self.rx = 0
         self.tx = 0
 
@@ -148,6 +151,8 @@ class MavlinkLink(asyncio.DatagramProtocol):
             self._peers[addr] = time.monotonic()
         for msg in messages:
             self.rx += 1
+            for tap in self.taps:
+                tap("rx", msg)
             for listener in self._listeners:
                 listener.offer(msg)
 
@@ -171,3 +176,5 @@ class MavlinkLink(asyncio.DatagramProtocol):
                 else:
                     self._transport.sendto(data, addr)
         self.tx += 1
+        for tap in self.taps:
+            tap("tx", msg)

@@ -52,9 +52,9 @@ def _published(gw: Gateway, state: NavState) -> Any:
     """The GPS_INPUT ``gw`` sends for ``state``, through the codec and back."""
     link, port = _Capture(), _Capture()
     gw._auv_link, gw._zenoh = link, port  # type: ignore[assignment]
-    fusion = Fusion(state.x, state.y, state.theta, gw.params, state.time)
+    fusion = Fusion(state.x, state.y, state.theta, gw.nav.params, state.time)
     fusion.depth = DEPTH_M
-    gw.fusion = fusion
+    gw.nav.fusion = fusion
     gw._publish_nav(state)
     (msg,) = link.sent
     assert len(port.sent) == 1  # and the estimate went to Zenoh

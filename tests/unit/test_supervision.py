@@ -69,17 +69,17 @@ def test_only_a_planned_deployed_beacon_is_trusted_at_its_deployed_position(gate
 
     planned = gateway.plan.beacons[0]
     frame = gateway.frame
-    gateway.deployed.clear()
-    assert gateway._trusted_beacon(_ping(frame, planned.beacon_id, planned.x, planned.y)) is None
+    gateway.nav.deployed.clear()
+    assert gateway.nav._trusted_beacon(_ping(frame, planned.beacon_id, planned.x, planned.y))[0] is None
     assert gateway.counters["usbl_untrusted"] == 1  # planned but not deployed yet
-    assert gateway._trusted_beacon(_ping(frame, 999, planned.x, planned.y)) is None
+    assert gateway.nav._trusted_beacon(_ping(frame, 999, planned.x, planned.y))[0] is None
     assert gateway.counters["usbl_untrusted"] == 2  # never planned
     # deployed a little off the planned point: the deployment, not the ping or the plan, is the truth
     deployed = Beacon(planned.beacon_id, planned.x + 7.0, planned.y - 3.0, 60.0)
-    gateway.deployed[planned.beacon_id] = deployed
+    gateway.nav.deployed[planned.beacon_id] = deployed
     claimed_near = _ping(frame, planned.beacon_id, deployed.x + 20.0, deployed.y)  # within 25 m
-    assert gateway._trusted_beacon(claimed_near) == deployed
+    assert gateway.nav._trusted_beacon(claimed_near)[0] == deployed
     claimed_far = _ping(frame, planned.beacon_id, deployed.x + 26.0, deployed.y)  # beyond 25 m
-    assert gateway._trusted_beacon(claimed_far) is None
+    assert gateway.nav._trusted_beacon(claimed_far)[0] is None
     assert gateway.counters["usbl_spoofed"] == 1
     assert [a["kind"] for a in gateway.alarms.raised] == ["beacon_spoof"]

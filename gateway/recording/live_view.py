@@ -1,0 +1,69 @@
+"""The live view: the flight log on a Foxglove WebSocket server, for an operator's Foxglove app.
+
+Every message the flight recorder writes is also published here, on the same
+topics with the same schemas (``flight_log``), plus what an observer adds:
+the planned route, the target and the beacons as GeoJSON, and the vehicles'
+true positions when a simulator gives them. A Foxglove client connects to
+``ws://HOST:PORT`` (Open connection -> Foxglove WebSocket); the layout to use
+is in the README ("Live view").
+
+The server is ``foxglove-sdk``'s, on its own ``Context`` so nothing else in
+the process logs into it. It runs on threads of its own; ``write`` only
+hands bytes over, and does nothing while no client subscribes.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import foxglove
+from foxglove.websocket import WebSocketServer
+
+from gateway.recording.flight_log import Channel
+
+log = logging.getLogger("gateway.live_view")
+
+
+class LiveView:
+    def __init__(self, host: str, port: int, name: str = "auvgw") -> None:
+        self.host, self.requested_port, self.name = host, port, name
+        self._context = foxglove.Context()
+        self._server: WebSocketServer | None = None
+        self._channels: dict[str, foxglove.Channel] = {}
+
+    def __enter__(self) -> LiveView:
+        self._server = foxglove.start_server(name=self.name, host=self.host, port=self.requested_port,
+                                             context=self._context)
+        log.info("live view on ws://%s:%d (Foxglove: open connection, Foxglove WebSocket)", self.host, self.port)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def port(self) -> int:
+        assert self._server is not None
+        return int(self._server.port)
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def write(self, channel: Channel, data: bytes, log_time_ns: int) -> None:
+        if self._server is None:
+            return
+        out = self._channels.get(channel.topic)
+        if out is None:
+            out = foxglove.Channel(channel.topic, schema=foxglove.Schema(
+                name=channel.schema_name, encoding=channel.schema_encoding, data=channel.schema_data),
+                message_encoding=channel.message_encoding, context=self._context)
+            self._channels[channel.topic] = out
+        out.log(data, log_time=log_time_ns)
+
+    def close(self) -> None:
+        for channel in self._channels.values():
+            channel.close()
+        self._channels.clear()
+        if self._server is not None:
+            self._server.stop()
+            self._server = None
