@@ -27,20 +27,32 @@ Sensors and fixes
 The sensors are ``sim_vehicle.batch.StepSensors``: the error terms of
 ``simulate_steps`` (gyro angle random walk and bias, compass white noise and
 Gauss-Markov bias, DVL white noise and scale factor) drawn one step at a time.
-A beacon is heard at 1 Hz while it is on the seabed and within slant range
-``d_max`` of the **true** position; the fix is what ``sim_vehicle``'s receiver
-reports (eq. 9 in the array frame of the true heading: a constant error per
-beacon and run, plus a random one per ping; the depth from a noisy depth
-gauge) and the filter takes it as ``gateway.nav.fusion`` does (gated,
-progressive, inflated by ``models.pass_inflation`` for the k-th fix of a
-pass), before the step's compass update. Simplifications against the live
-gateway: a fix applies at the end of its step (the gateway splits the step
-at its time of validity, a fraction of a step earlier), and the DVL never
-loses bottom lock (neither does ``simulate_steps``).
+Every beacon pings at 1 Hz, all on the same second (``sim_usv``), while it is
+on the seabed; it is *in range* of a run within slant range ``d_max`` of the
+**true** position. What the USBL hears of a ping cycle is one fix: the first
+arrival, i.e. the nearest beacon in range. One acoustic channel decodes one
+packet at a time (the S2C modem of ``drivers`` is half duplex and single
+channel); the later arrivals of the same cycle overlap the packet being
+decoded and are lost. So a run hears at most one fix a step, whatever the
+number of beacons in range, and the fixes of a step are chosen for all runs
+at once (a masked ``argmin`` over runs x beacons). The fix is what
+``sim_vehicle``'s receiver reports (eq. 9 in the array frame of the true
+heading: a constant error per beacon and run, plus a random one per ping;
+the depth from a noisy depth gauge) and the filter takes it as
+``gateway.nav.fusion`` does (gated, progressive, inflated by
+``models.pass_inflation`` for the k-th fix of a pass), before the step's
+compass update. Simplifications against the live system: a fix applies at
+the end of its step (the gateway splits the step at its time of validity, a
+fraction of a step earlier), the DVL never loses bottom lock (neither does
+``simulate_steps``), and ``sim_vehicle`` reports every ping in range (it
+models no collision: the same only while beacons are heard one at a time,
+as Algorithm 1's plans at short range are).
 
 Speed: the batched filter costs per run it carries, so the fixes of a step
 are fused in a filter of the runs that hear a beacon only, and a pass's
-first fixes (progressive, up to eight unscented steps) apart from the rest.
+first fixes (progressive, up to eight unscented steps) apart from the rest:
+at most two updates a step, whatever the beacons in range (40 beacons in
+range of 500 runs once cost 40 sequential updates a step and stalled).
 
 Common random numbers
 ---------------------
@@ -249,7 +261,7 @@ class Fixes:
 
 
 # what one update adds to the record: pose, runs, their beacons, accepted, progress
-_FixPart = tuple[int, IntArray, IntArray, BoolArray, FloatArray]
+_FixPart = tuple[int, npt.NDArray[np.int32], npt.NDArray[np.int16], BoolArray, Float32Array]
 
 
 @dataclass(frozen=True)
@@ -268,6 +280,8 @@ class MonteCarloResult:
     counts: CountArray  # (R, n_x, n_y) sonar passes over each cell, from the true track
     cholesky_recoveries: int
     wall_s: float
+    in_range_max: int = 0  # most beacons in range of one run at one pose (one of them heard)
+    in_range_total: int = 0  # beacons in range summed over runs and poses
 
     @property
     def runs(self) -> int:
@@ -386,7 +400,8 @@ def simulate(plan: Plan, method: str, runs: int, seed: int = 0, *, time_cap: flo
         method=method, d_max_m=plan.d_max_m, seed=seed, step_s=dt, truth=truth, estimate=estimate,
         sonar_on=sonar, finish_step=finish, beacons=beacons, fixes=receiver.fixes(), grid=grid, counts=counts,
         cholesky_recoveries=int(filt.cholesky_recoveries) + receiver.cholesky_recoveries,
-        wall_s=time.perf_counter() - started)
+        wall_s=time.perf_counter() - started, in_range_max=receiver.in_range_max,
+        in_range_total=receiver.in_range_total)
 
 
 class _Route:
@@ -449,13 +464,15 @@ class _Receiver:
         self._parts: list[_FixPart] = []
         self._subsets: dict[int, BatchedNavFilter] = {}
         self.cholesky_recoveries = 0  # in the subsets' filters
+        self.in_range_max = 0  # most beacons in range of one run at one pose
+        self.in_range_total = 0  # beacons in range summed over runs and poses (heard or not)
 
     def hear(self, filt: RunsFilter, pose: int, x: FloatArray, y: FloatArray, heading: FloatArray,
              active: BoolArray, progress_s: FloatArray) -> None:
-        """Every deployed beacon in range of the true pose: its fix, fused one beacon at a time.
+        """The fix each run hears at this pose: the nearest deployed beacon in range of its true pose.
 
-        A run hearing several beacons fuses them in beacon order; runs hearing
-        different beacons share an update (the filter takes a beacon per run).
+        The choice is one masked ``argmin`` over runs x beacons in range; the runs
+        that hear something share the step's update (the filter takes a beacon per run).
         """
         b = self.beacons
         on_seabed = b.deployed_s <= pose * self.dt
@@ -470,14 +487,16 @@ class _Receiver:
         dx = b.xy[deployed, 0] - x[:, None]
         dy = b.xy[deployed, 1] - y[:, None]
         slant2 = dx * dx + dy * dy + self.dz[deployed] ** 2
-        heard = (slant2 <= self.d_max2) & active[:, None]
-        if not heard.any():
+        in_range = (slant2 <= self.d_max2) & active[:, None]
+        per_run = in_range.sum(axis=1)
+        self.in_range_max = max(self.in_range_max, int(per_run.max()))
+        self.in_range_total += int(per_run.sum())
+        who = np.flatnonzero(per_run)
+        if not who.size:
             return
-        rank = np.where(heard, np.cumsum(heard, axis=1), 0)  # 1 for a run's first beacon heard, ...
-        for turn in range(1, int(rank.max()) + 1):
-            who, c = np.nonzero(rank == turn)
-            self._fuse(filt, pose, who, deployed[c], dx[who, c], dy[who, c], np.sqrt(slant2[who, c]),
-                       heading[who], progress_s[who])
+        c = np.argmin(np.where(in_range[who], slant2[who], np.inf), axis=1)  # the first arrival
+        self._fuse(filt, pose, who, deployed[c], dx[who, c], dy[who, c], np.sqrt(slant2[who, c]),
+                   heading[who], progress_s[who])
 
     def _fuse(self, filt: RunsFilter, pose: int, who: IntArray, j: IntArray, dx: FloatArray, dy: FloatArray,
               slant: FloatArray, heading: FloatArray, progress_s: FloatArray) -> None:
@@ -495,17 +514,23 @@ class _Receiver:
         count = np.where(fresh, 1.0, self.pass_count[who, j] + 1.0)
         self.pass_count[who, j] = count
         self.last_heard[who, j] = t
-        slant_read, azimuth = np.linalg.norm(meas, axis=1), np.arctan2(meas[:, 1], meas[:, 0])
+        mx, my, mz = meas.T
+        slant_read, azimuth = np.sqrt(mx * mx + my * my + mz * mz), np.arctan2(my, mx)
         dz_read = self.dz[j] - self.depth_sigma * noise[:, 3]  # the depth gauge's error
         scale = models.pass_inflation(count, u.random_to_constant)
+        beacon_xy = self.beacons.xy[j]
         # A pass's first fix may take up to eight progressive steps, and an update
         # repeats them for every run it carries: first fixes go in an update of their own.
-        accepted = np.zeros(len(who), dtype=bool)
-        for group in (fresh, ~fresh):
-            if group.any():
+        fresh_count = int(np.count_nonzero(fresh))
+        if fresh_count in (0, len(who)):  # one group: no copies
+            accepted = self._update(filt, who, slant_read, azimuth, beacon_xy, dz_read, scale)
+        else:
+            accepted = np.zeros(len(who), dtype=bool)
+            for group in (fresh, ~fresh):
                 accepted[group] = self._update(filt, who[group], slant_read[group], azimuth[group],
-                                               self.beacons.xy[j[group]], dz_read[group], scale[group])
-        self._parts.append((pose, who, j, accepted, progress_s))
+                                               beacon_xy[group], dz_read[group], scale[group])
+        # kept compact: a 40-beacon mission records a fix per run and step
+        self._parts.append((pose, who.astype(np.int32), j.astype(np.int16), accepted, progress_s.astype(np.float32)))
 
     def _update(self, filt: RunsFilter, who: IntArray, slant: FloatArray, azimuth: FloatArray,
                 beacon_xy: FloatArray, dz: FloatArray, noise_scale: FloatArray) -> BoolArray:
@@ -517,7 +542,10 @@ class _Receiver:
         their own, one kept per subset size, and copied back.
         """
         runs = len(filt.x)
-        if not isinstance(filt, BatchedNavFilter) or len(who) == runs:
+        if len(who) == runs:  # every run: ``who`` is 0..runs-1 (np.flatnonzero's order)
+            accepted, _ = filt.update_usbl(slant, azimuth, beacon_xy, dz, np.ones(runs, dtype=bool), noise_scale)
+            return np.asarray(accepted)
+        if not isinstance(filt, BatchedNavFilter):
             mask = np.zeros(runs, dtype=bool)
             mask[who] = True
             full = [np.ones(runs), np.zeros(runs), np.zeros((runs, 2)), np.ones(runs), np.ones(runs)]

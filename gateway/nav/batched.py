@@ -321,14 +321,17 @@ class BatchedNavFilter:
                     mask: BoolArray, noise_scale: FloatArray | float = 1.0) -> tuple[BoolArray, FloatArray]:
         slant, azimuth = np.asarray(slant, dtype=np.float64), np.asarray(azimuth, dtype=np.float64)
         z = np.stack(np.broadcast_arrays(slant, azimuth), axis=-1)
-        r = models.usbl_noise(slant, azimuth, dz, self.params.usbl)
-        r = np.moveaxis(r * np.asarray(noise_scale)[..., None, None], 0, -1)
         bxy = np.asarray(beacon_xy, dtype=np.float64)
         dzb = np.asarray(dz, dtype=np.float64)
-        bearing = models.bearing_usable(slant, dz, self.params.max_bearing_elevation_rad)
+        horiz = models.horizontal_range(slant, dzb)
+        r = _usbl_noise(slant, azimuth, dzb, horiz, self.params.usbl, np.asarray(noise_scale, dtype=np.float64))
+        bearing = np.arctan2(np.abs(dzb), horiz) <= self.params.max_bearing_elevation_rad  # models.bearing_usable
         predicted = np.hypot(bxy[..., 0] - self._x[X], bxy[..., 1] - self._x[Y])
-        polar = bearing & models.polar_usable(models.horizontal_range(slant, dzb), predicted,
-                                              np.moveaxis(self._p[:2, :2], -1, 0), self.params.polar_min_sigmas)
+        # models.polar_usable on the run-last block
+        a, b, c = self._p[X, X], self._p[X, Y], self._p[Y, Y]
+        half = 0.5 * (a - c)
+        spread = self.params.polar_min_sigmas * np.sqrt(0.5 * (a + c) + np.sqrt(half * half + b * b))
+        polar = bearing & (np.minimum(horiz, predicted) > spread)
 
         def hx(sig: FloatArray) -> FloatArray:
             return models.usbl_h(sig, bxy, dzb)
@@ -357,6 +360,27 @@ class BatchedNavFilter:
             d2 = np.where(steep, d2_r, d2)
         return accepted, d2
 
+
+
+def _usbl_noise(slant: FloatArray, azimuth: FloatArray, dz: FloatArray, horiz: FloatArray,
+                k: models.UsblConstants, noise_scale: FloatArray) -> FloatArray:
+    """``models.usbl_noise`` times ``noise_scale``, run-last ``(2, 2, R)``, the sums written out."""
+    ca = horiz * np.cos(azimuth) / slant
+    cb = horiz * np.sin(azimuth) / slant
+    cg = dz / slant
+    travel_time = slant / k.sound_speed
+    rel2 = (2.0 * k.rel_sound_speed_error) ** 2 + (k.timing_error_s / travel_time) ** 2 + k.rel_phase_error**2
+    floor2 = k.angle_floor_rad**2
+    scale = (1.0 + k.random_to_constant**2) * slant * slant
+    vx = scale * (ca * ca * rel2 + floor2)
+    vy = scale * (cb * cb * rel2 + floor2)
+    vz = scale * (cg * cg * rel2 + floor2)
+    px, py = -np.sin(azimuth), np.cos(azimuth)
+    r = np.empty((2, 2, *np.shape(slant)))
+    r[0, 0] = (vx * ca * ca + vy * cb * cb + vz * cg * cg) * noise_scale
+    r[1, 1] = (vx * px * px + vy * py * py) / (horiz * horiz) * noise_scale
+    r[0, 1] = r[1, 0] = (vx * ca * px + vy * cb * py) / horiz * noise_scale
+    return r
 
 def _inverse(s: FloatArray) -> FloatArray:
     """Inverse of 1x1 or 2x2 matrices, ``(m, m, R)``, in closed form."""
