@@ -39,6 +39,7 @@ SCENARIO_FLAGS = {
     "overlap": ("sonar.lane_overlap", "--overlap"),
     "margin": ("planner.obstacle_margin_m", "--margin"),
     "max_error": ("planner.max_error_m", "--max-error"),
+    "prediction": ("planner.prediction", "--prediction"),
 }
 
 
@@ -75,7 +76,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     paths = write_plan_outputs(plan, args.out)
     print(f"{scenario.name}: {plan.path_length_m / 1000:.2f} km of AUV route "
           f"({plan.duration_s / 3600:.1f} h), lanes at {plan.sweep_direction_deg:.1f} deg, "
-          f"{len(plan.beacons)} beacons for d_max {plan.d_max_m:.0f} m")
+          f"{len(plan.beacons)} beacons for d_max {plan.d_max_m:.0f} m (prediction {plan.prediction})")
     print(f"USV leads the AUV by {plan.auv_start_delay_s:.0f} s; concealment {plan.concealment_score:.3f} "
           f"(naive plan {plan.naive_concealment_score:.3f}; share of the lanes an observer reconstructs)")
     print("wrote " + ", ".join(str(p) for p in paths.values()))
@@ -197,7 +198,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                         format="%(asctime)s demo %(levelname)s %(message)s")
     opts = DemoOptions(out=args.out, scale=args.scale, seed=args.seed, beacons=not args.no_beacons,
                        d_max=args.d_max, progress=not args.no_progress, lockstep=not args.realtime,
-                       secure=not args.insecure, devices=args.devices)
+                       secure=not args.insecure, devices=args.devices,
+                       foxglove=None if args.no_foxglove else args.foxglove)
     try:
         report = asyncio.run(run_demo(opts))
     except PlanningError as exc:  # the planner's bounds (the flags were checked above)
@@ -258,6 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-error", type=float, default=None,
                    help="calibrate before the predicted error passes this (m), even within the USBL's reach "
                         "(overrides planner.max_error_m)")
+    p.add_argument("--prediction", default=None,
+                   help="error model of Algorithm 1: filter (default: covariance with compass + eq. 4 bias) or "
+                        "eq4 (the paper's eq. 4 alone, threshold eta * d_max only) (overrides planner.prediction)")
     p.add_argument("--on-track", action="store_true",
                    help="leave the drop points on the track (the naive, unconcealed plan)")
     p.add_argument("--decoys", type=flag_integer(0, MAX_DECOYS), default=None,
@@ -324,6 +329,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--devices", default="simulated", choices=("simulated", "real-protocols"),
                    help="real-protocols: the simulated DVL speaks the Water Linked A50's TCP protocol and the "
                         "real driver (auvgw driver dvl-a50) puts it on CAN")
+    d.add_argument("--foxglove", type=flag_integer(0, 65535), default=8765, metavar="PORT",
+                   help="serve the live view to Foxglove on this port (0: any free one; default %(default)s)")
+    d.add_argument("--no-foxglove", action="store_true", help="no live view")
     # the one bus the launcher writes; another name would only skip the namespace, then be refused
     d.add_argument("--can", default="udp_multicast", choices=("udp_multicast",), help=argparse.SUPPRESS)
     d.set_defaults(func=_cmd_demo)

@@ -32,7 +32,7 @@ from gateway.planning.plan import Plan
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
 from gateway.recording.flight_log import BEACONS_MAP, PLAN_MAP, TRUTH_FIX, FlightLog, beacons_geojson
-from gateway.recording.live_view import LiveView
+from gateway.recording.live_view import LiveView, open_live_view
 from links.zenoh_port import ZenohPort
 from protocols import payloads
 from protocols.acoustic import ACOUSTIC_ALL, BEACON_DEPLOYED_ALL, BeaconDeployed
@@ -204,9 +204,10 @@ async def run_demo(opts: DemoOptions, inject: Injector | None = None) -> dict[st
         port = await stack.enter_async_context(ZenohPort(observer_cfg))
         view = None
         if opts.foxglove is not None:
-            live = stack.enter_context(LiveView("127.0.0.1", opts.foxglove, "auvgw demo"))
-            print(f"live view: {live.url} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
-            view = DemoView(plan, live)
+            live = open_live_view(stack, "127.0.0.1", opts.foxglove, "auvgw demo")
+            if live is not None:
+                print(f"live view: {live.url} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
+                view = DemoView(plan, live)
         watcher = asyncio.create_task(observe(port, obs, config.vehicle_id, config.usv_id, view), name="observer")
         injector = None if inject is None else asyncio.create_task(inject(system, obs), name="injector")
         bar = tqdm(total=round(mission_end), unit="s", desc="mission time", disable=not opts.progress,

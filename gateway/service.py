@@ -44,7 +44,7 @@ from gateway.recording.flight_log import (
     Sink,
     beacons_geojson,
 )
-from gateway.recording.live_view import LiveView
+from gateway.recording.live_view import LiveView, open_live_view
 from gateway.recording.recorder import McapRecorder
 from gateway.supervision import Alarms, LinkHealth, LinkLimits, LinkMonitor, MissionState
 from gateway.vehicles import VehicleAgent
@@ -124,9 +124,9 @@ class Gateway:
                 sinks.append(self.recorder)
             if self.config.live_view.enabled:
                 lv = self.config.live_view
-                name = f"auvgw gateway {self.config.vehicle_id}"
-                self.live_view = outputs.enter_context(LiveView(lv.host, lv.port, name))
-                sinks.append(self.live_view)
+                self.live_view = open_live_view(outputs, lv.host, lv.port, f"auvgw gateway {self.config.vehicle_id}")
+                if self.live_view is not None:
+                    sinks.append(self.live_view)
             self.flight = FlightLog(sinks)
             self.alarms.listeners.append(self.flight.alarm)
             records = LogRecords(self.flight, lambda: self.clock.now())
@@ -179,6 +179,8 @@ class Gateway:
                 for task in tasks:
                     task.cancel()
             self._publish_status()
+            for link in (auv, usv):  # recorded and counted alike: nothing between this and the counts
+                link.taps.clear()
             return self.summary()  # while the links are open: the kernel's counters go with them
 
     def summary(self) -> dict[str, Any]:

@@ -1,5 +1,13 @@
 """Predicted navigation error along a planned path (paper eq. 4 and its covariance).
 
+Two predictions, chosen by the scenario's ``planner.prediction``:
+
+* ``"filter"`` (the default): the filter's covariance with compass updates plus
+  the eq. 4 bias, below.
+* ``"eq4"``: the paper's eq. 4 alone, the expected dead-reckoning error of a
+  heading random walk without compass (``eq4_bias``), its index restarting at
+  every fix, as Algorithm 1 resets ``E_i`` (the paper's figure 5).
+
 The planner knows the path and the sensor grades, not the noise draws, so it
 propagates the filter's own linearised error covariance along the nominal
 path (the Riccati recursion of the filter with compass updates, or without),
@@ -194,6 +202,33 @@ def predict_radius(path: NominalPath, params: FilterParams, p0: FloatArray) -> F
     if not fast.closed_form:
         return predict_error(path, params, p0).radius
     return fast.segment(ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, len(path.u)).radius
+
+
+PREDICTIONS = ("filter", "eq4")
+
+
+def eq4_bias(path: NominalPath, sigma_omega: float, start: int = 0, stop: int | None = None) -> FloatArray:
+    """Paper eq. 4 from step ``start`` (a fix, or the launch) to ``stop``: ``(stop - start + 1, 2)``.
+
+    ``mu(k) = sum_{i=1}^{k} d_i [cos, sin](theta_i) (exp(-i sigma_omega^2 / 2) - 1)`` (x north, y
+    east), ``i`` counted from ``start``, ``theta_i`` the heading of step i's move (turn, then
+    step). Row 0 is zero: the error at ``start`` itself.
+    """
+    stop = len(path.u) if stop is None else stop
+    u = path.u[start:stop]
+    heading = path.theta[start:stop] + u[:, 1]
+    i = np.arange(1, len(u) + 1, dtype=np.float64)
+    shrink = np.exp(-i * sigma_omega**2 / 2.0) - 1.0
+    out = np.zeros((len(u) + 1, 2))
+    out[1:, 0] = np.cumsum(u[:, 0] * np.cos(heading) * shrink)
+    out[1:, 1] = np.cumsum(u[:, 0] * np.sin(heading) * shrink)
+    return out
+
+
+def eq4_radius(path: NominalPath, sigma_omega: float, start: int = 0, stop: int | None = None) -> FloatArray:
+    """``|eq4_bias|``: Algorithm 1's ``E`` under ``planner.prediction = "eq4"``."""
+    b = eq4_bias(path, sigma_omega, start, stop)
+    return np.asarray(np.hypot(b[:, 0], b[:, 1]))
 
 
 @dataclass(frozen=True, slots=True)

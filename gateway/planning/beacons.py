@@ -24,6 +24,10 @@ Without a random generator the points stay on the track (the naive plan).
 The walk computes the error a run of steps at a time in closed form
 (``gateway.nav.error_segments``), each run about as long as the last
 interval between fixes, and finds the first step at the threshold in it.
+
+``prediction="eq4"`` is the paper as written: the error is eq. 4 alone
+(``prediction.eq4_radius``, no compass, no covariance), reset to zero at each
+fix, and the threshold is ``eta * d_max`` only.
 """
 
 from __future__ import annotations
@@ -39,9 +43,11 @@ from gateway.nav.error_segments import ErrorState, Segment, SegmentPredictor, ra
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 from gateway.nav.prediction import (
+    PREDICTIONS,
     ErrorPropagator,
     NominalPath,
     after_fix,
+    eq4_radius,
     fix_covariance,
     pass_heading_variance,
 )
@@ -81,9 +87,14 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
                              rng: np.random.Generator | None = None,
                              allowed: Callable[[float, float], bool] | None = None,
                              max_advance: float = MAX_ADVANCE, max_error: float | None = None,
-                             max_points: int | None = None) -> ErrorWalk:
+                             max_points: int | None = None, prediction: str = "filter") -> ErrorWalk:
     """The walk; more than ``max_points`` fixes raise ``PlanningError`` as soon as they are due (a
-    threshold below what a fix leaves asks for one at every step, and the USV route for as many)."""
+    threshold below what a fix leaves asks for one at every step, and the USV route for as many).
+    ``prediction`` is ``"filter"`` or ``"eq4"`` (the module's docstring); ``"eq4"`` ignores ``max_error``."""
+    if prediction not in PREDICTIONS:
+        raise ValueError(f"prediction is {prediction!r}, must be one of {', '.join(map(repr, PREDICTIONS))}")
+    if prediction == "eq4":
+        return _eq4_walk(path, params, d_max, eta, dz, rng, allowed, max_advance, max_points)
     fast = SegmentPredictor(params, path.theta, path.u) if use_compass else None
     if fast is None or not fast.closed_form:
         return _stepped_walk(path, params, p0, d_max, eta, dz, use_compass, rng, allowed, max_advance, max_error,
@@ -125,6 +136,34 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
         chunk = max(FIRST_RUN_STEPS // 8, math.ceil(1.25 * (due - last_fix)))
         k = last_fix = j
         since_fix = []
+    return ErrorWalk(tuple(points), radius)
+
+
+def _eq4_walk(path: NominalPath, params: FilterParams, d_max: float, eta: float, dz: float,
+              rng: np.random.Generator | None, allowed: Callable[[float, float], bool] | None,
+              max_advance: float, max_points: int | None) -> ErrorWalk:
+    """Algorithm 1 on eq. 4: a fix where ``|mu|`` reaches ``eta * d_max``, ``mu`` restarting there."""
+    v_max = eta * d_max
+    reach = models.horizontal_reach(d_max, dz)
+    n = len(path.u)
+    radius = np.zeros(n + 1)
+    points: list[CalibrationPoint] = []
+    k = 0
+    while k < n:
+        run = eq4_radius(path, params.sigma_omega, k)
+        over = np.flatnonzero(run[1:] >= v_max)
+        if over.size == 0:
+            radius[k:] = run
+            break
+        due = k + int(over[0]) + 1
+        radius[k:due + 1] = run[:due - k + 1]
+        j, x, y, offset = due, float(path.xy[due, 0]), float(path.xy[due, 1]), 0.0
+        if rng is not None:
+            j, x, y, offset = _irregular(path, radius, due, k, reach, rng, allowed, max_advance)
+        points.append(CalibrationPoint(j, x, y, float(path.time[j]), float(radius[j]), due, offset))
+        _check_count(points, max_points, path, v_max)
+        radius[j] = 0.0
+        k = j
     return ErrorWalk(tuple(points), radius)
 
 

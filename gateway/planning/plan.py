@@ -29,6 +29,7 @@ from shapely.geometry import LineString, Point, Polygon
 
 from gateway.nav.filter import FILTER_LIMITS, FilterParams
 from gateway.nav.models import horizontal_reach
+from gateway.nav.prediction import PREDICTIONS
 from gateway.planning import scenario as sc
 from gateway.planning.bounds import MAX_POLYGON_POINTS
 from gateway.planning.scenario_geojson import checked_polygon, far_problem
@@ -122,6 +123,8 @@ class Plan:
     sensor_grades: dict[str, float] = field(default_factory=dict)
     # the predicted error at which the plan calibrates: eta * d_max, or less when the coverage asks
     calibration_threshold_m: float = 0.0
+    # the error model it was planned with (scenario planner.prediction): "filter" or "eq4"
+    prediction: str = "filter"
 
     @property
     def path_length_m(self) -> float:
@@ -238,6 +241,7 @@ def _read_plan(r: Reader) -> Plan:
         concealment_by_reconstruction={k: conceal_r.number(k, lo=0.0, hi=1.0) for k in conceal_r.data},
         sensor_grades={k: getattr(grades, k) for k in grades_r.data},
         calibration_threshold_m=r.number("calibration_threshold_m", 0.0, lo=0.0),
+        prediction=r.text("prediction", "filter", choices=PREDICTIONS),
     )
     r.check_unknown()
     _check_consistency(r, plan, usv_items)

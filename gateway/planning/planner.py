@@ -9,7 +9,7 @@ import numpy as np
 from shapely.geometry import Point
 from shapely.prepared import prep
 
-from gateway.nav.prediction import predict_radius, sample_path
+from gateway.nav.prediction import eq4_radius, predict_radius, sample_path
 from gateway.planning.beacons import calibration_threshold, place_calibration_points
 from gateway.planning.bounds import MAX_BEACONS, MAX_DECOYS, PlanningError, lane_bound_problem, steps_bound_problem
 from gateway.planning.concealment import concealment_score, naive_usv_route
@@ -103,7 +103,8 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     # the error walk (Algorithm 1) only where beacons are planned: without them nothing needs it
     walk = place_calibration_points(path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
                                     rng=rng if irregular else None, allowed=allowed,
-                                    max_error=scenario.max_error_m, max_points=MAX_BEACONS) if use_beacons else None
+                                    max_error=scenario.max_error_m, max_points=MAX_BEACONS,
+                                    prediction=scenario.prediction) if use_beacons else None
     calib = walk.points if walk is not None else ()
 
     drops = [(c.x, c.y) for c in calib]
@@ -133,11 +134,14 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
                                           coverage.spacing)
 
     keep = max(round(PREDICTION_STORE_EVERY_S / scenario.filter_step_s), 1)
-    radius_no_fix = predict_radius(path, params, scenario.initial_covariance())
+    eq4 = scenario.prediction == "eq4"
+    radius_no_fix = (eq4_radius(path, params.sigma_omega) if eq4
+                     else predict_radius(path, params, scenario.initial_covariance()))
     radius = walk.radius if walk is not None else radius_no_fix
     return Plan(
         scenario=scenario.name, origin=(frame.lat0, frame.lon0), seed=seed, d_max_m=d_max,
-        eta=scenario.eta, calibration_threshold_m=calibration_threshold(d_max, scenario.eta, scenario.max_error_m),
+        eta=scenario.eta, prediction=scenario.prediction,
+        calibration_threshold_m=calibration_threshold(d_max, scenario.eta, None if eq4 else scenario.max_error_m),
         auv_speed_mps=scenario.auv_speed_mps, auv_depth_m=scenario.auv_depth_m,
         auv_start_heading_deg=scenario.start_heading_deg, usv_speed_mps=scenario.usv_speed_mps,
         auv_start_delay_s=float(delay), sweep_direction_deg=math.degrees(coverage.direction),

@@ -31,6 +31,7 @@ from shapely.geometry import Point, Polygon
 
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray, UsblConstants, horizontal_reach
+from gateway.nav.prediction import PREDICTIONS
 from gateway.planning.bounds import MAP_RADIUS_M, MAX_OBSTACLES, MAX_POLYGON_POINTS, lane_bound_problem
 from gateway.planning.lanes import free_area
 from gateway.planning.scenario_geojson import checked_polygon, far_problem, geometry_from_geojson
@@ -98,6 +99,8 @@ class Scenario:
     deadline_margin_s: float
     obstacle_margin_m: float
     max_error_m: float | None = None  # calibrate before the error passes this too (coverage), not only eta d_max
+    # the error model of the walk: "filter" (covariance with compass + eq. 4 bias) or "eq4" (the paper's alone)
+    prediction: str = "filter"
 
     @property
     def lane_spacing_m(self) -> float:
@@ -333,6 +336,7 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
     margin_s = plan_t.number("deadline_margin_s", 120.0, lo=0.0, hi=86_400.0)
     obstacle_margin = plan_t.number("obstacle_margin_m", 50.0, lo=0.0, hi=MAP_RADIUS_M)
     max_error = plan_t.optional_number("max_error_m", lo=0.0, lo_open=True)
+    prediction = plan_t.text("prediction", "filter", choices=PREDICTIONS)
     plan_t.check_unknown()
 
     usv = root.table("usv")
@@ -361,4 +365,5 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
         swath_each_side_m=swath, lane_overlap=overlap, d_max_m=d_max, eta=eta, usbl=usbl,
         sensors=grades, filter_step_s=step, usv_speed_mps=usv_speed, usv_turn_radius_m=turn_radius,
         usv_start=usv_start, deadline_margin_s=margin_s, obstacle_margin_m=obstacle_margin, max_error_m=max_error,
+        prediction=prediction,
     )

@@ -14,6 +14,7 @@ hands bytes over, and does nothing while no client subscribes.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 
 import foxglove
@@ -67,3 +68,14 @@ class LiveView:
         if self._server is not None:
             self._server.stop()
             self._server = None
+
+
+def open_live_view(stack: contextlib.ExitStack | contextlib.AsyncExitStack, host: str, port: int,
+                   name: str) -> LiveView | None:
+    """The live view, closed with ``stack``; ``None`` (logged) if it cannot be served: a view is for
+    people watching, and a port in use must not stop the navigation or the run."""
+    try:
+        return stack.enter_context(LiveView(host, port, name))
+    except (RuntimeError, OSError) as exc:
+        log.error("no live view: cannot serve it on %s:%d (%s)", host, port, exc)
+        return None

@@ -12,11 +12,13 @@ from typing import Any
 import numpy as np
 import pytest
 from figure_content import colour_share, ink_share, read_png
+from mcap.reader import make_reader
 
 from gateway.launcher import System, SystemConfig, endpoint
 from gateway.planning.missions import auv_mission, usv_mission
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
+from gateway.recording.replay import run_replay
 from links.mavlink_link import MavlinkLink
 from links.vehicle_client import VehicleClient, heartbeat_message
 from links.zenoh_port import ZenohConfig, ZenohPort
@@ -65,7 +67,40 @@ def _demo(out: Path, *extra: str) -> dict[str, Any]:
     assert "AUV acoustic transmissions" in result.stdout
     report: dict[str, Any] = json.loads((out / "report.json").read_text())
     check_demo_map(out, beacons=report["beacons_deployed"] > 0)
+    check_recording(out)
     return report
+
+
+def check_recording(out: Path) -> None:
+    """The demo's flight recording, read with the mcap package: every channel in its schema, as many
+    messages as the gateway counted; and ``auvgw replay`` of it gives the recorded estimates exactly."""
+    summary = json.loads((out / "gateway_summary.json").read_text())
+    counters, links = summary["counters"], summary["links"]["counters"]
+    (path,) = summary["recording"]["files"]
+    with open(path, "rb") as f:
+        mcap_summary = make_reader(f).get_summary()
+    assert mcap_summary is not None and mcap_summary.statistics is not None
+    schemas = {c.topic: mcap_summary.schemas[c.schema_id] for c in mcap_summary.channels.values()}
+    counts = {c.topic: mcap_summary.statistics.channel_message_counts.get(c.id, 0)
+              for c in mcap_summary.channels.values()}
+    for topic, name, encoding in (("/nav/fix", "foxglove.LocationFix", "protobuf"),
+                                  ("/nav/pose", "foxglove.PoseInFrame", "protobuf"),
+                                  ("/log", "foxglove.Log", "protobuf"), ("/plan/map", "foxglove.GeoJSON", "protobuf"),
+                                  ("/can/frames", "auvgw.CanFrame", "jsonschema"),
+                                  ("/nav/estimate", "auvgw.NavEstimate", "jsonschema"),
+                                  ("/gateway/status", "auvgw.GatewayStatus", "jsonschema")):
+        assert (schemas[topic].name, schemas[topic].encoding) == (name, encoding), topic
+    assert counts["/can/frames"] == counters["can_frames"]
+    assert counts["/nav/estimate"] == counts["/nav/fix"] == counts["/nav/pose"] == counters["nav_published"]
+    assert counts.get("/usbl/pings", 0) == counters.get("usbl_pings", 0)
+    for vehicle in ("auv", "usv"):
+        for way in ("rx", "tx"):
+            assert counts[f"/mavlink/{vehicle}/{way}"] == links[f"{vehicle}_{way}"], (vehicle, way)
+    assert counts["/gateway/status"] >= 1 and counts["/log"] >= 1
+    replayed = run_replay([Path(path)], out / "replay", [])
+    assert replayed["ended"]["complete"] is True
+    assert replayed["compared_estimates"] == replayed["recorded_estimates"] == counters["nav_published"]
+    assert replayed["max_position_difference_m"] <= 1e-9
 
 
 # run_report.run_figure's colours
