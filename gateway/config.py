@@ -63,6 +63,10 @@ class SensorTimeConfig:
     max_delay_s: float = 300.0  # a frame older than this on arrival is refused (mission seconds)
     max_skew_s: float = 1.0  # a frame may seem to come this far from the future (clock skew)
     stale_s: float = 2.0  # without a sensor frame for this long (mission s) the CAN link is stale
+    # Frames are fused in time-of-validity order once sensor time is this far past them, so that a
+    # sensor behind a slower path (a driver process, a gateway on TCP) is not late against one on
+    # the bus: each estimate comes this much later. 0: fused as they come.
+    reorder_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -221,7 +225,8 @@ def _sensor_time(r: Reader) -> SensorTimeConfig:
         rate_hz=rates,
         max_delay_s=r.number("max_delay_s", 300.0, lo=0.0, hi=86400.0, lo_open=True),
         max_skew_s=r.number("max_skew_s", 1.0, lo=0.0, hi=3600.0),
-        stale_s=r.number("stale_s", 2.0, lo=0.0, hi=3600.0, lo_open=True))
+        stale_s=r.number("stale_s", 2.0, lo=0.0, hi=3600.0, lo_open=True),
+        reorder_s=r.number("reorder_s", 0.0, lo=0.0, hi=10.0))
     r.check_unknown()
     return config
 

@@ -209,6 +209,11 @@ async def spawn(name: str, args: list[str], log_dir: Path) -> ManagedProcess:
     return managed
 
 
+# Sensor time the gateway waits before fusing, with the DVL behind its driver: more than the driver's
+# lag behind the IMU frames sim_vehicle puts on the bus directly (tenths of a second of mission time).
+DRIVER_REORDER_S = 1.0
+
+
 @dataclass
 class SystemConfig:
     """What the launcher writes for one run: every process's configuration."""
@@ -317,6 +322,9 @@ class SystemConfig:
                             # the mission time this process has heard of, and more while a progress
                             # report is on its way: arrival says little there, so the bound is loose
                             "max_skew_s": 30.0 if self.lockstep else 1.0,
+                            # the DVL behind its driver (a process, TCP) comes later than the IMU on
+                            # the bus: fused in time order, a driver's lag is not a late frame
+                            "reorder_s": DRIVER_REORDER_S if self.devices == "real-protocols" else 0.0,
                             "rate_hz": {"IMU_RATE": s.sensors.imu_rate_hz, "IMU_ATTITUDE": s.sensors.imu_rate_hz,
                                         "DVL_VELOCITY": s.sensors.dvl_rate_hz,
                                         "DVL_STATUS": s.sensors.dvl_rate_hz, "DEPTH": 1.0}},

@@ -12,6 +12,7 @@ the recorded estimates exactly.
 
 from __future__ import annotations
 
+import heapq
 import logging
 import math
 from collections import Counter
@@ -49,8 +50,8 @@ class RawFrame:
 class FrameOutcome:
     """What became of one CAN frame."""
 
-    outcome: str  # "fused", or the counter it was rejected under
-    states: list[NavState]
+    outcome: str  # "accepted" (to be fused in time order), or the counter it was rejected under
+    states: list[NavState]  # the filter steps the frames it released closed
     name: str = ""  # the frame's DBC name, once decoded
     frame: can_frames.SensorFrame | None = None
     time: float | None = None  # its time of validity, once timed
@@ -77,6 +78,10 @@ class Navigation:
         self.plausibility = Plausibility(PlausibilityLimits.for_vehicle(
             v.cruise_speed_mps, math.radians(v.max_turn_rate_dps), v.water_depth_m))
         self.fusion: Fusion | None = None
+        # frames timed and checked, waiting for sensor time to pass them by reorder_s: (t, seq, frame)
+        self._pending: list[tuple[float, int, can_frames.SensorFrame]] = []
+        self._seq = 0
+        self.heard_until = -math.inf  # the latest time of validity of a timed frame: done up to here
         self.planned_beacons = {b.beacon_id for b in plan.beacons}
         self.deployed: dict[int, Beacon] = {}
 
@@ -97,13 +102,24 @@ class Navigation:
             return self._rejected("can_untimed", f"{name}: {timed.reason}", name, frame)
         self.counters["can_lost"] += timed.lost
         t = timed.time
+        self.heard_until = max(self.heard_until, t)
         reason = self.plausibility.check(frame, t)
         if reason is not None:
             return self._rejected("can_implausible", f"{name}: {reason}", name, frame, t)
-        if self.fusion is None:
-            self.fusion = self._start_fusion(t)
-        states = self.fusion.on_frame(frame, t)  # counts a frame its step has passed as late
-        return FrameOutcome("fused", states, name, frame, t)
+        heapq.heappush(self._pending, (t, self._seq, frame))
+        self._seq += 1
+        return FrameOutcome("accepted", self._release(), name, frame, t)
+
+    def _release(self) -> list[NavState]:
+        """Fuse, oldest first, every pending frame sensor time has passed by ``reorder_s``."""
+        states: list[NavState] = []
+        horizon = self.heard_until - self.settings.sensor_time.reorder_s
+        while self._pending and self._pending[0][0] <= horizon:
+            t, _, frame = heapq.heappop(self._pending)
+            if self.fusion is None:
+                self.fusion = self._start_fusion(t)
+            states += self.fusion.on_frame(frame, t)  # counts a frame its step has passed as late
+        return states
 
     def _rejected(self, kind: str, reason: object, name: str = "", frame: can_frames.SensorFrame | None = None,
                   t: float | None = None) -> FrameOutcome:

@@ -277,7 +277,7 @@ class Gateway:
         if result.time is not None:
             # Only now, with the estimate published and the autopilot fed: in lockstep the vehicle
             # must not run on past a navigation feed it is owed (reporting first made a run's error 2x).
-            self.clock.report("can", result.time)
+            self.clock.report("can", self.nav.heard_until)
 
     async def _usbl_loop(self, sub: Subscription) -> None:
         while True:

@@ -70,7 +70,7 @@ CAN_FRAMES = _json_channel("/can/frames", "auvgw.CanFrame", {
     "is_extended_id": _BOOL, "is_remote_frame": _BOOL, "is_error_frame": _BOOL,
     "bus_timestamp_s": {"type": "number", "description": "the bus's receive time (wall clock)"},
     "arrival_s": {"type": "number", "description": "mission time of arrival: the replay's input"},
-    "outcome": {"type": "string", "description": "fused, or the counter it was rejected under"},
+    "outcome": {"type": "string", "description": "accepted, or the counter it was rejected under"},
     "name": _TEXT, "time_of_validity_s": _OPT_NUMBER, "decoded": {"type": ["object", "null"]},
 }, ("arbitration_id", "data", "arrival_s", "outcome"))
 _PAYLOAD = {"payload": {"type": "string", "description": "the Zenoh payload, base64: the replay's input"},
