@@ -35,10 +35,9 @@ def _burn() -> None:
         pass
 
 
-def run_demo(out: Path, realtime: bool) -> dict[str, Any]:
-    cmd = [sys.executable, "-m", "gateway.cli", "demo", "--out", str(out), "--no-progress"]
-    if realtime:
-        cmd.append("--realtime")
+def run_demo(out: Path, *extra: str) -> dict[str, Any]:
+    """One ``auvgw demo`` (no live view) into ``out``; its figures of FIELDS."""
+    cmd = [sys.executable, "-m", "gateway.cli", "demo", "--out", str(out), "--no-progress", "--no-foxglove", *extra]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     report_path = out / "report.json"
     if not report_path.exists():
@@ -64,7 +63,7 @@ def main() -> int:
                     b.start()
             began = time.monotonic()
             try:
-                row = run_demo(args.out / f"{load}_{i}", args.realtime)
+                row = run_demo(args.out / f"{load}_{i}", *(["--realtime"] if args.realtime else []))
             finally:
                 for b in burners:
                     b.terminate()
