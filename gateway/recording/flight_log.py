@@ -24,11 +24,12 @@ shares), the order the gateway handled things is the order in the file.
 from __future__ import annotations
 
 import base64
+import functools
 import json
 import logging
 import math
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any, Protocol
 
 import foxglove.messages as fm
@@ -158,6 +159,17 @@ def _json(value: Any) -> Any:
     return value
 
 
+@functools.cache
+def _field_names(cls: type[Any]) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
+
+
+def _frame_fields(frame: Any) -> dict[str, Any]:
+    """A decoded frame's fields (numbers and flags, finite by the codec), without asdict's deep copy:
+    this runs for every frame on the bus."""
+    return {name: getattr(frame, name) for name in _field_names(type(frame))}
+
+
 def _dumps(message: dict[str, Any]) -> bytes:
     return json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
 
@@ -197,7 +209,7 @@ class FlightLog:
             "is_remote_frame": raw.is_remote_frame, "is_error_frame": raw.is_error_frame,
             "bus_timestamp_s": bus_timestamp, "arrival_s": arrival, "outcome": result.outcome,
             "name": result.name, "time_of_validity_s": result.time,
-            "decoded": None if result.frame is None else _json(asdict(result.frame))}, arrival)
+            "decoded": None if result.frame is None else _frame_fields(result.frame)}, arrival)
 
     def usbl_ping(self, payload: bytes, outcome: str, t: float) -> None:
         self._write_json(USBL_PINGS, _payload_record(payload, outcome), t)
