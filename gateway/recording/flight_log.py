@@ -24,7 +24,6 @@ shares), the order the gateway handled things is the order in the file.
 from __future__ import annotations
 
 import base64
-import functools
 import json
 import logging
 import math
@@ -159,15 +158,16 @@ def _json(value: Any) -> Any:
     return value
 
 
-@functools.cache
-def _field_names(cls: type[Any]) -> tuple[str, ...]:
-    return tuple(f.name for f in fields(cls))
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
 
 
 def _frame_fields(frame: Any) -> dict[str, Any]:
     """A decoded frame's fields (numbers and flags, finite by the codec), without asdict's deep copy:
     this runs for every frame on the bus."""
-    return {name: getattr(frame, name) for name in _field_names(type(frame))}
+    names = _FIELD_NAMES.get(type(frame))
+    if names is None:
+        names = _FIELD_NAMES[type(frame)] = tuple(f.name for f in fields(frame))
+    return {name: getattr(frame, name) for name in names}
 
 
 def _dumps(message: dict[str, Any]) -> bytes:
