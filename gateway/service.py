@@ -129,7 +129,7 @@ class Gateway:
                     sinks.append(self.live_view)
             self.flight = FlightLog(sinks)
             self.alarms.listeners.append(self.flight.alarm)
-            records = LogRecords(self.flight, lambda: self.clock.now())
+            records = LogRecords(self.flight, lambda: self.clock.now(), asyncio.get_running_loop())
             logging.getLogger().addHandler(records)
             try:
                 summary = await self._run(stop)

@@ -23,11 +23,13 @@ shares), the order the gateway handled things is the order in the file.
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import json
 import logging
 import math
-from collections.abc import Iterable
+import threading
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Protocol
 
@@ -253,14 +255,22 @@ class FlightLog:
 
 
 class LogRecords(logging.Handler):
-    """The gateway's log lines (INFO and up) into the flight log, at mission time."""
+    """The process's log lines (INFO and up) into the flight log, at mission time.
 
-    def __init__(self, flight: FlightLog, now: Any) -> None:
+    The sinks are not thread-safe and libraries log from their own threads (python-can's
+    notifier, Zenoh's callbacks): a record from another thread is handed to the event loop's.
+    """
+
+    def __init__(self, flight: FlightLog, now: Callable[[], float], loop: asyncio.AbstractEventLoop) -> None:
         super().__init__(logging.INFO)
-        self.flight, self.now = flight, now
+        self.flight, self.now, self.loop = flight, now, loop
+        self.thread = threading.get_ident()
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
-            self.flight.log(record, self.now())
+            if record.thread == self.thread:
+                self.flight.log(record, self.now())
+            elif not self.loop.is_closed():
+                self.loop.call_soon_threadsafe(self.flight.log, record, self.now())
         except Exception:  # a log line must never take the gateway down
             self.handleError(record)

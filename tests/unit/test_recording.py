@@ -52,7 +52,8 @@ def _record(plan, folder: Path, max_file_mb: float,  # type: ignore[no-untyped-d
     """A straight run from the launch point at 2 m/s past a beacon, a ping a second while in range:
     recorded as the gateway records it (each input, then the estimates it gave)."""
     # the sensors count on clocks of their own, whose offset the gateway estimates from the arrivals
-    config = parse_config({"version": 1, "vehicle_id": "auv1", "plan": "plan.json", "sensor_time": {"sync": "estimate"}})
+    config = parse_config({"version": 1, "vehicle_id": "auv1", "plan": "plan.json",
+                           "sensor_time": {"sync": "estimate"}})
     nav = Navigation(plan, config.navigation, lambda kind, reason: None, lambda kind, message: None, Counter())
     frame = LocalFrame(*plan.origin)
     published: dict[float, tuple[float, float]] = {}
@@ -193,3 +194,40 @@ def test_something_that_is_not_a_recording_is_named(tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
     with pytest.raises(ReplayError, match="no flight"):
         recording_files([tmp_path / "empty"])
+
+
+def test_log_records_from_another_thread_are_written_on_the_event_loops() -> None:
+    """The recorder is not thread-safe; python-can and Zenoh log from threads of their own."""
+    import asyncio
+    import logging
+    import threading
+
+    from gateway.recording.flight_log import LOG, Channel, LogRecords
+
+    class Sink:
+        def __init__(self) -> None:
+            self.writes: list[tuple[str, int]] = []
+
+        def write(self, channel: Channel, data: bytes, log_time_ns: int) -> None:
+            self.writes.append((channel.topic, threading.get_ident()))
+
+    async def main() -> tuple[Sink, int]:
+        sink = Sink()
+        handler = LogRecords(FlightLog([sink]), lambda: 12.5, asyncio.get_running_loop())
+        logger = logging.getLogger("test.recording.threads")
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+        written = asyncio.Event()
+        try:
+            logger.info("from the loop")
+            worker = threading.Thread(target=lambda: logger.warning("from a library thread"))
+            worker.start()
+            worker.join()
+            asyncio.get_running_loop().call_soon(written.set)  # after the hand-off queued before it
+            await written.wait()
+        finally:
+            logger.removeHandler(handler)
+        return sink, threading.get_ident()
+
+    sink, loop_thread = asyncio.run(main())
+    assert sink.writes == [(LOG.topic, loop_thread), (LOG.topic, loop_thread)]
