@@ -210,8 +210,10 @@ async def spawn(name: str, args: list[str], log_dir: Path) -> ManagedProcess:
 
 
 # Sensor time the gateway waits before fusing, with the DVL behind its driver: more than the driver's
-# lag behind the IMU frames sim_vehicle puts on the bus directly (tenths of a second of mission time).
-DRIVER_REORDER_S = 1.0
+# lag behind the IMU frames sim_vehicle puts on the bus directly. In lockstep the gateway reports as
+# done only what every sensor has delivered (service.StreamProgress), so the simulation runs at most
+# a window and a quantum (0.75 s) past the DVL's last frame plus its period (0.2 s): under 1 s.
+DRIVER_REORDER_S = 1.5
 
 
 @dataclass

@@ -90,6 +90,32 @@ def recording_metadata(config: GatewayConfig, plan: Plan) -> dict[str, str]:
             "navigation": json.dumps(config.navigation.to_dict())}
 
 
+class StreamProgress:
+    """How far in sensor time the gateway has every CAN input: what it reports as done in lockstep.
+
+    A sensor behind a slower path (the DVL behind its driver) lags the others; reporting the
+    latest frame of any sensor would let the simulation run on past frames still on their way,
+    which then come late. So each sensor stream is done up to its latest time of validity plus
+    one sample period (its next sample cannot be older), and the gateway up to the least of
+    them. A stream silent for ``silent_s`` of wall time (a sensor failed, a driver died) stops
+    counting, so that it cannot hold the run for ever; it counts again when it speaks.
+    """
+
+    def __init__(self, rate_hz: dict[str, float], silent_s: float = 2.0) -> None:
+        self.period_s = {name: 1.0 / rate for name, rate in rate_hz.items()}
+        self.silent_s = silent_s
+        self._latest: dict[str, tuple[float, float]] = {}  # name -> (time of validity, wall time heard)
+
+    def heard(self, name: str, t: float, wall: float) -> None:
+        latest = self._latest.get(name)
+        self._latest[name] = (t if latest is None else max(t, latest[0]), wall)
+
+    def complete_until(self, wall: float) -> float:
+        live = [t + self.period_s.get(name, 0.0) for name, (t, heard) in self._latest.items()
+                if wall - heard <= self.silent_s]
+        return min(live, default=math.inf)
+
+
 class Gateway:
     def __init__(self, config: GatewayConfig, plan: Plan, clock_config: ClockConfig) -> None:
         self.config = config
@@ -103,6 +129,7 @@ class Gateway:
         self.nav = Navigation(plan, config.navigation, self.reject,
                               lambda kind, message: self.alarms.raise_(kind, message, self.clock.now()), self.counters)
         self._can_heard = -math.inf
+        self.streams = StreamProgress(config.navigation.sensor_time.rate_hz)
         self.last_state: NavState | None = None
         self.monitors = {name: LinkMonitor(name, limits) for name, limits in LINK_LIMITS.items()}
         self.vehicles: dict[str, VehicleAgent] = {}
@@ -277,7 +304,8 @@ class Gateway:
         if result.time is not None:
             # Only now, with the estimate published and the autopilot fed: in lockstep the vehicle
             # must not run on past a navigation feed it is owed (reporting first made a run's error 2x).
-            self.clock.report("can", self.nav.heard_until)
+            self.streams.heard(result.name, result.time, time.monotonic())
+            self.clock.report("can", min(self.nav.heard_until, self.streams.complete_until(time.monotonic())))
 
     async def _usbl_loop(self, sub: Subscription) -> None:
         while True:

@@ -84,3 +84,24 @@ def test_a_window_longer_than_the_lag_fuses_the_same_estimates_as_an_in_order_fe
     assert len(in_order) - 1 <= len(lagged) <= len(in_order)
     for a, b in zip(in_order, lagged, strict=False):
         assert (a.time, a.x, a.y, a.theta) == (b.time, b.x, b.y, b.theta)
+
+
+def test_in_lockstep_the_gateway_is_done_only_up_to_the_sensor_that_lags() -> None:
+    """What the gateway reports as done: the least of each stream's latest time plus its period,
+    a stream silent for 2 s of wall time no longer holding the run."""
+    from gateway.service import StreamProgress
+
+    streams = StreamProgress({"IMU_RATE": 10.0, "DVL_VELOCITY": 5.0, "DEPTH": 1.0})
+    assert streams.complete_until(0.0) == math.inf  # nothing heard: nothing to wait for
+    streams.heard("IMU_RATE", 100.0, wall=0.0)
+    streams.heard("DEPTH", 99.5, wall=0.0)  # 1 Hz: its next sample is at 100.5 at the earliest
+    streams.heard("DVL_VELOCITY", 99.2, wall=0.0)  # behind its driver
+    assert streams.complete_until(0.5) == pytest.approx(99.4)
+    streams.heard("DVL_VELOCITY", 99.0, wall=0.6)  # an older frame (reordered) moves nothing back
+    assert streams.complete_until(0.6) == pytest.approx(99.4)
+    streams.heard("DVL_VELOCITY", 100.0, wall=0.7)
+    assert streams.complete_until(0.7) == pytest.approx(100.1)  # now the IMU is the least
+    streams.heard("IMU_RATE", 104.0, wall=3.0)
+    streams.heard("DEPTH", 103.5, wall=3.0)
+    # the DVL has been silent for 2.3 s of wall time: it no longer holds the others
+    assert streams.complete_until(3.0) == pytest.approx(104.1)
