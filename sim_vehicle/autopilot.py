@@ -4,8 +4,9 @@ Behaves like ArduPilot where clients care: heartbeat from component 1 with
 ``MAV_AUTOPILOT_ARDUPILOTMEGA`` and the vehicle's MAV_TYPE, AUTOPILOT_VERSION
 with MISSION_INT capability, the mission protocol (``MissionReceiver``),
 arm / mode / mission start with COMMAND_ACK, MISSION_CURRENT (with total and
-mission_state) and MISSION_ITEM_REACHED while a mission runs. Item 0 is home
-and is not flown. Used by both simulators (the USV is a vehicle too).
+mission_state) and MISSION_ITEM_REACHED while a mission runs, GLOBAL_POSITION_INT
+at 1 Hz once the simulator gives a position. Item 0 is home and is not flown.
+Used by both simulators (the USV is a vehicle too).
 """
 
 from __future__ import annotations
@@ -63,6 +64,8 @@ class MavlinkVehicle:
         self.completed = False
         self.silent_until = 0.0  # rebooting: no heartbeat, no answer, until then (wall)
         self._prev_xy: tuple[float, float] | None = None
+        self._position: tuple[float, float] | None = None  # the last one advance() was given
+        self._booted = time.monotonic()
 
     # -- link tasks -----------------------------------------------------------------
     async def run(self) -> None:
@@ -87,6 +90,7 @@ class MavlinkVehicle:
             self.link.send(mavlink.MAVLink_heartbeat_message(
                 self.mav_type, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.custom_mode, state, 3))
             self.send_mission_current()
+            self._send_position()
             await asyncio.sleep(1.0)
 
     async def _protocol_timer(self) -> None:
@@ -220,11 +224,22 @@ class MavlinkVehicle:
             self._reached(self.current)
         return None
 
+    def _send_position(self) -> None:
+        """GLOBAL_POSITION_INT, as ArduPilot streams it (what a ground station, or the gateway's map,
+        shows); at the heartbeat's 1 Hz, and only once the simulator has given a position."""
+        if self._position is None:
+            return
+        lat, lon = self.frame.to_geo(*self._position)
+        self.link.send(mavlink.MAVLink_global_position_int_message(
+            round((time.monotonic() - self._booted) * 1000) % 2**32, round(lat * 1e7), round(lon * 1e7),
+            0, 0, 0, 0, 0, 65535))  # altitude, velocity and heading not simulated: 0 and "unknown"
+
     def previous_xy(self) -> tuple[float, float] | None:
         return self._prev_xy
 
     def advance(self, position: tuple[float, float]) -> None:
         """Call with the autopilot's position estimate; steps past reached waypoints."""
+        self._position = position
         target = self.target()
         if target is None:
             return

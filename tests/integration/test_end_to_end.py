@@ -97,6 +97,7 @@ def check_recording(out: Path) -> None:
         for way in ("rx", "tx"):
             assert counts[f"/mavlink/{vehicle}/{way}"] == links[f"{vehicle}_{way}"], (vehicle, way)
     assert counts["/gateway/status"] >= 1 and counts["/log"] >= 1
+    assert counts["/usv/fix"] >= 1  # the boat's position, from its GLOBAL_POSITION_INT, for the map
     replayed = run_replay([Path(path)], out / "replay", [])
     assert replayed["ended"]["complete"] is True
     assert replayed["compared_estimates"] == replayed["recorded_estimates"] == counters["nav_published"]
