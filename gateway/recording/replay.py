@@ -20,6 +20,7 @@ where it ended.
 from __future__ import annotations
 
 import base64
+import binascii
 import csv
 import json
 import logging
@@ -164,6 +165,17 @@ class Replay:
         elif topic == ESTIMATES.topic:
             self.result.recorded[float(body["time"])] = (float(body["x"]), float(body["y"]))
 
+    def _take(self, topic: str, data: bytes, index: int) -> None:
+        """One recorded input or estimate; a damaged one is counted and skipped, the rest replayed."""
+        try:
+            self._message(topic, json.loads(data))
+        except ReplayError:
+            raise
+        except (KeyError, TypeError, ValueError, binascii.Error) as exc:
+            self.result.outcomes["damaged record"] += 1
+            if self.result.outcomes["damaged record"] <= 5:
+                log.warning("message %d on %s is damaged, skipped: %s: %s", index, topic, type(exc).__name__, exc)
+
     def read(self, path: Path) -> None:
         """One part of the recording, up to its end or its cut."""
         ended = Ended(complete=False, file=str(path), reason="cut: the file ends inside a record "
@@ -185,7 +197,7 @@ class Replay:
                         ended.last_log_time_s = record.log_time * 1e-9
                         topic = channels.get(record.channel_id, "")
                         if topic in wanted:
-                            self._message(topic, json.loads(record.data))
+                            self._take(topic, record.data, ended.messages)
                     elif isinstance(record, Footer):
                         ended.complete, ended.reason = True, "end of recording"
             except (McapError, struct.error, EOFError) as exc:

@@ -16,8 +16,10 @@ from pathlib import Path
 import can
 import pytest
 from mcap.exceptions import McapError
-from mcap.records import Message, Metadata
+from mcap.records import Channel as McapChannel
+from mcap.records import Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
 
 from gateway.config import NavigationSettings, RecordingConfig, parse_config
 from gateway.nav.filter import NavState
@@ -231,3 +233,35 @@ def test_log_records_from_another_thread_are_written_on_the_event_loops() -> Non
 
     sink, loop_thread = asyncio.run(main())
     assert sink.writes == [(LOG.topic, loop_thread), (LOG.topic, loop_thread)]
+
+
+def test_a_damaged_record_is_counted_and_skipped_and_the_rest_replayed(plan, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    recorder, _ = _record(plan, tmp_path / "rec", max_file_mb=100.0, seconds=20.0)
+    clean = run_replay(recorder.files, tmp_path / "clean", [])
+    # the same recording with one IMU frame's record damaged: its JSON cut, as a bad disk might leave it
+    damaged = tmp_path / "damaged" / recorder.files[0].name
+    damaged.parent.mkdir()
+    with recorder.files[0].open("rb") as src, damaged.open("wb") as out:
+        writer = Writer(out)
+        writer.start()
+        ids: dict[int, int] = {}
+        cut = False
+        for record in StreamReader(src).records:
+            if isinstance(record, Metadata):
+                writer.add_metadata(record.name, dict(record.metadata))
+            elif isinstance(record, Schema):
+                writer.register_schema(record.name, record.encoding, record.data)
+            elif isinstance(record, McapChannel):
+                ids[record.id] = writer.register_channel(record.topic, record.message_encoding, record.schema_id)
+            elif isinstance(record, Message):
+                data = record.data
+                if not cut and b'"arbitration_id":256' in data and record.log_time > 10_000_000_000:
+                    data, cut = data[: len(data) // 2], True
+                writer.add_message(ids[record.channel_id], record.log_time, data, record.publish_time)
+        writer.finish()
+    report = run_replay([damaged], tmp_path / "out", [])
+    assert cut and report["outcomes"]["damaged record"] == 1
+    assert report["inputs"]["/can/frames"] == clean["inputs"]["/can/frames"] - 1
+    assert report["compared_estimates"] == clean["compared_estimates"]
+    # one IMU rate sample fewer (the held rate is the same: a straight run) changes nothing
+    assert report["max_position_difference_m"] == 0.0
