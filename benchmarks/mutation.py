@@ -51,7 +51,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # Module -> its fast unit tests (no processes, no sockets).
 _NAV_FUSION = ["tests/unit/test_filter_fusion.py", "tests/unit/test_fusion_recovery.py",
-               "tests/unit/test_fusion_terms.py"]
+               "tests/unit/test_fusion_terms.py", "tests/unit/test_filter_terms.py"]
 TESTS: dict[str, list[str]] = {
     "protocols/mission.py": ["tests/unit/test_mission_protocol.py"],
     "protocols/can_frames.py": ["tests/unit/test_can_frames.py"],
@@ -69,22 +69,44 @@ TESTS: dict[str, list[str]] = {
     "gateway/evaluation/metrics.py": ["tests/unit/test_evaluation_metrics.py"],
 }
 
-# (module, line, mutation) -> why no test can tell the mutant from the original.
-EQUIVALENT: dict[tuple[str, int, str], str] = {
-    ("gateway/evaluation/metrics.py", 21, "Constant: 1e-12 -> 2e-12"):
+# (module, line, column, mutation) -> why no test can tell the mutant from the original.
+EQUIVALENT: dict[tuple[str, int, int, str], str] = {
+    ("gateway/evaluation/metrics.py", 21, 12, "Constant: 1e-12 -> 2e-12"):
         "_ROUNDING only absorbs round-off of a fraction equal to 1 - delta; 1e-12 or 2e-12, both are far "
         "above that round-off (1e-16) and far below any real difference between two fractions",
-    ("gateway/evaluation/metrics.py", 171, "Constant: 1 -> 2"):
+    ("gateway/evaluation/metrics.py", 171, 71, "Constant: 1 -> 2"):
         "reshape(-1) -> reshape(-2): numpy >= 2 takes any negative size as the one unknown dimension",
-    ("gateway/evaluation/metrics.py", 175, "Constant: 1 -> 2"):
+    ("gateway/evaluation/metrics.py", 175, 56, "Constant: 1 -> 2"):
         "reshape(-1) -> reshape(-2): numpy >= 2 takes any negative size as the one unknown dimension",
-    ("protocols/mission.py", 432, "Constant: 0 -> 1"):
+    **{("gateway/nav/filter.py", line, column, "Constant: False -> True"):
+       f"the open-lower-bound flag of an int field ({name}): Reader.dataclass reads int fields with "
+       "Reader.integer, whose bounds are always closed, and ignores the flag"
+       for line, column, name in ((106, 41, "heading_reset_after"), (107, 90, "converged_after"),
+                                  (110, 43, "position_reset_after"), (111, 33, "nis_window"))},
+    ("gateway/nav/sensor_time.py", 674, 19, "Constant: True -> False"):
+        "_consistent with an empty run: False sends _reject to its 'start a new run' branch, which sets the "
+        "run to [_Candidate(raw, raw or count, arrival)], the very candidate the 'consistent' branch would "
+        "append to the empty run (and one frame never reaches resync_frames >= 2)",
+    ("gateway/nav/fusion.py", 221, 18, "Constant: True -> False"):
+        "_ImpliedFix is private and never assigned to after construction (nor hashed: it holds arrays), "
+        "so frozen=False changes nothing",
+    ("gateway/nav/fusion.py", 251, 75, "Constant: True -> False"):
+        "zip(weights, run, strict=...): weights is built from run, one per entry, so they never differ in length",
+    ("gateway/nav/fusion.py", 252, 103, "Constant: True -> False"):
+        "zip(weights, run, strict=...): weights is built from run, one per entry, so they never differ in length",
+    ("gateway/nav/fusion.py", 621, 16, "BinOp: - -> +"):
+        "dead branch: k is None only if no step of the compass run is in the history, but the run's last "
+        "step is the one just closed, appended to the history before _after_compass runs",
+    ("protocols/mission.py", 432, 22, "Constant: 0 -> 1"):
         "MissionSender.__init__'s _count is never read before download() sets it to 0 again (and "
         "MISSION_COUNT to the vehicle's count): only the download handlers read it",
-    ("gateway/evaluation/coverage.py", 193, "Compare: >= -> >"):
+    ("gateway/evaluation/coverage.py", 192, 25, "Compare: >= -> >"):
         "only a step whose mean ping line is at exactly 45 deg to the grid differs (which axis it is scanned "
         "along); the footprint model allows either (module docstring: a centre on such a line may fall to "
         "either side), so a test may not prefer one",
+    ("gateway/evaluation/coverage.py", 193, 79, "Compare: >= -> >"):
+        "the sign along axis 1 is only used where |smy| > |smx| >= 0 (step_axis, the line above), so smy is "
+        "never 0 there and smy >= 0 is smy > 0",
 }
 
 _COMPARE = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
@@ -103,6 +125,7 @@ class Mutant:
     module: str
     index: int  # the index-th mutable node in walk order
     line: int
+    column: int  # two mutants of one kind on one line (a table row) differ here
     description: str
 
 
@@ -173,7 +196,7 @@ def _sites(source: str) -> list[tuple[ast.AST, str, ast.AST]]:
 
 def enumerate_mutants(module: str) -> list[Mutant]:
     source = (ROOT / module).read_text()
-    return [Mutant(module, i, getattr(node, "lineno", 0), f"{type(node).__name__}: {d}")
+    return [Mutant(module, i, getattr(node, "lineno", 0), getattr(node, "col_offset", 0), f"{type(node).__name__}: {d}")
             for i, (node, d, _) in enumerate(_sites(source))]
 
 
@@ -242,6 +265,10 @@ def main(argv: list[str] | None = None) -> int:
             if not ok:
                 raise SystemExit(f"{module}: its tests fail unmutated ({' '.join(tests)}): fix that first\n{output}")
             mutants = enumerate_mutants(module)
+            places = {(m.module, m.line, m.column, m.description) for m in mutants}
+            for key in EQUIVALENT:
+                if key[0] == module and key not in places:  # the module changed under it: recheck by hand
+                    print(f"    stale EQUIVALENT entry, no such mutant: {key}", flush=True)
             if args.index:
                 mutants = [m for m in mutants if m.index in set(args.index)]
             elif args.sample and len(mutants) > args.sample:
@@ -250,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
             original = (scratch / module).read_text()
             killed, survivors, equivalent, spent = 0, [], 0, 0.0
             for m in mutants:
-                if (m.module, m.line, m.description) in EQUIVALENT:
+                if (m.module, m.line, m.column, m.description) in EQUIVALENT:
                     equivalent += 1
                     continue
                 (scratch / module).write_text(mutated_source(module, m.index))
@@ -270,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{share:6.1%} {per:8.1f}", flush=True)
             if args.list_survivors:
                 for m in survivors:
-                    print(f"    survived {m.module}:{m.line} #{m.index} {m.description}", flush=True)
+                    print(f"    survived {m.module}:{m.line}:{m.column} #{m.index} {m.description}", flush=True)
             key = module.removesuffix(".py").replace("/", "_").removeprefix("gateway_").removeprefix("protocols_")
             figures[f"killed_share_{key}"] = round(share, 4)
             figures[f"mutants_scored_{key}"] = scored

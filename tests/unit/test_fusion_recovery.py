@@ -301,6 +301,10 @@ def test_consistent_rejected_fixes_after_a_jump_reset_the_position_once() -> Non
     edge = first_time(run, lambda s: not run.degraded(s), after=second)
     assert all(run.degraded(s) for s in run.states if second <= s.time < edge)
     assert any(Degraded.POSITION_RESET in run.reasons[s.time] for s in run.states if second <= s.time < edge)
+    # the reset waits for rejections spanning the default 20 s (position_reset_min_span_s), and no longer:
+    # one fix a second are rejected from the jump on
+    reset = first_time(run, lambda s: Degraded.POSITION_RESET in run.reasons[s.time], after=jump_at)
+    assert jump_at + 20.0 <= reset <= jump_at + 25.0
     after = [s for s in run.states if s.time >= edge]
     assert after and all(run.position_error(s) < 10.0 and not run.degraded(s) for s in after)
     assert all(run.position_error(s) <= 3.0 * s.horizontal_sigma for s in after)

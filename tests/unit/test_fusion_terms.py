@@ -15,7 +15,7 @@ from scipy.stats import chi2
 
 from gateway.nav import models
 from gateway.nav.filter import FilterParams, NavFilter
-from gateway.nav.fusion import Beacon, Fusion
+from gateway.nav.fusion import Beacon, Degraded, Fusion
 from protocols.acoustic import UsblPing
 from protocols.can_frames import Depth, DvlVelocity, ImuAttitude, ImuRate, SensorFrame
 from protocols.geodesy import LocalFrame
@@ -188,3 +188,77 @@ def test_a_pass_by_one_beacon_cannot_average_its_constant_error_away() -> None:
     assert last > 0.4 * first
     # and it saturates: the last five fixes change the variance by little
     assert variances[-5] - last < 0.1 * first
+
+
+# --------------------------------------------------------------------------
+# a position reset and its reconvergence, fix by fix (issue 16: mutants of the counts)
+
+
+def _run_from_a_wrong_start(fixes: int, west: float = 400.0) -> list[tuple[float, int, bool, bool]]:
+    """A straight run north with an exact compass; the filter starts ``west`` m west of the truth with
+    a 1 m sigma; ``fixes`` noise-free pings, one a second (mid-step, fused at the step's end), from a
+    beacon 150 m east of the track. Per fix: (its time, position resets so far, accepted, degraded for
+    POSITION_RESET)."""
+    fusion = Fusion(0.0, -west, 0.0, PARAMS, t0=0.0, sigma_xy0=1.0)
+    lat, lon = FRAME.to_geo(0.0, 150.0)
+    bx, by = FRAME.to_local(lat, lon)
+    beacon = Beacon(7, bx, by, BEACON_DEPTH)
+    dz = BEACON_DEPTH - AUV_DEPTH
+    out = []
+    accepted = 0
+    for k in range(fixes * TICKS_PER_S + 1):
+        t = k / TICKS_PER_S
+        frames: list[SensorFrame] = [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
+                                     ImuAttitude(heading=0.0, roll=0.0, pitch=0.0, sample_count=k)]
+        if k % 2 == 0:
+            frames.append(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
+                                      sample_count=k // 2))
+        if k % TICKS_PER_S == 0:
+            frames.append(Depth(depth=AUV_DEPTH, sample_count=k // TICKS_PER_S))
+        for frame in frames:
+            fusion.on_frame(frame, t)
+        if k % TICKS_PER_S == 5:
+            dx, dy = bx - SPEED * t, by
+            slant = math.sqrt(dx * dx + dy * dy + dz * dz)
+            ping = UsblPing(beacon_id=7, beacon_lat=lat, beacon_lon=lon, beacon_depth=BEACON_DEPTH,
+                            tx_time=t - slant / PARAMS.usbl.sound_speed, rx_time=t,
+                            azimuth=math.atan2(dy, dx), elevation=math.asin(dz / slant), quality=1.0)
+            fusion.on_usbl(ping, beacon)
+            fusion.on_frame(ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k), t + 0.5)
+            now_accepted = fusion.counters["fixes_accepted"] > accepted
+            accepted = fusion.counters["fixes_accepted"]
+            out.append((t, fusion.counters["position_resets"], now_accepted,
+                        Degraded.POSITION_RESET in fusion.degraded_reasons()))
+    return out
+
+
+def test_the_position_resets_on_the_fix_that_spans_20_s_and_reconverges_on_the_fifth_accepted() -> None:
+    """FilterParams' promise: position_reset_after (15) rejected fixes agreeing with each other over
+    at least position_reset_min_span_s (20 s) reset the position; it is converged again after
+    converged_after (5) accepted fixes in a row."""
+    assert (PARAMS.position_reset_after, PARAMS.position_reset_min_span_s, PARAMS.converged_after) == (15, 20.0, 5)
+    run = _run_from_a_wrong_start(40)
+    first = run[0][0]
+    assert not any(r[2] for r in run[:20])  # 400 m off: rejected from the first fix on
+    reset = next(i for i, r in enumerate(run) if r[1] == 1)
+    assert run[reset][0] - first == 20.0  # the 21st fix: the first whose run spans 20 s (not 15 fixes, 14 s)
+    assert all(r[1] == 1 for r in run[reset:])  # once
+    after = run[reset + 1:]
+    assert all(r[2] for r in after)  # fused from the next fix on
+    assert [r[3] for r in after[:6]] == [True, True, True, True, False, False]
+
+
+def test_a_wide_heading_prior_in_a_gyro_gap_is_capped_at_a_resets_sigma() -> None:
+    """A heading sigma past a reset's (30 deg) means nothing to the unscented transform (NavFilter.
+    limit_heading_variance): a vehicle that dives with a 60 deg prior and no gyro yet reports 30 deg."""
+    fusion = Fusion(0.0, 0.0, 0.0, PARAMS, t0=0.0, sigma_theta0=math.radians(60.0))
+    states = []
+    for k in range(3 * TICKS_PER_S + 1):
+        t = k / TICKS_PER_S
+        if k % 2 == 0:  # the DVL alone: no gyro, no compass
+            states += fusion.on_frame(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
+                                                  sample_count=k // 2), t)
+    assert len(states) == 3
+    for s in states:
+        assert math.sqrt(s.covariance[2, 2]) == pytest.approx(PARAMS.heading_reset_sigma_rad, rel=1e-9)
+    assert PARAMS.heading_reset_sigma_rad == pytest.approx(math.radians(30.0))

@@ -251,3 +251,34 @@ def test_bad_calls() -> None:
         Plausibility().check(rate(), math.nan)
     with pytest.raises(TypeError, match="cannot check"):
         Plausibility().check("IMU_RATE", 0.0)  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------
+# issue 16: mutants of plausibility.py that the relative tests above let through
+
+
+def test_the_defaults_are_the_documented_small_auv_limits() -> None:
+    """The numbers PlausibilityLimits' docstring promises (the tests above are relative to the
+    defaults, so a changed default would pass them)."""
+    lim = PlausibilityLimits()
+    assert (lim.max_pitch_roll_rate_rad_s, lim.max_roll_rad, lim.max_pitch_rad) == (1.0, 0.8, 1.0)
+    assert (lim.heading_noise_rad, lim.depth_noise_m, lim.reanchor_after, lim.min_depth_m) == (0.15, 0.5, 5, -2.0)
+    assert lim.max_yaw_rate_rad_s == pytest.approx(0.399, abs=5e-4) == lim.max_heading_rate_rad_s
+    assert (lim.max_speed_mps, lim.max_vertical_speed_mps) == pytest.approx((4.5, 1.5))
+    assert (lim.max_depth_m, lim.max_altitude_m) == pytest.approx((340.0, 340.0))
+    assert lim.max_depth_rate_mps == pytest.approx(1.91, abs=5e-3)
+    assert lim.max_figure_of_merit_mps == pytest.approx(0.5)
+
+
+def test_a_change_of_exactly_the_allowance_is_plausible() -> None:
+    """"Up to" the rate: 10 m to 12.5 m in 2 s at 1 m/s plus 0.5 m of noise (exact in binary)."""
+    p = Plausibility(PlausibilityLimits(max_depth_rate_mps=1.0, depth_noise_m=0.5))
+    assert p.check(Depth(10.0, 0), 0.0) is None
+    assert p.check(Depth(12.5, 0), 2.0) is None
+    assert p.check(Depth(15.0 + 1e-9, 0), 4.0) is not None
+
+
+def test_two_agreeing_rejections_is_the_fewest_that_may_reanchor() -> None:
+    assert PlausibilityLimits(reanchor_after=2).reanchor_after == 2
+    with pytest.raises(ValueError, match="reanchor_after"):
+        PlausibilityLimits(reanchor_after=1)

@@ -744,3 +744,77 @@ def test_config_errors_name_the_field() -> None:
         TimelineConfig(rate_hz=10.0, modulus=M16, resync_frames=2, resync_tolerance_s=0.2)
     with pytest.raises(ValueError, match="sample count"):
         SensorTimeline(IMU).observe(M16, 0.0)
+
+
+# ----------------------------------------------------------------------------- issue 16: edges mutants found
+
+
+def test_the_clock_configuration_edges() -> None:
+    ClockConfig(min_drift_buckets=2)  # the fewest buckets a drift can be fitted through
+    with pytest.raises(ValueError, match="min_drift_buckets"):
+        ClockConfig(min_drift_buckets=1)
+    ClockConfig(max_drift_ppm=1e5 * (1.0 - 1e-12))
+    with pytest.raises(ValueError, match="max_drift_ppm"):
+        ClockConfig(max_drift_ppm=1e5)  # [0, 1e5): 10 % is no crystal
+
+
+def test_a_resync_tolerance_equal_to_the_frames_span_is_refused() -> None:
+    """Two frames at 10 Hz span 0.1 s: a tolerance of 0.1 s would take two frames arriving together
+    for a restart."""
+    with pytest.raises(ValueError, match="resync_tolerance_s"):
+        TimelineConfig(rate_hz=10.0, modulus=M16, resync_frames=2, resync_tolerance_s=0.1)
+    TimelineConfig(rate_hz=10.0, modulus=M16, resync_frames=2, resync_tolerance_s=0.0999)
+
+
+def test_a_step_down_of_exactly_step_down_s_does_not_restart_the_window() -> None:
+    est = ClockOffsetEstimator(ClockConfig(step_down_s=0.5))
+    est.add(0.0, 10.0)
+    est.add(1.0, 10.5)  # 0.5 s below the offset of 10 s: "more than step_down_s" restarts, this does not
+    assert est.restarts == 0 and est.offset(1.0) == 9.5
+    est.add(2.0, 11.0 - 1e-6)
+    assert est.restarts == 1
+
+
+def test_a_frame_exactly_max_skew_ahead_of_its_arrival_is_accepted() -> None:
+    """Mission mode at 10 Hz: count 15 is time 1.5 s, arriving at 1.0 s is 0.5 s ahead (exact in binary)."""
+    config = TimelineConfig(rate_hz=10.0, modulus=M16, sync="mission", max_skew_s=0.5, max_delay_s=30.0)
+    assert isinstance(SensorTimeline(config).observe(15, 1.0), Accepted)
+    assert isinstance(SensorTimeline(config).observe(16, 1.0), Rejected)
+
+
+def test_a_sensor_latency_does_not_loosen_the_future_check() -> None:
+    """The latency moves a frame's validity earlier, not the time its count was read: count 13 (1.3 s)
+    arriving at 1.0 s is 0.3 s ahead whatever the latency, beyond a skew of 0.1 s."""
+    for latency in (0.0, 0.2):
+        config = TimelineConfig(rate_hz=10.0, modulus=M16, sync="mission", max_skew_s=0.1, latency_s=latency)
+        r = SensorTimeline(config).observe(13, 1.0)
+        assert isinstance(r, Rejected) and r.kind == "future"
+        ok = SensorTimeline(config).observe(10, 1.0)
+        assert isinstance(ok, Accepted) and ok.time == pytest.approx(1.0 - latency)
+
+
+def test_the_first_frame_is_not_a_resync_and_the_results_are_immutable() -> None:
+    tl = SensorTimeline(TimelineConfig(rate_hz=10.0, modulus=M16))
+    first = tl.observe(123, 50.0)
+    assert isinstance(first, Accepted) and not first.resynced and tl.resyncs == 0
+    rejected = tl.observe(123, 50.1)
+    assert isinstance(rejected, Rejected)
+    for obj, name in ((first, "time"), (rejected, "kind")):
+        with pytest.raises(AttributeError):
+            setattr(obj, name, None)
+
+
+def test_the_lower_hull_is_every_point_below_all_chords_of_the_others() -> None:
+    """Against a brute force: a point is a lower-hull vertex iff it lies strictly below every chord
+    between a point before it and a point after it (random points: no three collinear)."""
+    from gateway.nav.sensor_time import _lower_hull
+
+    rng = np.random.default_rng(16)
+    for _ in range(20):
+        t = np.sort(rng.uniform(0.0, 100.0, 25))
+        y = rng.normal(0.0, 1.0, 25) + 0.01 * t
+        points = [(float(a), float(b)) for a, b in zip(t, y, strict=True)]
+        want = [p for i, p in enumerate(points)
+                if all(p[1] < a[1] + (b[1] - a[1]) * (p[0] - a[0]) / (b[0] - a[0])
+                       for a in points[:i] for b in points[i + 1:])]
+        assert _lower_hull(points) == want
