@@ -194,7 +194,8 @@ def test_a_pass_by_one_beacon_cannot_average_its_constant_error_away() -> None:
 # a position reset and its reconvergence, fix by fix (issue 16: mutants of the counts)
 
 
-def _run_from_a_wrong_start(fixes: int, west: float = 400.0) -> list[tuple[float, int, bool, bool]]:
+def _run_from_a_wrong_start(fixes: int, west: float = 400.0,
+                            out_fusion: list[Fusion] | None = None) -> list[tuple[float, int, bool, bool]]:
     """A straight run north with an exact compass; the filter starts ``west`` m west of the truth with
     a 1 m sigma; ``fixes`` noise-free pings, one a second (mid-step, fused at the step's end), from a
     beacon 150 m east of the track. Per fix: (its time, position resets so far, accepted, degraded for
@@ -229,6 +230,8 @@ def _run_from_a_wrong_start(fixes: int, west: float = 400.0) -> list[tuple[float
             accepted = fusion.counters["fixes_accepted"]
             out.append((t, fusion.counters["position_resets"], now_accepted,
                         Degraded.POSITION_RESET in fusion.degraded_reasons()))
+    if out_fusion is not None:
+        out_fusion.append(fusion)
     return out
 
 
@@ -262,3 +265,58 @@ def test_a_wide_heading_prior_in_a_gyro_gap_is_capped_at_a_resets_sigma() -> Non
     for s in states:
         assert math.sqrt(s.covariance[2, 2]) == pytest.approx(PARAMS.heading_reset_sigma_rad, rel=1e-9)
     assert PARAMS.heading_reset_sigma_rad == pytest.approx(math.radians(30.0))
+
+
+def test_rejected_fixes_stop_counting_against_the_estimate_after_a_silence_of_120_s() -> None:
+    """PASS_GAP_S: a run of rejected fixes is news for two minutes after the last one, then stale."""
+    holder: list[Fusion] = []
+    run = _run_from_a_wrong_start(3, out_fusion=holder)
+    fusion, last = holder[0], run[-1][0]
+    assert not any(r[2] for r in run)
+    assert Degraded.FIXES_REJECTED in fusion.degraded_reasons(now=last + 119.0)
+    assert Degraded.FIXES_REJECTED not in fusion.degraded_reasons(now=last + 121.0)
+
+
+def test_an_aligned_heading_is_converged_on_the_fifth_accepted_compass_update() -> None:
+    """A 60 deg prior is aligned on the first compass reading (a heading reset); the heading is
+    trusted again after converged_after (5) accepted updates in a row, the sigma being below 5 deg
+    from the first (an exact compass, a 1.5 deg bias prior)."""
+    fusion = Fusion(0.0, 0.0, 0.0, PARAMS, t0=0.0, sigma_theta0=math.radians(60.0))
+    flags = []
+    for k in range(10 * TICKS_PER_S + 1):
+        t = k / TICKS_PER_S
+        frames: list[SensorFrame] = [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
+                                     ImuAttitude(heading=0.0, roll=0.0, pitch=0.0, sample_count=k)]
+        if k % 2 == 0:
+            frames.append(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
+                                      sample_count=k // 2))
+        for frame in frames:
+            for s in fusion.on_frame(frame, t):
+                flags.append((s.time, Degraded.HEADING_RESET in fusion.degraded_reasons(),
+                              math.degrees(math.sqrt(s.covariance[2, 2]))))
+    assert fusion.counters["heading_resets"] == 1
+    # step 1 aligns, steps 2..6 update: degraded through the 4th update, trusted from the 5th
+    assert [f[1] for f in flags[:7]] == [True, True, True, True, True, False, False]
+    assert all(f[2] < 5.0 for f in flags[1:])
+
+
+def test_a_second_dvl_gap_grows_the_along_track_variance_as_much_as_the_first() -> None:
+    """A held velocity's error is a bound from the gap's start ((sigma T)^2, T since the last good
+    velocity): a good velocity in between starts T again, so two gaps of 5 s add the same."""
+    fusion = Fusion(0.0, 0.0, 0.0, PARAMS, t0=0.0)
+    p_xx: dict[float, float] = {}
+    for k in range(25 * TICKS_PER_S + 1):
+        t = k / TICKS_PER_S
+        lock = not (5.0 <= t < 10.0 or 15.0 <= t < 20.0)
+        frames: list[SensorFrame] = [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
+                                     ImuAttitude(heading=0.0, roll=0.0, pitch=0.0, sample_count=k)]
+        if k % 2 == 0:
+            frames.append(DvlVelocity(vx=SPEED if lock else 0.0, vy=0.0, vz=0.0, bottom_lock=lock,
+                                      velocity_valid=lock, sample_count=k // 2))
+        for frame in frames:
+            for s in fusion.on_frame(frame, t):
+                p_xx[round(s.time)] = float(s.covariance[0, 0])
+    first, second = p_xx[10] - p_xx[5], p_xx[20] - p_xx[15]
+    held = PARAMS.held_speed_sigma_mps**2 * (5.0 - PARAMS.dvl_gap_s) ** 2  # 4 s past dvl_gap_s
+    assert first > held  # the held term dominates each gap's growth
+    assert second == pytest.approx(first, abs=0.1 * held)
