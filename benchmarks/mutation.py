@@ -97,6 +97,14 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/fusion.py", 621, 16, "BinOp: - -> +"):
         "dead branch: k is None only if no step of the compass run is in the history, but the run's last "
         "step is the one just closed, appended to the history before _after_compass runs",
+    ("gateway/nav/error_segments.py", 156, 47, "Constant: 1e-12 -> 2e-12"):
+        "numpy's eig of a real matrix (LAPACK geev) gives real eigenvalues an imaginary part of exactly 0; "
+        "only a complex pair with |imag| between 1e-12 and 2e-12 of |lambda| would take the real path, and "
+        "that path drops an imaginary part that small: the same results to round-off",
+    ("gateway/nav/error_segments.py", 253, 58, "BinOp: // -> /"):
+        "-(-count // block) is ceil(count / block); np.arange of the float -(-count / block) has ceil(x) "
+        "elements too, 0.0, 1.0, ..., and np.power casts integer exponents to the base's float or complex "
+        "type anyway: the same table",
     ("protocols/mission.py", 432, 22, "Constant: 0 -> 1"):
         "MissionSender.__init__'s _count is never read before download() sets it to 0 again (and "
         "MISSION_COUNT to the vehicle's count): only the download handlers read it",

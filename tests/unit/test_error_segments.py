@@ -102,3 +102,15 @@ def test_closed_form_walk_places_the_same_beacons_as_the_stepped_one(d_max: floa
     assert fast.radius == pytest.approx(slow.radius, rel=1e-8)
     assert max(fast.radius) <= sc.eta * d_max + 1e-9
     assert math.isfinite(float(fast.radius.sum()))
+
+
+def test_the_closed_form_3x3_inverses_equal_numpys() -> None:
+    """The cofactor inverse behind every segment's Riccati solution (issue 16: a mutant of one
+    cofactor's product survived the end-to-end checks), real and complex stacks."""
+    from gateway.nav.error_segments import _inv3
+
+    rng = np.random.default_rng(16)
+    real = rng.normal(size=(50, 3, 3)) + 3.0 * np.eye(3)
+    cplx = real + 1j * rng.normal(size=(50, 3, 3))
+    for a in (real, cplx):
+        np.testing.assert_allclose(_inv3(a), np.linalg.inv(a), rtol=1e-9, atol=1e-12)
