@@ -40,6 +40,7 @@ SCENARIO_FLAGS = {
     "margin": ("planner.obstacle_margin_m", "--margin"),
     "max_error": ("planner.max_error_m", "--max-error"),
     "prediction": ("planner.prediction", "--prediction"),
+    "coverage_target": ("planner.coverage_target", "--coverage-target"),
 }
 
 
@@ -263,6 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prediction", default=None,
                    help="error model of Algorithm 1: filter (default: covariance with compass + eq. 4 bias) or "
                         "eq4 (the paper's eq. 4 alone, threshold eta * d_max only) (overrides planner.prediction)")
+    p.add_argument("--coverage-target", type=float, default=None,
+                   help="fewest beacons whose predicted coverage reaches this share of what the plan flown "
+                        "exactly covers (default 0.98; 0: Algorithm 1 alone) (overrides planner.coverage_target)")
     p.add_argument("--on-track", action="store_true",
                    help="leave the drop points on the track (the naive, unconcealed plan)")
     p.add_argument("--decoys", type=flag_integer(0, MAX_DECOYS), default=None,

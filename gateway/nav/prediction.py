@@ -25,11 +25,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from gateway.nav import models
 from gateway.nav.error_segments import CONFIDENCE_95_2D, ErrorState, SegmentPredictor
 from gateway.nav.filter import FilterParams
+from gateway.nav.fusion import PASS_GAP_S
 from gateway.nav.models import FloatArray
+
+IntArrayLike = npt.ArrayLike
 
 
 @dataclass(frozen=True, slots=True)
@@ -297,3 +301,171 @@ def dead_reckoning_moments(path: NominalPath, sigma_d: float, sigma_omega: float
     cov[1:, 1, 1] = eyy - my * my
     cov[1:, 0, 1] = cov[1:, 1, 0] = exy - mx * my
     return DeadReckoningMoments(np.column_stack([mean_x, mean_y]), cov)
+
+
+@dataclass(frozen=True, slots=True)
+class PassCovariances:
+    """What the coverage model needs of the predicted error at the passes over the target."""
+
+    position: FloatArray  # (S, 2, 2) position covariance at each requested step
+    cross: FloatArray  # (Q, 2, 2) Cov(position error at the later step, at the earlier step) per pair
+
+
+@dataclass(frozen=True, slots=True)
+class BeaconField:
+    """Beacons on the seabed as the coverage model hears them along the nominal path."""
+
+    xy: FloatArray  # (B, 2)
+    dz: float  # beacon depth less the AUV's
+    from_step: FloatArray  # (B,) path step from which each is on the seabed
+    d_max: float
+
+
+def heard_beacons(path: NominalPath, beacons: BeaconField) -> FloatArray:
+    """Per pose 1..n of the path: the beacon heard (the nearest in slant range, on the seabed), or -1.
+
+    The Monte Carlo's rule (``monte_carlo``: one fix a ping cycle, the first arrival).
+    """
+    xy = path.xy[1:]
+    if not len(beacons.xy):
+        return np.full(len(xy), -1, dtype=np.int64)
+    d2 = ((xy[:, None, :] - beacons.xy[None]) ** 2).sum(axis=-1) + beacons.dz**2
+    steps = np.arange(1, len(path.xy))
+    ok = (d2 <= beacons.d_max**2) & (steps[:, None] >= beacons.from_step[None])
+    best = np.argmin(np.where(ok, d2, np.inf), axis=1)
+    return np.asarray(np.where(ok.any(axis=1), best, -1), dtype=np.int64)
+
+
+def pass_covariances(path: NominalPath, params: FilterParams, p0: FloatArray,
+                     fixes: dict[int, tuple[FloatArray, float]], steps: IntArrayLike,
+                     pairs: IntArrayLike, beacons: BeaconField | None = None) -> PassCovariances:
+    """The predicted position covariance at ``steps`` and the cross-covariance of each pair of steps.
+
+    The filter's linearised error recursion with compass updates (``ErrorPropagator``'s),
+    with each fix of ``fixes`` (step -> (fix covariance, heading variance), as
+    ``after_fix``) applied at its step. Two passes over neighbouring strips are
+    correlated: the later error is the earlier one carried by the error
+    dynamics (``A = (I - K h) F`` a step, the fix's ``I - K H`` at a fix) plus
+    noise drawn since, so ``Cov(e_late, e_early) = (prod A) P_early``. The
+    columns ``P_early[:, :2]`` of every pair in flight are carried together, one
+    5x5 product a step.
+
+    With ``beacons`` the fixes are instead the ones the vehicle hears
+    (``heard_beacons``): every step in range of a beacon a linearised
+    ``[slant, azimuth]`` update (range alone when steep) at the nominal pose,
+    eq. 9's noise inflated by ``models.pass_inflation`` for the k-th fix of a
+    pass, as the filter takes them; ``fixes`` is then ignored. A pass then
+    resolves the heading and the compass bias as well as the filter does,
+    where ``after_fix`` (the walk's) assumes two fixes a chord apart.
+    """
+    steps = np.asarray(steps, dtype=np.int64)
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if pairs.size and np.any(pairs[:, 0] > pairs[:, 1]):
+        raise ValueError("each pair is (earlier step, later step)")
+    n = len(path.u)
+    s = np.zeros((n, models.STATE_DIM))
+    s[:, models.THETA] = path.theta[:-1]
+    f_all, g = models.motion_jacobians(s, path.u, params.bias_decay)
+    q_all = g @ np.diag([params.sigma_d**2, params.sigma_omega**2]) @ np.swapaxes(g, -1, -2)
+    q_all[:, models.BIAS, models.BIAS] += params.bias_process_var
+    r_compass = params.sigma_compass**2
+    h_fix = np.zeros((3, models.STATE_DIM))
+    h_fix[0, 0] = h_fix[1, 1] = h_fix[2, 2] = 1.0
+
+    order = np.argsort(pairs[:, 0], kind="stable")
+    early = pairs[order, 0]
+    late = pairs[order, 1]
+    by_late: dict[int, list[int]] = {}
+    for slot, k in enumerate(late.tolist()):
+        by_late.setdefault(k, []).append(slot)
+    by_step: dict[int, list[int]] = {}
+    for i, k in enumerate(steps.tolist()):
+        by_step.setdefault(k, []).append(i)
+    carried = np.zeros((models.STATE_DIM, 2 * len(order)))
+    done = np.zeros(len(order), dtype=bool)
+    position = np.zeros((len(steps), 2, 2))
+    cross = np.zeros((len(order), 2, 2))
+    started = lo = 0
+    p = np.asarray(p0, dtype=np.float64).copy()
+    updates: dict[int, tuple[FloatArray, FloatArray]] = {}
+    if beacons is not None:
+        fixes = {}
+        updates = _heard_updates(path, params, beacons)
+    for k in range(n + 1):
+        update = updates.get(k)
+        if update is not None:
+            h, r = update
+            ph = p @ h.T
+            gain = ph @ np.linalg.inv(h @ ph + r)
+            p = p - gain @ ph.T
+            p = 0.5 * (p + p.T)
+            if lo < started:
+                block = carried[:, 2 * lo:2 * started]
+                carried[:, 2 * lo:2 * started] = block - gain @ (h @ block)
+        if k in fixes:
+            fix_cov, heading_var = fixes[k]
+            r = np.zeros((3, 3))
+            r[:2, :2] = fix_cov
+            r[2, 2] = heading_var
+            gain = p @ h_fix.T @ np.linalg.inv(h_fix @ p @ h_fix.T + r)
+            p = p - gain @ h_fix @ p
+            p = 0.5 * (p + p.T)
+            if lo < started:
+                block = carried[:, 2 * lo:2 * started]
+                carried[:, 2 * lo:2 * started] = block - gain @ (h_fix @ block)
+        for i in by_step.get(k, ()):
+            position[i] = p[:2, :2]
+        while started < len(order) and early[started] == k:
+            carried[:, 2 * started:2 * started + 2] = p[:, :2]
+            started += 1
+        for slot in by_late.get(k, ()):
+            cross[slot] = carried[:2, 2 * slot:2 * slot + 2]
+            done[slot] = True
+        while lo < started and done[lo]:
+            lo += 1
+        if k == n:
+            break
+        f = f_all[k]
+        p = f @ p @ f.T + q_all[k]
+        ph = p[:, models.THETA] + p[:, models.BIAS]
+        scale = 1.0 / (ph[models.THETA] + ph[models.BIAS] + r_compass)
+        p = p - np.outer(ph, ph) * scale
+        if lo < started:
+            block = f @ carried[:, 2 * lo:2 * started]
+            block -= np.outer(ph * scale, block[models.THETA] + block[models.BIAS])
+            carried[:, 2 * lo:2 * started] = block
+    out = np.empty_like(cross)
+    out[order] = cross
+    return PassCovariances(position, out)
+
+
+def _heard_updates(path: NominalPath, params: FilterParams,
+                   beacons: BeaconField) -> dict[int, tuple[FloatArray, FloatArray]]:
+    """Per pose with a fix: ``H`` and ``R`` of the linearised ``[slant, azimuth]`` update at the nominal
+    pose (the slant alone when steep), eq. 9's ``R`` inflated for the k-th fix of its pass."""
+    heard = heard_beacons(path, beacons)
+    poses = np.flatnonzero(heard >= 0) + 1
+    if not poses.size:
+        return {}
+    which = heard[poses - 1]
+    # the k-th fix of a pass: a pass restarts after PASS_GAP_S without that beacon
+    gap_steps = PASS_GAP_S / params.step_s
+    count = np.empty(len(poses))
+    last: dict[int, tuple[int, float]] = {}
+    for i, (k, b) in enumerate(zip(poses.tolist(), which.tolist(), strict=True)):
+        before, c = last.get(b, (-(10**12), 0.0))
+        c = 1.0 if k - before > gap_steps else c + 1.0
+        last[b] = (k, c)
+        count[i] = c
+    dx = beacons.xy[which, 0] - path.xy[poses, 0]
+    dy = beacons.xy[which, 1] - path.xy[poses, 1]
+    horiz2 = np.maximum(dx * dx + dy * dy, 1e-6)
+    slant = np.sqrt(horiz2 + beacons.dz**2)
+    azimuth = np.arctan2(dy, dx) - path.theta[poses]
+    r = models.usbl_noise(slant, azimuth, beacons.dz, params.usbl)
+    r = r * models.pass_inflation(count, params.usbl.random_to_constant)[:, None, None]
+    h = np.zeros((len(poses), 2, models.STATE_DIM))
+    h[:, 0, models.X], h[:, 0, models.Y] = -dx / slant, -dy / slant
+    h[:, 1, models.X], h[:, 1, models.Y], h[:, 1, models.THETA] = dy / horiz2, -dx / horiz2, -1.0
+    bearing = models.bearing_usable(slant, beacons.dz, params.max_bearing_elevation_rad)
+    return {k: (h[i], r[i]) if bearing[i] else (h[i, :1], r[i, :1, :1]) for i, k in enumerate(poses.tolist())}

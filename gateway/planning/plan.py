@@ -39,6 +39,7 @@ from protocols.settings import Limits, Reader, SettingsError
 PLAN_SCHEMA = "auvgw.plan/1"
 SEED_MAX = 2**63 - 1  # TOML's largest integer: the seed goes on to the simulators' files
 WAYPOINT_KINDS = ("transit", "lane_start", "lane", "lane_end")
+PLACED_BY = ("range", "max_error", "coverage")
 
 Point2 = tuple[float, float]
 
@@ -77,6 +78,9 @@ class PlannedBeacon:
     planned_time_s: float  # AUV expected at the calibration point, s from the AUV's start
     deadline_s: float  # latest drop, s from the USV's start
     usv_arrival_s: float  # planned drop, s from the USV's start
+    # the constraint that placed it: "range" (Algorithm 1, eta * d_max), "max_error" (the explicit cap) or
+    # "coverage" (a lower threshold, for the predicted coverage to meet planner.coverage_target)
+    placed_by: str = "range"
 
 
 @dataclass(frozen=True)
@@ -125,6 +129,13 @@ class Plan:
     calibration_threshold_m: float = 0.0
     # the error model it was planned with (scenario planner.prediction): "filter" or "eq4"
     prediction: str = "filter"
+    # planner.coverage_target (0: none) and the coverage model's prediction (gateway.planning.coverage_model):
+    # the expected share of the target covered at least once, what the plan flown exactly covers, and
+    # eq. 10's P(C >= 1 - delta) at delta = 0.1
+    coverage_target: float = 0.0
+    predicted_covered_fraction: float = 0.0
+    predicted_planned_fraction: float = 0.0
+    predicted_p_coverage: float = 0.0
 
     @property
     def path_length_m(self) -> float:
@@ -182,6 +193,11 @@ _POINT_LIMITS: Limits = {"x": _ANY, "y": _ANY, "lat": _LAT, "lon": _LON}
 _BEACON_LIMITS: Limits = {**_POINT_LIMITS, "beacon_id": (1.0, math.inf, False), "depth": (0.0, 11000.0, False),
                           "planned_time_s": _NON_NEGATIVE, "deadline_s": _ANY, "usv_arrival_s": _NON_NEGATIVE}
 _SHARE = (0.0, 1.0, False)
+
+
+def _number_or(r: Reader, key: str, limits: tuple[float, float, bool], default: float = 0.0) -> float:
+    lo, hi, lo_open = limits
+    return r.number(key, default, lo=lo, hi=hi, lo_open=lo_open)
 
 
 def _number(r: Reader, key: str, limits: tuple[float, float, bool], scale: float = 1.0) -> float:
@@ -242,7 +258,15 @@ def _read_plan(r: Reader) -> Plan:
         sensor_grades={k: getattr(grades, k) for k in grades_r.data},
         calibration_threshold_m=r.number("calibration_threshold_m", 0.0, lo=0.0),
         prediction=r.text("prediction", "filter", choices=PREDICTIONS),
+        coverage_target=_number_or(r, "coverage_target", _SHARE),
+        predicted_covered_fraction=_number_or(r, "predicted_covered_fraction", _SHARE),
+        predicted_planned_fraction=_number_or(r, "predicted_planned_fraction", _SHARE),
+        predicted_p_coverage=_number_or(r, "predicted_p_coverage", _SHARE),
     )
+    for i, b in enumerate(beacons):
+        if b.placed_by not in PLACED_BY:
+            raise r.fail(f"beacons[{i}].placed_by",
+                         f"is {b.placed_by!r}, must be one of {', '.join(map(repr, PLACED_BY))}")
     r.check_unknown()
     _check_consistency(r, plan, usv_items)
     return plan

@@ -3,21 +3,23 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from shapely.geometry import Point
 from shapely.prepared import prep
 
-from gateway.nav.prediction import eq4_radius, predict_radius, sample_path
-from gateway.planning.beacons import calibration_threshold, place_calibration_points
+from gateway.nav.prediction import BeaconField, eq4_radius, predict_radius, sample_path
+from gateway.planning.beacons import CalibrationPoint, ErrorWalk, calibration_threshold, place_calibration_points
 from gateway.planning.bounds import MAX_BEACONS, MAX_DECOYS, PlanningError, lane_bound_problem, steps_bound_problem
 from gateway.planning.concealment import concealment_score, naive_usv_route
+from gateway.planning.coverage_model import CoveragePrediction, coverage_geometry, predict_coverage
 from gateway.planning.lanes import Coverage, keep_out, plan_lanes
 from gateway.planning.plan import Plan, PlannedBeacon, UsvWaypoint, Waypoint
 from gateway.planning.scenario import Scenario, usbl_reach_problem
 from gateway.planning.transit import Transits
-from gateway.planning.usv_route import plan_usv_route
+from gateway.planning.usv_route import UsvRoute, plan_usv_route
 
 # Decimation of the stored predicted-error curve (the plan stays small).
 PREDICTION_STORE_EVERY_S = 10.0
@@ -50,6 +52,59 @@ def auv_route(scenario: Scenario, coverage: Coverage) -> list[tuple[float, float
     return route
 
 
+@dataclass(frozen=True)
+class _Attempt:
+    walk: ErrorWalk | None
+    calib: tuple[CalibrationPoint, ...]
+    deadlines: list[float]
+    usv: UsvRoute
+    delay: int
+    predicted: CoveragePrediction
+    threshold: float | None  # the walk's max_error (None: Algorithm 1's eta * d_max)
+
+
+# Bisection of the calibration threshold for a coverage target: steps, and the lowest threshold tried
+# (a fix leaves some metres of error; below a few times that every step would want one).
+TARGET_BISECTIONS = 7
+MIN_THRESHOLD_M = 15.0
+
+
+def _fewest_for_target(attempt: Callable[[float | None], _Attempt], first: _Attempt, algorithm1: float,
+                       target: float) -> _Attempt:
+    """The largest calibration threshold (so the fewest beacons) whose predicted coverage meets ``target``.
+
+    The coverage grows as the threshold falls (more, earlier fixes), not strictly (the drop
+    points are random): a geometric bisection between Algorithm 1's threshold, which fails,
+    and ``MIN_THRESHOLD_M``; a threshold asking for more than ``MAX_BEACONS`` counts as failing.
+    When even the lowest fails, the best coverage tried is kept (the plan says it falls short).
+    """
+    lo, hi = MIN_THRESHOLD_M, algorithm1  # lo: assumed to meet it, hi: fails
+    best_met: _Attempt | None = None
+    best = first
+    for _ in range(TARGET_BISECTIONS):
+        if hi <= lo * 1.05:  # 5 %: a beacon or so
+            break
+        mid = math.sqrt(lo * hi)
+        try:
+            trial = attempt(mid)
+        except PlanningError:
+            lo = mid  # too many beacons: the answer lies above
+            continue
+        if trial.predicted.share_of_planned >= target:
+            best_met, lo = trial, mid
+        else:
+            hi = mid
+            if trial.predicted.covered_fraction > best.predicted.covered_fraction:
+                best = trial
+    if best_met is None:
+        try:
+            trial = attempt(lo)
+        except PlanningError:
+            return best
+        return trial if trial.predicted.covered_fraction >= best.predicted.covered_fraction else best
+    return best_met
+
+
 def check_options(scenario: Scenario, d_max: float, direction_deg: float | None, decoys: int | None) -> None:
     """What a caller may pass besides a checked scenario, checked as the scenario reader checks it;
     and the lanes within the planner's bounds (a scenario may have been built in code)."""
@@ -78,7 +133,6 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     """
     d_max = scenario.d_max_m if d_max is None else d_max
     check_options(scenario, d_max, direction_deg, decoys)
-    rng = np.random.default_rng(seed)
     frame = scenario.frame
     params = scenario.filter_params()
     direction = None if direction_deg is None else math.radians(direction_deg)
@@ -100,27 +154,48 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     def allowed(x: float, y: float) -> bool:
         return blocked is None or not blocked.contains(Point(x, y))
 
-    # the error walk (Algorithm 1) only where beacons are planned: without them nothing needs it
-    walk = place_calibration_points(path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
-                                    rng=rng if irregular else None, allowed=allowed,
-                                    max_error=scenario.max_error_m, max_points=MAX_BEACONS,
-                                    prediction=scenario.prediction) if use_beacons else None
-    calib = walk.points if walk is not None else ()
+    geometry = coverage_geometry(route, coverage.lanes, path, scenario.target, scenario.swath_each_side_m,
+                                 coverage.spacing, coverage.direction, scenario.auv_speed_mps,
+                                 scenario.filter_step_s)
+    eq4 = scenario.prediction == "eq4"
+    cap = None if eq4 else scenario.max_error_m
+    target = scenario.coverage_target if use_beacons and not eq4 and scenario.coverage_target > 0.0 else None
 
-    drops = [(c.x, c.y) for c in calib]
-    # deadline in the AUV's clock; the USV's is shifted by the start delay found below
-    auv_deadlines = [c.time_s - scenario.deadline_margin_s for c in calib]
-    usv = plan_usv_route(scenario.usv_start, drops, auv_deadlines, scenario.obstacles,
-                         scenario.obstacle_margin_m, scenario.usv_speed_mps, scenario.usv_turn_radius_m, rng,
-                         decoys)
-    delay = math.ceil(usv.delay_s)  # whole seconds: the AUV waits this long after the USV
+    def attempt(threshold: float | None) -> _Attempt:
+        """The walk at ``threshold`` (None: Algorithm 1's own), the USV route, the predicted coverage."""
+        trial_rng = np.random.default_rng(seed)
+        walk = place_calibration_points(path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
+                                        rng=trial_rng if irregular else None, allowed=allowed,
+                                        max_error=threshold, max_points=MAX_BEACONS,
+                                        prediction=scenario.prediction) if use_beacons else None
+        calib = walk.points if walk is not None else ()
+        # deadline in the AUV's clock; the USV's is shifted by the start delay found below
+        deadlines = [c.time_s - scenario.deadline_margin_s for c in calib]
+        usv = plan_usv_route(scenario.usv_start, [(c.x, c.y) for c in calib], deadlines, scenario.obstacles,
+                             scenario.obstacle_margin_m, scenario.usv_speed_mps, scenario.usv_turn_radius_m,
+                             trial_rng, decoys)
+        delay = math.ceil(usv.delay_s)  # whole seconds: the AUV waits this long after the USV
+        on_seabed = np.array([(usv.arrival_s[k] - delay) / scenario.filter_step_s for k in range(len(calib))])
+        beacon_field = BeaconField(np.array([(c.x, c.y) for c in calib]).reshape(-1, 2), dz, on_seabed, d_max)
+        predicted = predict_coverage(geometry, path, params, scenario.initial_covariance(), beacon_field)
+        return _Attempt(walk, calib, deadlines, usv, delay, predicted, threshold)
+
+    algorithm1 = calibration_threshold(d_max, scenario.eta, cap)
+    chosen = attempt(cap)
+    if target is not None and chosen.predicted.share_of_planned < target:
+        chosen = _fewest_for_target(attempt, chosen, algorithm1, target)
+    walk, calib, auv_deadlines, usv, delay = chosen.walk, chosen.calib, chosen.deadlines, chosen.usv, chosen.delay
+    threshold_used = algorithm1 if chosen.threshold is None else min(chosen.threshold, algorithm1)
+    placed_by = ("coverage" if threshold_used < algorithm1 - 1e-9
+                 else "max_error" if cap is not None and cap < scenario.eta * d_max else "range")
 
     beacons = []
     for k, c in enumerate(calib):
         lat, lon = frame.to_geo(c.x, c.y)
         beacons.append(PlannedBeacon(
             beacon_id=k + 1, x=c.x, y=c.y, lat=lat, lon=lon, depth=scenario.beacon_depth_m,
-            planned_time_s=c.time_s, deadline_s=auv_deadlines[k] + delay, usv_arrival_s=usv.arrival_s[k]))
+            planned_time_s=c.time_s, deadline_s=auv_deadlines[k] + delay, usv_arrival_s=usv.arrival_s[k],
+            placed_by=placed_by))
     release_at = {idx: k + 1 for k, idx in enumerate(usv.drop_after)}
     usv_wps = tuple(UsvWaypoint(x, y, *frame.to_geo(x, y), release_at.get(i))
                     for i, (x, y) in enumerate(usv.points))
@@ -134,14 +209,16 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
                                           coverage.spacing)
 
     keep = max(round(PREDICTION_STORE_EVERY_S / scenario.filter_step_s), 1)
-    eq4 = scenario.prediction == "eq4"
     radius_no_fix = (eq4_radius(path, params.sigma_omega) if eq4
                      else predict_radius(path, params, scenario.initial_covariance()))
     radius = walk.radius if walk is not None else radius_no_fix
     return Plan(
         scenario=scenario.name, origin=(frame.lat0, frame.lon0), seed=seed, d_max_m=d_max,
-        eta=scenario.eta, prediction=scenario.prediction,
-        calibration_threshold_m=calibration_threshold(d_max, scenario.eta, None if eq4 else scenario.max_error_m),
+        eta=scenario.eta, prediction=scenario.prediction, calibration_threshold_m=threshold_used,
+        coverage_target=0.0 if target is None else target,
+        predicted_covered_fraction=chosen.predicted.covered_fraction,
+        predicted_planned_fraction=chosen.predicted.planned_fraction,
+        predicted_p_coverage=chosen.predicted.p_coverage,
         auv_speed_mps=scenario.auv_speed_mps, auv_depth_m=scenario.auv_depth_m,
         auv_start_heading_deg=scenario.start_heading_deg, usv_speed_mps=scenario.usv_speed_mps,
         auv_start_delay_s=float(delay), sweep_direction_deg=math.degrees(coverage.direction),

@@ -40,6 +40,7 @@ from protocols.sensor_grades import SENSOR_LIMITS, SensorGrades
 from protocols.settings import Reader, SettingsError, with_values
 
 SCHEMA_VERSION = 1
+DEFAULT_COVERAGE_TARGET = 0.98
 KNOT = 1852.0 / 3600.0
 
 
@@ -101,6 +102,8 @@ class Scenario:
     max_error_m: float | None = None  # calibrate before the error passes this too (coverage), not only eta d_max
     # the error model of the walk: "filter" (covariance with compass + eq. 4 bias) or "eq4" (the paper's alone)
     prediction: str = "filter"
+    # the predicted coverage the beacons must give, as a share of what the plan flown exactly covers (0: none)
+    coverage_target: float = DEFAULT_COVERAGE_TARGET
 
     @property
     def lane_spacing_m(self) -> float:
@@ -337,6 +340,7 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
     obstacle_margin = plan_t.number("obstacle_margin_m", 50.0, lo=0.0, hi=MAP_RADIUS_M)
     max_error = plan_t.optional_number("max_error_m", lo=0.0, lo_open=True)
     prediction = plan_t.text("prediction", "filter", choices=PREDICTIONS)
+    coverage_target = plan_t.number("coverage_target", DEFAULT_COVERAGE_TARGET, lo=0.0, hi=1.0)
     plan_t.check_unknown()
 
     usv = root.table("usv")
@@ -365,5 +369,5 @@ def parse_scenario(data: dict[str, Any], source: str = "scenario", base_dir: Pat
         swath_each_side_m=swath, lane_overlap=overlap, d_max_m=d_max, eta=eta, usbl=usbl,
         sensors=grades, filter_step_s=step, usv_speed_mps=usv_speed, usv_turn_radius_m=turn_radius,
         usv_start=usv_start, deadline_margin_s=margin_s, obstacle_margin_m=obstacle_margin, max_error_m=max_error,
-        prediction=prediction,
+        prediction=prediction, coverage_target=coverage_target,
     )

@@ -1,0 +1,305 @@
+"""Predicted side-scan coverage of a plan from its predicted error (issue 12, parts 1 and 2).
+
+The sonar sees ``swath`` metres either side of the **true** track, and the
+AUV steers its **estimate** onto the lanes, so a lane is swept where the
+navigation error puts it. Coverage is lost in three ways, each from the
+predicted error covariance along the path (``prediction.pass_covariances``, with the fixes
+the vehicle hears from the plan's beacons, ``prediction.heard_beacons``):
+
+* **Between neighbouring lanes** (a *strip*): lanes ``g`` apart with swaths
+  overlapping by ``o = 2 swath - g`` leave a gap wherever their relative
+  cross-track offset ``D`` (the later pass's error less the earlier's, across
+  the lanes) exceeds ``o``. ``D`` is Gaussian with variance
+  ``s1 + s2 - 2 c12``: the two passes' cross-track variances less twice their
+  cross-covariance. Two passes minutes apart with no fix between share most
+  of their error (it drifts slowly), so the relative error, not the absolute
+  one, decides; a fix between them decorrelates them. The strip is covered
+  with probability ``Phi(o / sd(D))`` and loses ``E[max(D - o, 0)]`` metres of
+  width.
+* **At the target's edges along the lanes**: an outer lane ``a`` metres inside
+  the boundary leaves it dark when it drifts inward by more than
+  ``swath - a`` (drifting outward sweeps water outside the target). Edges of
+  keep-outs are not counted: drifting either way there trades swept margin
+  for swept margin.
+* **At the lane ends on the boundary**: the sonar starts and stops where the
+  estimate passes the lane's ends, so an along-track error shifts the swept
+  length: ``sd_along / sqrt(2 pi)`` metres lost per end on average, over the
+  lane's width.
+
+The expected covered fraction is what the plan flown exactly covers (its
+nominal track painted on the evaluation's 10 m grid) less the expected
+losses over the target's area. For eq. 10's ``P(C >= 1 - delta)`` the
+covered fraction is taken as Gaussian with the losses' spread, each lane
+pair's (and each edge's) samples fully correlated with each other and the
+pairs independent.
+
+The samples are taken along every lane every ``sample_m`` metres; each looks
+``1.6`` lane spacings across (``+n``, one fixed side for parallel lanes) for
+its neighbour, so each strip is counted once, from the lane on its ``-n``
+side. Assumptions: the filter's predicted covariance is the error the
+vehicle has (a consistent filter), its mean is zero (the eq. 4 bias is
+negligible with a compass), and the guidance follows the estimate exactly.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.special import ndtr
+from shapely.geometry import Polygon
+
+from gateway.evaluation.coverage import BoolArray, coverage_counts, target_grid
+from gateway.nav.filter import FilterParams
+from gateway.nav.models import FloatArray
+from gateway.nav.prediction import BeaconField, NominalPath, PassCovariances, pass_covariances
+from gateway.planning.lanes import Lane
+from gateway.planning.plan import is_swept
+
+SAMPLE_M = 50.0
+LOOK_ACROSS = 1.6  # lane spacings: how far across a sample looks for its neighbour
+_MIN_ACROSS = 0.3  # lane spacings: nearer than this is the same pass (a contour chain's joint)
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+IntArray = np.ndarray
+
+
+@dataclass(frozen=True)
+class CoverageGeometry:
+    """Where coverage can be lost, from the lanes and the target (independent of the beacons)."""
+
+    strip_steps: IntArray  # (S, 2) path steps of the two passes (earlier, later)
+    strip_normal: FloatArray  # (S, 2) unit vector across the lanes
+    strip_overlap: FloatArray  # (S,) metres the nominal swaths overlap (2 swath - gap)
+    strip_length: FloatArray  # (S,) metres of lane the sample stands for
+    strip_group: IntArray  # (S,) lane pair
+    edge_steps: IntArray  # (E,)
+    edge_normal: FloatArray  # (E, 2) unit vector from the lane towards the boundary
+    edge_margin: FloatArray  # (E,) swath - distance to the boundary
+    edge_length: FloatArray  # (E,)
+    edge_group: IntArray  # (E,)
+    end_steps: IntArray  # (N,)
+    end_along: FloatArray  # (N, 2) unit vector along the lane
+    end_width: FloatArray  # (N,) metres of target the end stands for
+    target_area_m2: float
+    planned_fraction: float  # the nominal track painted on the grid
+
+    @property
+    def samples(self) -> int:
+        return len(self.strip_steps) + len(self.edge_steps) + len(self.end_steps)
+
+
+@dataclass(frozen=True)
+class CoveragePrediction:
+    covered_fraction: float  # expected share of the target covered at least once
+    planned_fraction: float  # the plan flown exactly
+    covered_sd: float  # spread of the covered fraction over missions (the model's)
+    p_coverage: float  # eq. 10: P(C >= 1 - delta)
+    delta: float
+    strip_probability: FloatArray  # (S,) each strip covered
+    edge_probability: FloatArray  # (E,) each edge strip covered
+    loss_by_kind: dict[str, float]  # share of the target lost: strips, edges, ends
+
+    @property
+    def share_of_planned(self) -> float:
+        """The expected coverage as a fraction of what the plan flown exactly covers."""
+        return self.covered_fraction / self.planned_fraction if self.planned_fraction > 0 else 0.0
+
+
+def lane_start_distances(route: list[tuple[float, float, str]], lanes: list[Lane]) -> FloatArray:
+    """Distance along the route at which each lane (in visiting order) starts."""
+    pts = np.array([(x, y) for x, y, _ in route])
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+    out = np.zeros(len(lanes))
+    m = 0
+    for w, (x, y, kind) in enumerate(route):
+        if m < len(lanes) and kind in ("lane_start", "lane") and math.dist((x, y), lanes[m].start) < 1e-6:
+            out[m] = cum[w]
+            m += 1
+    if m != len(lanes):
+        raise ValueError(f"the route passes {m} of the {len(lanes)} lanes' starts in order")
+    return out
+
+
+def nominal_sonar(route: list[tuple[float, float, str]], path: NominalPath, speed: float,
+                  step_s: float) -> BoolArray:
+    """Per pose of ``path``: whether it lies on a swept leg (``monte_carlo.nominal_track``'s rule)."""
+    pts = np.array([(x, y) for x, y, _ in route])
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+    kinds = [k for _, _, k in route]
+    swept = np.array([is_swept(a, b) for a, b in itertools.pairwise(kinds)] + [False])
+    s = np.minimum(np.arange(len(path.xy)) * speed * step_s, cum[-1])
+    after = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(swept) - 1)
+    before = np.clip(np.searchsorted(cum, s, side="left") - 1, 0, len(swept) - 1)
+    return np.asarray(swept[after] | swept[before])
+
+
+def coverage_geometry(route: list[tuple[float, float, str]], lanes: list[Lane], path: NominalPath,
+                      target: Polygon, swath: float, spacing: float, direction: float, speed: float,
+                      step_s: float, sample_m: float = SAMPLE_M, cell_m: float = 10.0) -> CoverageGeometry:
+    n_steps = len(path.u)
+    starts = lane_start_distances(route, lanes)
+    step_len = speed * step_s
+    a = np.array([lane.start for lane in lanes], dtype=np.float64)
+    b = np.array([lane.end for lane in lanes], dtype=np.float64)
+    v = b - a
+    length = np.hypot(v[:, 0], v[:, 1])
+    u = v / np.maximum(length, 1e-9)[:, None]
+    across = np.array([-math.sin(direction), math.cos(direction)])
+    normal = np.column_stack([-u[:, 1], u[:, 0]])
+    normal *= np.where(normal @ across >= 0.0, 1.0, -1.0)[:, None]
+
+    # samples along every lane
+    counts = np.maximum(np.ceil(length / sample_m).astype(int), 1)
+    lane_of = np.repeat(np.arange(len(lanes)), counts)
+    index = np.arange(len(lane_of)) - np.repeat(np.cumsum(counts) - counts, counts)
+    piece = length[lane_of] / counts[lane_of]
+    along = (index + 0.5) * piece
+    p = a[lane_of] + along[:, None] * u[lane_of]
+    n = normal[lane_of]
+    step = np.clip(np.round((starts[lane_of] + along) / step_len).astype(np.int64), 0, n_steps)
+
+    def neighbour(sign: float) -> tuple[FloatArray, IntArray, FloatArray]:
+        """Distance across to the nearest other lane on the ``sign * n`` side, that lane, where on it."""
+        d = sign * n  # (S, 2) ray directions
+        # p + t d = a_j + lam v_j  ->  [d, -v_j] [t, lam]^T = a_j - p
+        det = d[:, None, 0] * (-v[None, :, 1]) - d[:, None, 1] * (-v[None, :, 0])
+        rx = a[None, :, 0] - p[:, None, 0]
+        ry = a[None, :, 1] - p[:, None, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (rx * (-v[None, :, 1]) - ry * (-v[None, :, 0])) / det
+            lam = (d[:, None, 0] * ry - d[:, None, 1] * rx) / det
+        ok = (np.abs(det) > 1e-9) & (lam >= 0.0) & (lam <= 1.0) & (t > _MIN_ACROSS * spacing) \
+            & (t <= LOOK_ACROSS * spacing) & (np.arange(len(lanes))[None, :] != lane_of[:, None])
+        t = np.where(ok, t, np.inf)
+        j = np.argmin(t, axis=1)
+        rows = np.arange(len(p))
+        return t[rows, j], j, lam[rows, j] * length[j]
+
+    gap, other, other_along = neighbour(1.0)
+    has = np.isfinite(gap)
+    other_step = np.clip(np.round((starts[other] + np.where(has, other_along, 0.0)) / step_len).astype(np.int64),
+                         0, n_steps)
+    pair = np.column_stack([np.minimum(step, other_step), np.maximum(step, other_step)])[has]
+    strip_group = (lane_of * len(lanes) + other)[has]
+
+    # edges: a side with no neighbour lane, the target's boundary within the swath
+    back, _, _ = neighbour(-1.0)
+    boundary = target.exterior
+    edge_rows, edge_dirs, edge_dist, edge_group = [], [], [], []
+    for sign, free in ((1.0, ~has), (-1.0, ~np.isfinite(back))):
+        rows = np.flatnonzero(free)
+        if not rows.size:
+            continue
+        tips = p[rows] + sign * swath * n[rows]
+        rays = shapely.linestrings(np.stack([p[rows], tips], axis=1))
+        hits = shapely.intersection(rays, boundary)
+        dist = shapely.distance(shapely.points(p[rows]), hits)
+        near = ~shapely.is_empty(hits) & (dist <= swath)
+        edge_rows.append(rows[near])
+        edge_dirs.append(sign * n[rows[near]])
+        edge_dist.append(dist[near])
+        edge_group.append(lane_of[rows[near]] * 2 + (sign > 0))
+    er = np.concatenate(edge_rows) if edge_rows else np.zeros(0, dtype=np.int64)
+
+    # lane ends on the boundary: a lane's first start and last end (not a chain's joints)
+    end_steps, end_along, end_width = [], [], []
+    for m, lane in enumerate(lanes):
+        chained_before = m > 0 and math.dist(lanes[m - 1].end, lane.start) < 1e-6
+        chained_after = m + 1 < len(lanes) and math.dist(lane.end, lanes[m + 1].start) < 1e-6
+        for point, k, at_end, chained in ((lane.start, starts[m], False, chained_before),
+                                          (lane.end, starts[m] + length[m], True, chained_after)):
+            if chained or boundary.distance(shapely.Point(point)) > swath:
+                continue
+            end_steps.append(int(np.clip(round(k / step_len), 0, n_steps)))
+            end_along.append(u[m] * (-1.0 if at_end else 1.0))
+            end_width.append(spacing)
+
+    grid = target_grid(target, cell_m)
+    sonar = nominal_sonar(route, path, speed, step_s)
+    poses = np.column_stack([path.xy, path.theta])[None]
+    planned = coverage_counts(grid, poses, swath, sonar[None])
+    inside = grid.inside
+    planned_fraction = float(np.mean(planned[0][inside] > 0))
+    return CoverageGeometry(
+        strip_steps=pair, strip_normal=n[has], strip_overlap=2.0 * swath - gap[has], strip_length=piece[has],
+        strip_group=strip_group,
+        edge_steps=step[er], edge_normal=np.concatenate(edge_dirs) if edge_dirs else np.zeros((0, 2)),
+        edge_margin=swath - (np.concatenate(edge_dist) if edge_dist else np.zeros(0)),
+        edge_length=piece[lane_of[er]] if er.size else np.zeros(0),
+        edge_group=np.concatenate(edge_group) if edge_group else np.zeros(0, dtype=np.int64),
+        end_steps=np.array(end_steps, dtype=np.int64), end_along=np.array(end_along).reshape(-1, 2),
+        end_width=np.array(end_width, dtype=np.float64),
+        target_area_m2=float(inside.sum()) * cell_m * cell_m, planned_fraction=planned_fraction)
+
+
+def expected_excess(sd: FloatArray, threshold: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Mean and variance of ``max(X - threshold, 0)`` for ``X ~ N(0, sd^2)`` (elementwise)."""
+    sd = np.maximum(np.asarray(sd, dtype=np.float64), 1e-12)
+    z = -np.asarray(threshold, dtype=np.float64) / sd
+    cdf = ndtr(z)
+    pdf = np.exp(-0.5 * z * z) / _SQRT_2PI
+    mean = sd * (z * cdf + pdf)
+    second = sd * sd * ((z * z + 1.0) * cdf + z * pdf)
+    return mean, np.maximum(second - mean * mean, 0.0)
+
+
+def _project(cov: FloatArray, d: FloatArray) -> FloatArray:
+    """``d^T C d`` for stacks of 2x2 ``C`` and unit vectors ``d``."""
+    return np.asarray(np.einsum("si,sij,sj->s", d, cov, d))
+
+
+def sample_steps(geom: CoverageGeometry) -> tuple[IntArray, IntArray]:
+    """The steps whose covariance the model reads (strips' earlier, later, edges, ends) and the strip pairs."""
+    s_steps = geom.strip_steps
+    return np.concatenate([s_steps[:, 0], s_steps[:, 1], geom.edge_steps, geom.end_steps]), s_steps
+
+
+def predict_coverage(geom: CoverageGeometry, path: NominalPath, params: FilterParams, p0: FloatArray,
+                     beacons: BeaconField, delta: float = 0.1,
+                     covariances: PassCovariances | None = None) -> CoveragePrediction:
+    """The coverage the plan's beacons give (see the module's docstring).
+
+    ``covariances`` replaces the predicted error at ``sample_steps(geom)`` (a known law, for tests).
+    """
+    s_steps = geom.strip_steps
+    steps, pairs = sample_steps(geom)
+    cov = covariances if covariances is not None else pass_covariances(path, params, p0, {}, steps, pairs, beacons)
+    ns = len(s_steps)
+    ne = len(geom.edge_steps)
+    p_first, p_second = cov.position[:ns], cov.position[ns:2 * ns]
+    p_edge, p_end = cov.position[2 * ns:2 * ns + ne], cov.position[2 * ns + ne:]
+    n = geom.strip_normal
+    rel_var = _project(p_first, n) + _project(p_second, n) - 2.0 * _project(cov.cross, n)
+    rel_sd = np.sqrt(np.maximum(rel_var, 0.0))
+    strip_mean, strip_var = expected_excess(rel_sd, geom.strip_overlap)
+    edge_sd = np.sqrt(np.maximum(_project(p_edge, geom.edge_normal), 0.0))
+    edge_mean, edge_var = expected_excess(edge_sd, geom.edge_margin)
+    end_sd = np.sqrt(np.maximum(_project(p_end, geom.end_along), 0.0))
+    end_mean, end_var = expected_excess(end_sd, np.zeros(len(end_sd)))
+
+    area = geom.target_area_m2
+    losses = {"strips": float(np.sum(strip_mean * geom.strip_length)) / area,
+              "edges": float(np.sum(edge_mean * geom.edge_length)) / area,
+              "ends": float(np.sum(end_mean * geom.end_width)) / area}
+    covered = max(geom.planned_fraction - sum(losses.values()), 0.0)
+    # spread: a group's samples move together, groups independently
+    spread = 0.0
+    for sd, length, group in ((np.sqrt(strip_var), geom.strip_length, geom.strip_group),
+                              (np.sqrt(edge_var), geom.edge_length, geom.edge_group)):
+        if len(group):
+            spread += float(np.sum(np.bincount(np.unique(group, return_inverse=True)[1], sd * length) ** 2))
+    spread += float(np.sum((np.sqrt(end_var) * geom.end_width) ** 2))
+    covered_sd = math.sqrt(spread) / area
+    threshold = 1.0 - delta
+    if covered_sd > 0.0:
+        p_cov = float(ndtr((covered - threshold) / covered_sd))
+    else:
+        p_cov = float(covered >= threshold)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        strip_p = ndtr(geom.strip_overlap / np.maximum(rel_sd, 1e-12))
+        edge_p = ndtr(geom.edge_margin / np.maximum(edge_sd, 1e-12))
+    return CoveragePrediction(covered, geom.planned_fraction, covered_sd, p_cov, delta, strip_p, edge_p, losses)
