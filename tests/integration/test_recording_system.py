@@ -3,7 +3,8 @@
 The live view is read as Foxglove reads it (a WebSocket client speaking the
 Foxglove protocol); the recording of a gateway killed mid-run is replayed
 by ``auvgw replay``'s code and must match what the gateway published.
-(The demo's recording is checked in test_end_to_end.py.)
+(The demo's recording is checked in test_end_to_end.py; the recorder and the replay alone in
+unit/test_recording.py.)
 """
 
 from __future__ import annotations
