@@ -8,6 +8,7 @@ the gate, a long pass by one beacon for the weighting of repeated fixes.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -194,12 +195,12 @@ def test_a_pass_by_one_beacon_cannot_average_its_constant_error_away() -> None:
 # a position reset and its reconvergence, fix by fix (issue 16: mutants of the counts)
 
 
-def _run_from_a_wrong_start(fixes: int, west: float = 400.0,
-                            out_fusion: list[Fusion] | None = None) -> list[tuple[float, int, bool, bool]]:
+def _run_from_a_wrong_start(fixes: int, west: float = 400.0, out_fusion: list[Fusion] | None = None,
+                            multipath: np.random.Generator | None = None) -> list[tuple[float, int, bool, bool]]:
     """A straight run north with an exact compass; the filter starts ``west`` m west of the truth with
     a 1 m sigma; ``fixes`` noise-free pings, one a second (mid-step, fused at the step's end), from a
     beacon 150 m east of the track. Per fix: (its time, position resets so far, accepted, degraded for
-    POSITION_RESET)."""
+    POSITION_RESET). ``multipath`` turns each bearing by 1.5 to 3.1 rad either way."""
     fusion = Fusion(0.0, -west, 0.0, PARAMS, t0=0.0, sigma_xy0=1.0)
     lat, lon = FRAME.to_geo(0.0, 150.0)
     bx, by = FRAME.to_local(lat, lon)
@@ -224,6 +225,9 @@ def _run_from_a_wrong_start(fixes: int, west: float = 400.0,
             ping = UsblPing(beacon_id=7, beacon_lat=lat, beacon_lon=lon, beacon_depth=BEACON_DEPTH,
                             tx_time=t - slant / PARAMS.usbl.sound_speed, rx_time=t,
                             azimuth=math.atan2(dy, dx), elevation=math.asin(dz / slant), quality=1.0)
+            if multipath is not None:
+                wild = float(multipath.choice([-1.0, 1.0]) * multipath.uniform(1.5, 3.1))
+                ping = replace(ping, azimuth=float(models.wrap_angle(ping.azimuth + wild)))
             fusion.on_usbl(ping, beacon)
             fusion.on_frame(ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k), t + 0.5)
             now_accepted = fusion.counters["fixes_accepted"] > accepted
@@ -320,3 +324,12 @@ def test_a_second_dvl_gap_grows_the_along_track_variance_as_much_as_the_first() 
     held = PARAMS.held_speed_sigma_mps**2 * (5.0 - PARAMS.dvl_gap_s) ** 2  # 4 s past dvl_gap_s
     assert first > held  # the held term dominates each gap's growth
     assert second == pytest.approx(first, abs=0.1 * held)
+
+
+def test_rejected_fixes_that_disagree_in_bearing_never_reset_the_position() -> None:
+    """The same 400 m error, but each bearing wild its own way (multipath): the implied positions
+    scatter by hundreds of metres against their few metres of noise and the heading's lever arm,
+    so no run agrees for 20 s and the position is never reset."""
+    run = _run_from_a_wrong_start(40, multipath=np.random.default_rng(5))
+    assert not any(r[2] for r in run)
+    assert run[-1][1] == 0
