@@ -469,3 +469,15 @@ def test_thirty_seconds_of_rejected_fixes_that_disagree_with_each_other_do_not_r
     print(f"\nmultipath spell: {f.counters['fixes_rejected']} of {len(wild)} rejected, no reset, "
           f"worst position error {worst:.1f} m")
     assert worst < 10.0
+
+
+def test_the_smallest_nis_window_is_judged_too() -> None:
+    """nis_window = 2, the least FilterParams allows: the window is judged once it is full (two
+    updates), so a compass believed 3 times better than it is still shows (the gate opened to
+    99.999 % so that its large innovations are fused, and counted, rather than rejected)."""
+    overconfident = FilterParams(**{**{k: getattr(PARAMS, k) for k in PARAMS.__dataclass_fields__},
+                                    "sigma_compass": PARAMS.sigma_compass / 3.0, "nis_window": 2,
+                                    "gate_probability": 0.99999})
+    bad = simulate(Scenario(60.0, lawnmower(40.0), seed=3), fusion=Fusion(0.0, 0.0, 0.0, overconfident, t0=0.0))
+    share = sum(Degraded.NIS_HIGH in r for r in bad.reasons.values()) / len(bad.reasons)
+    assert share > 0.1
