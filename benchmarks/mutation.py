@@ -105,6 +105,9 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "-(-count // block) is ceil(count / block); np.arange of the float -(-count / block) has ceil(x) "
         "elements too, 0.0, 1.0, ..., and np.power casts integer exponents to the base's float or complex "
         "type anyway: the same table",
+    ("gateway/evaluation/metrics.py", 176, 58, "Constant: 0 -> 1"):
+        "calibration_success with no runs: np.zeros(1) instead of np.zeros(0) as the fixes gives a near matrix "
+        "of one row, but np.add.at adds it at no index (run_of_fix is empty): the (0, m) result is the same",
     ("protocols/mission.py", 432, 22, "Constant: 0 -> 1"):
         "MissionSender.__init__'s _count is never read before download() sets it to 0 again (and "
         "MISSION_COUNT to the vehicle's count): only the download handlers read it",

@@ -312,3 +312,12 @@ def test_zero_window_and_zero_max_count_are_valid_edges() -> None:
 def test_a_target_without_area_has_no_grid(target: list[tuple[float, float]]) -> None:
     with pytest.raises(ValueError, match="no area"):
         target_grid(target, 10.0)
+
+
+def test_the_endpoint_error_is_the_last_steps() -> None:
+    """An error growing by 1 m a step over 4 steps ends at 3 m (and 30 m for the run ten times worse)."""
+    truth = np.zeros((2, 4, 2))
+    estimate = np.zeros((2, 4, 2))
+    estimate[0, :, 0] = [0.0, 1.0, 2.0, 3.0]
+    estimate[1, :, 1] = [0.0, -10.0, -20.0, -30.0]
+    np.testing.assert_allclose(endpoint_errors(estimate, truth), [3.0, 30.0])
