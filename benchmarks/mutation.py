@@ -108,6 +108,18 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/evaluation/metrics.py", 176, 58, "Constant: 0 -> 1"):
         "calibration_success with no runs: np.zeros(1) instead of np.zeros(0) as the fixes gives a near matrix "
         "of one row, but np.add.at adds it at no index (run_of_fix is empty): the (0, m) result is the same",
+    ("gateway/nav/fusion.py", 524, 11, "Compare: <= -> <"):
+        "_predict at time == filter.time: a fix's time is strictly after its record's start, so this only "
+        "happens after an earlier _predict of the same record to the same time, which already capped the "
+        "heading (same var_w) and whose frac - done is now 0 (inflate by 0); the updates in between only "
+        "lower the heading variance, and NavFilter.predict ignores dt = 0",
+    # A float boundary between two computed irrational quantities: only an input built to hit the
+    # equality exactly could tell > from >= (equivalent in practice, not in principle).
+    ("gateway/nav/fusion.py", 680, 31, "Compare: > -> >="):
+        "equivalent in practice: the run's chi-square spread equal to its quantile chi2.ppf(p, 2 (n - 1)) to "
+        "the last bit",
+    ("gateway/nav/error_segments.py", 150, 11, "Compare: > -> >="):
+        "equivalent in practice: an eigenbasis condition number equal to MAX_EIGENBASIS_CONDITION to the last bit",
     ("protocols/mission.py", 432, 22, "Constant: 0 -> 1"):
         "MissionSender.__init__'s _count is never read before download() sets it to 0 again (and "
         "MISSION_COUNT to the vehicle's count): only the download handlers read it",
