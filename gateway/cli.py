@@ -108,7 +108,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                              "plans a scenario at each range")
         _out_dir(args.out)
         ev = evaluate(args.target, args.runs, args.seed, d_max=args.d_max or D_MAX_M, methods=args.methods,
-                      delta=args.delta, epsilon=args.epsilon, progress=progress, d_max_given_as="--d-max")
+                      delta=args.delta, epsilon=args.epsilon, progress=progress, d_max_given_as="--d-max",
+                      curve_runs=min(100, args.runs) if args.curve_runs is None else args.curve_runs)
     except (ScenarioError, PlanError, ValueError) as exc:
         print(f"auvgw evaluate: {exc}", file=sys.stderr)
         return 2
@@ -287,6 +288,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="eq. 10: a run succeeds when it covers at least 1 - delta of the target")
     e.add_argument("--epsilon", type=flag_number(0.0, 1.0), default=0.05,
                    help="eq. 10: the plan meets it when P(C >= 1 - delta) >= 1 - epsilon")
+    e.add_argument("--curve-runs", type=flag_integer(0, MAX_RUNS), default=None,
+                   help="runs per point of the beacons-against-coverage curves (report.json beacon_curves, "
+                        "figure 12); default: 100 or --runs if fewer; 0: none")
     e.set_defaults(func=_cmd_evaluate)
 
     w = sub.add_parser("sweep", help="plan and evaluate every cell of a parameter grid (SPEC.toml) on Dask")

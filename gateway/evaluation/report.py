@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,12 @@ FIGURES = {
     "error": "fig9_error_over_time.png",
     "rmse": "fig10_rmse.png",
     "endpoint": "fig11_endpoint_error.png",
+    "curves": "fig12_beacon_curves.png",
 }
+GOAL_COVERED = 0.93  # issue 12: the proposed plan covers at least this at every d_max
+GOAL_RANDOM_FACTOR = 1.5  # random placement needs at least this many times the beacons for that coverage
+GOAL_MODEL_POINTS = 0.02  # the coverage model within 2 points of the Monte Carlo
+NAIVE_REVEALS, PROPOSED_REVEALS = 0.3, 0.1  # where the naive plan reveals >= 0.3 of the lanes, ours <= 0.1
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,7 @@ class Evaluation:
     rows: list[dict[str, Any]]
     maps: dict[tuple[str, float], FloatArray]  # (method, d_max) -> mean coverage count per cell
     grid: Grid
+    beacon_curves: dict[str, Any] = field(default_factory=dict)  # by d_max ("300"), evaluate.beacon_curves
 
     def row(self, method: str, d_max: float) -> dict[str, Any] | None:
         return next((r for r in self.rows if r["method"] == method and r["d_max_m"] == d_max), None)
@@ -77,6 +83,7 @@ def write_report(ev: Evaluation, out: Path) -> dict[str, Path]:
     _error_figure(ev, paths["error"])
     _rmse_figure(ev, paths["rmse"])
     _endpoint_figure(ev, paths["endpoint"])
+    _curves_figure(ev, paths["curves"])
     paths["maps_npz"] = out / "coverage_maps.npz"
     arrays: dict[str, Any] = {"x0": ev.grid.x0, "y0": ev.grid.y0, "cell": ev.grid.cell, "inside": ev.grid.inside}
     arrays.update({f"{m}_{d:g}": a for (m, d), a in ev.maps.items()})
@@ -85,9 +92,18 @@ def write_report(ev: Evaluation, out: Path) -> dict[str, Path]:
     paths["json"].write_text(json.dumps(_json_ready({
         "schema": "auvgw.evaluation/1", "scenario": ev.scenario, "runs": ev.runs, "seed": ev.seed,
         "options": ev.options, "claims": claims(ev),
-        "plans": {f"{d:g}": {"beacons": len(p.beacons), "concealment_score": p.concealment_score,
+        "plans": {f"{d:g}": {"beacons": len(p.beacons), "prediction": p.prediction,
+                             "coverage_target": p.coverage_target,
+                             "calibration_threshold_m": p.calibration_threshold_m,
+                             "placed_by": [b.placed_by for b in p.beacons],
+                             "predicted_covered_once_fraction": p.predicted_covered_fraction,
+                             "predicted_planned_fraction": p.predicted_planned_fraction,
+                             "predicted_p_coverage": p.predicted_p_coverage,
+                             "predicted_covered_once_fraction_no_fix": p.predicted_covered_fraction_no_fix,
+                             "concealment_score": p.concealment_score,
                              "naive_concealment_score": p.naive_concealment_score,
                              "beacon_xy_m": [[b.x, b.y] for b in p.beacons]} for d, p in ev.plans.items()},
+        "beacon_curves": ev.beacon_curves,
         "figures": {name: path.name for name, path in paths.items() if name in FIGURES},
         "results": ev.rows}), indent=1))
     paths["markdown"] = out / "report.md"
@@ -166,6 +182,51 @@ def claims(ev: Evaluation) -> list[dict[str, Any]]:
                       "calibration_threshold_m": ev.plans[d].calibration_threshold_m},
              "holds": p_last <= ev.plans[d].calibration_threshold_m and p_last < b_last},
         ]
+    return out + goals(ev)
+
+
+def goals(ev: Evaluation) -> list[dict[str, Any]]:
+    """Issue 12's goals per d_max: coverage, against random beacons, the model, concealment."""
+    out: list[dict[str, Any]] = []
+    for d in ev.d_max:
+        plan = ev.plans[d]
+        proposed, random, baseline = ev.row("proposed", d), ev.row("random_beacons", d), ev.row("ukf_only", d)
+        if proposed is not None:
+            out.append({"d_max_m": d, "claim": f"the proposed plan covers at least {GOAL_COVERED} once",
+                        "paper": "issue 12", "ours": proposed["covered_once_fraction"],
+                        "holds": proposed["covered_once_fraction"] >= GOAL_COVERED})
+        if proposed is not None and random is not None and plan.beacons:
+            out.append({"d_max_m": d, "claim": "the proposed plan beats as many random beacons on covered fraction "
+                        "and RMSE", "paper": "issue 12",
+                        "ours": {"proposed_covered": proposed["covered_once_fraction"],
+                                 "random_covered": random["covered_once_fraction"],
+                                 "proposed_rmse_m": proposed["rmse_m"], "random_rmse_m": random["rmse_m"]},
+                        "holds": proposed["covered_once_fraction"] > random["covered_once_fraction"]
+                        and proposed["rmse_m"] < random["rmse_m"]})
+        curve = ev.beacon_curves.get(f"{d:g}")
+        if curve and plan.beacons:
+            needed = curve["random_needed"]
+            tried = max(p["beacons"] for p in curve["random"])
+            out.append({"d_max_m": d, "claim": f"random placement needs at least {GOAL_RANDOM_FACTOR}x the proposed "
+                        "plan's beacons for its covered fraction", "paper": "issue 12",
+                        "ours": {"proposed_beacons": len(plan.beacons), "proposed_covered": curve[
+                            "plan_covered_once_fraction"],
+                                 "random_beacons_needed": f"more than {tried}" if needed is None else needed,
+                                 "curve_runs": curve["runs"]},
+                        "holds": needed is None or needed >= GOAL_RANDOM_FACTOR * len(plan.beacons)})
+        for row, predicted in ((proposed, plan.predicted_covered_fraction),
+                               (baseline, plan.predicted_covered_fraction_no_fix)):
+            if row is None or (row is proposed and not plan.beacons):
+                continue
+            out.append({"d_max_m": d, "claim": f"the coverage model predicts {METHOD_LABELS[row['method']]} "
+                        f"within {GOAL_MODEL_POINTS * 100:g} points", "paper": "issue 12",
+                        "ours": {"predicted": predicted, "measured": row["covered_once_fraction"]},
+                        "holds": abs(predicted - row["covered_once_fraction"]) <= GOAL_MODEL_POINTS})
+        if plan.naive_concealment_score >= NAIVE_REVEALS:
+            out.append({"d_max_m": d, "claim": f"where the naive plan reveals >= {NAIVE_REVEALS} of the lanes, the "
+                        f"proposed reveals <= {PROPOSED_REVEALS}", "paper": "issue 12",
+                        "ours": {"proposed": plan.concealment_score, "naive": plan.naive_concealment_score},
+                        "holds": plan.concealment_score <= PROPOSED_REVEALS})
     return out
 
 
@@ -175,19 +236,44 @@ def markdown(ev: Evaluation) -> str:
              f"(the AUV steers on its estimate; coverage painted from the true track). "
              f"Options: {', '.join(f'{k} = {v}' for k, v in ev.options.items())}.", "",
              "| method | d_max (m) | beacons | covered once | mean cov. | max cov. | P(C >= 1 - delta) | "
-             "RMSE (m) | end p50 (m) | end p95 (m) | calibration |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "RMSE (m) | end p50 (m) | end p95 (m) | calibration | concealment: proposed / naive |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in ev.rows:
         cal = "-" if r.get("calibration_success") is None else f"{r['calibration_success']:.2f}"
+        conceal = (f"{r['concealment_score']:.3f} / {r['naive_concealment_score']:.3f}"
+                   if "concealment_score" in r else "-")
         lines.append(f"| {METHOD_LABELS.get(r['method'], r['method'])} | {r['d_max_m']:g} | {r['beacons']} | "
                      f"{r['covered_once_fraction']:.3f} | {r['mean_coverage']:.2f} | {r['max_coverage']:.1f} | "
                      f"{r['p_coverage']:.2f} | {r['rmse_m']:.1f} | {r['endpoint_error_p50_m']:.1f} | "
-                     f"{r['endpoint_error_p95_m']:.1f} | {cal} |")
+                     f"{r['endpoint_error_p95_m']:.1f} | {cal} | {conceal} |")
     lines += ["", "Concealment (share of the AUV's lanes an observer of the surface reconstructs; lower is "
               "better):", ""]
     for d, p in sorted(ev.plans.items()):
         lines.append(f"* d_max {d:g} m: {len(p.beacons)} beacons, proposed {p.concealment_score:.3f}, "
                      f"naive plan {p.naive_concealment_score:.3f}")
+    lines += ["", "Plans (the prediction each used; the coverage model's expectation against the Monte Carlo):", ""]
+    for d, p in sorted(ev.plans.items()):
+        placed = ", ".join(f"{n} by {k}" for k in ("range", "max_error", "coverage")
+                           if (n := sum(b.placed_by == k for b in p.beacons)))
+        lines.append(f"* d_max {d:g} m: prediction `{p.prediction}`, coverage target "
+                     f"{p.coverage_target:g}, threshold {p.calibration_threshold_m:.0f} m, "
+                     f"{len(p.beacons)} beacons ({placed or 'none'}); predicted covered once "
+                     f"{p.predicted_covered_fraction:.3f} of {p.predicted_planned_fraction:.3f} flown exactly, "
+                     f"P(C >= 0.9) {p.predicted_p_coverage:.2f}")
+    if ev.beacon_curves:
+        lines += ["", "Beacons against coverage and RMSE (figure 12; "
+                  f"{next(iter(ev.beacon_curves.values()))['runs']} runs a point, random averaged over its draws):",
+                  "", "| d_max (m) | placement | beacons: covered once / RMSE m |", "|---|---|---|"]
+        for key, c in ev.beacon_curves.items():
+            for kind in ("proposed", "random"):
+                points = "; ".join(f"{pt['beacons']}: {pt['covered_once_fraction']:.3f} / {pt['rmse_m']:.0f}"
+                                   for pt in c[kind])
+                lines.append(f"| {key} | {kind} | {points} |")
+            needed = c["random_needed"]
+            tried = max(pt["beacons"] for pt in c["random"])
+            needed_text = f"more than {tried}" if needed is None else f"{needed:.1f}"
+            lines.append(f"| {key} | random beacons for the plan's {c['plan_covered_once_fraction']:.3f} "
+                         f"({c['plan_beacons']} proposed) | {needed_text} |")
     lines += ["", "## Against the paper's claims", ""]
     for c in claims(ev):
         verdict = {True: "holds", False: "does not hold", None: "not applicable"}[c["holds"]]
@@ -198,8 +284,11 @@ def markdown(ev: Evaluation) -> str:
               "histogram": "Share of the target by coverage count (figure 8)",
               "error": "Position error over time, median and 5 to 95 % band (figure 9)",
               "rmse": "RMSE per method (figure 10)",
-              "endpoint": "End-point error density (figure 11)"}
+              "endpoint": "End-point error density (figure 11)",
+              "curves": "Covered fraction and RMSE against the number of beacons, proposed and random (figure 12)"}
     for name, file in FIGURES.items():
+        if name == "curves" and not ev.beacon_curves:
+            continue
         lines += [f"## {titles[name]}", "", f"![{titles[name]}]({file})", ""]
     return "\n".join(lines)
 
@@ -337,3 +426,27 @@ def _endpoint_figure(ev: Evaluation, path: Path) -> None:
                 label=METHOD_LABELS[m])
 
     _per_d_max(ev, path, draw, "end-point error (m)", "density")
+
+
+def _curves_figure(ev: Evaluation, path: Path) -> None:
+    """Per d_max: covered once (left axis) and RMSE (right) against the beacons, proposed and random."""
+    if not ev.beacon_curves:
+        return
+    fig, axes = _grid_axes(len(ev.beacon_curves))
+    for ax, (d, c) in zip(axes, ev.beacon_curves.items(), strict=False):
+        right = ax.twinx()
+        for kind, method in (("proposed", "proposed"), ("random", "random_beacons")):
+            b = [p["beacons"] for p in c[kind]]
+            ax.plot(b, [p["covered_once_fraction"] for p in c[kind]], "o-", color=METHOD_COLOURS[method],
+                    label=f"{METHOD_LABELS[method]}: covered once")
+            right.plot(b, [p["rmse_m"] for p in c[kind]], "s--", color=METHOD_COLOURS[method], alpha=0.6,
+                       label=f"{METHOD_LABELS[method]}: RMSE")
+        ax.axhline(GOAL_COVERED, color="k", ls=":", lw=0.8)
+        ax.set_xlabel("beacons")
+        ax.set_ylabel("covered at least once")
+        right.set_ylabel("RMSE (m)")
+        ax.set_title(f"d_max {d} m ({c['runs']} runs a point)")
+        lines = ax.get_legend_handles_labels()
+        more = right.get_legend_handles_labels()
+        ax.legend(lines[0] + more[0], lines[1] + more[1], fontsize=7)
+    _save(fig, path)

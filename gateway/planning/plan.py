@@ -136,6 +136,7 @@ class Plan:
     predicted_covered_fraction: float = 0.0
     predicted_planned_fraction: float = 0.0
     predicted_p_coverage: float = 0.0
+    predicted_covered_fraction_no_fix: float = 0.0  # the same route without beacons
 
     @property
     def path_length_m(self) -> float:
@@ -262,6 +263,7 @@ def _read_plan(r: Reader) -> Plan:
         predicted_covered_fraction=_number_or(r, "predicted_covered_fraction", _SHARE),
         predicted_planned_fraction=_number_or(r, "predicted_planned_fraction", _SHARE),
         predicted_p_coverage=_number_or(r, "predicted_p_coverage", _SHARE),
+        predicted_covered_fraction_no_fix=_number_or(r, "predicted_covered_fraction_no_fix", _SHARE),
     )
     for i, b in enumerate(beacons):
         if b.placed_by not in PLACED_BY:

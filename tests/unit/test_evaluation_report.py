@@ -54,7 +54,7 @@ def test_report_rows_hold_the_contract(report: tuple[Path, dict[str, object]]) -
 def test_report_writes_every_figure_and_the_markdown_embeds_them(report: tuple[Path, dict[str, object]]) -> None:
     out, data = report
     figures = data["figures"]
-    assert isinstance(figures, dict) and len(figures) == 6
+    assert isinstance(figures, dict) and len(figures) == 7  # figures 5 to 11 and the beacon curves (12)
     text = (out / "report.md").read_text()
     for name in figures.values():
         assert f"]({name})" in text
