@@ -321,3 +321,36 @@ def test_the_endpoint_error_is_the_last_steps() -> None:
     estimate[0, :, 0] = [0.0, 1.0, 2.0, 3.0]
     estimate[1, :, 1] = [0.0, -10.0, -20.0, -30.0]
     np.testing.assert_allclose(endpoint_errors(estimate, truth), [3.0, 30.0])
+
+
+def _chord_headings(xy: FloatArray) -> FloatArray:
+    """The documented travel heading: along the chord through each pose's neighbours (one-sided at the ends)."""
+    ahead = np.concatenate([xy[1:], xy[-1:]])
+    behind = np.concatenate([xy[:1], xy[:-1]])
+    d = ahead - behind
+    return np.arctan2(d[:, 1], d[:, 0])
+
+
+def test_without_headings_a_two_pose_track_sweeps_along_its_travel() -> None:
+    grid = target_grid(SQUARE, 10.0)
+    # East from 12 to 48 at north 33: the ping line (north 13..53) sweeps rows 1..4 over columns 1..4.
+    counts = coverage_counts(grid, np.array([[[33.0, 12.0], [33.0, 48.0]]]), 20.0)[0]
+    expected = np.zeros((10, 10))
+    expected[1:5, 1:5] = 1
+    np.testing.assert_array_equal(counts, expected)
+
+
+def test_without_headings_an_l_shaped_track_is_painted_as_with_its_travel_headings() -> None:
+    """East along north 30, then north along east 60: the second leg's chords have no east part,
+    which must not make it look stopped (holding the first leg's heading). Two runs at once too."""
+    grid = target_grid(SQUARE, 10.0)
+    first, second = lane((30.0, -20.0), (30.0, 60.0)), lane((30.0, 60.0), (120.0, 60.0))
+    xy = np.concatenate([first[:, :2], second[1:, :2]])
+    with_headings = np.column_stack([xy, _chord_headings(xy)])
+    other = lane((120.0, 15.0), (-20.0, 15.0))[:len(xy)]
+    other_xy = np.concatenate([other[:, :2], np.repeat(other[-1:, :2], len(xy) - len(other), axis=0)])
+    np.testing.assert_array_equal(coverage_counts(grid, xy[None], 20.0), coverage_counts(grid, with_headings[None], 20.0))
+    both = coverage_counts(grid, np.stack([xy, other_xy]), 20.0)
+    np.testing.assert_array_equal(both[0], coverage_counts(grid, xy[None], 20.0)[0])
+    np.testing.assert_array_equal(both[1], coverage_counts(grid, other_xy[None], 20.0)[0])
+    assert both[0][7:, 4:8].min() == 1  # the second leg's strip, away from the corner, once
