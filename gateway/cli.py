@@ -194,14 +194,20 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"auvgw demo: {exc}", file=sys.stderr)
         return 2
-    if args.can == "udp_multicast":
+    foxglove = None if args.no_foxglove else args.foxglove
+    if args.can == "udp_multicast" and not netns.is_isolated():
+        if foxglove is not None:  # the view is served inside the namespace: relay it out to the host
+            return _demo_behind_relay(foxglove)
         netns.reexec_isolated()
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s demo %(levelname)s %(message)s")
+    relayed = os.environ.get(LIVE_VIEW_SOCKET_ENV)
+    if relayed and foxglove is not None:
+        foxglove = 0  # inside the namespace any port will do: the host's side has the one asked for
     opts = DemoOptions(out=args.out, scale=args.scale, seed=args.seed, beacons=not args.no_beacons,
                        d_max=args.d_max, progress=not args.no_progress, lockstep=not args.realtime,
                        secure=not args.insecure, devices=args.devices,
-                       foxglove=None if args.no_foxglove else args.foxglove)
+                       foxglove=foxglove, live_view_socket=Path(relayed) if relayed else None)
     try:
         report = asyncio.run(run_demo(opts))
     except PlanningError as exc:  # the planner's bounds (the flags were checked above)
@@ -211,6 +217,48 @@ def _cmd_demo(args: argparse.Namespace) -> int:
           f"{args.out / 'map.png'}")
     print(format_summary(report))
     return 0 if report["mission_completed"] else 1
+
+
+LIVE_VIEW_SOCKET_ENV = "AUVGW_LIVE_VIEW_SOCKET"
+
+
+def _demo_behind_relay(port: int) -> int:
+    """The demo in its namespace as a child, its live view relayed to the host's 127.0.0.1:``port``.
+
+    The demo must run in a loopback-only namespace (its multicast CAN bus), where a Foxglove
+    app on the host cannot reach it: this process stays outside and relays the view through a
+    Unix socket file (``links.relay``; a short path of its own, as socket paths are limited to
+    108 bytes). Ctrl-C reaches the demo itself (one process group), which stops and reports;
+    this process waits for it, and passes a SIGTERM on.
+    """
+    import contextlib
+    import signal
+    import tempfile
+
+    from links.relay import serve_tcp_to_unix
+
+    async def main(socket_path: Path) -> int:
+        loop = asyncio.get_running_loop()
+        argv = [sys.executable, "-m", "gateway.cli", *sys.argv[1:]]
+        env = {**os.environ, netns.ENV_MARK: "1", LIVE_VIEW_SOCKET_ENV: str(socket_path)}
+        async with contextlib.AsyncExitStack() as stack:
+            try:
+                bound = await stack.enter_async_context(serve_tcp_to_unix("127.0.0.1", port, socket_path))
+            except OSError as exc:
+                print(f"auvgw demo: no live view: cannot serve it on 127.0.0.1:{port} ({exc.strerror or exc})",
+                      file=sys.stderr)
+                del env[LIVE_VIEW_SOCKET_ENV]
+                argv.append("--no-foxglove")
+            else:
+                print(f"live view: ws://127.0.0.1:{bound} (Foxglove: Open connection, Foxglove WebSocket)",
+                      flush=True)
+            proc = await asyncio.create_subprocess_exec(*netns.isolated_command(argv), env=env)
+            loop.add_signal_handler(signal.SIGINT, lambda: None)  # the demo has it too: let it finish
+            loop.add_signal_handler(signal.SIGTERM, lambda: proc.send_signal(signal.SIGTERM))
+            return await proc.wait()
+
+    with tempfile.TemporaryDirectory(prefix="auvgw-") as tmp:
+        return asyncio.run(main(Path(tmp) / "live_view.sock"))
 
 
 def _cmd_netns(args: argparse.Namespace) -> int:

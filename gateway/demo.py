@@ -33,6 +33,7 @@ from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
 from gateway.recording.flight_log import BEACONS_MAP, PLAN_MAP, TRUTH_FIX, FlightLog, beacons_geojson
 from gateway.recording.live_view import LiveView, open_live_view
+from links.relay import serve_unix_to_tcp
 from links.zenoh_port import ZenohPort
 from protocols import payloads
 from protocols.acoustic import ACOUSTIC_ALL, BEACON_DEPLOYED_ALL, BeaconDeployed
@@ -63,6 +64,8 @@ class DemoOptions:
     secure: bool = True
     devices: str = "simulated"  # or "real-protocols": the DVL as an A50 on TCP, bridged by its real driver
     foxglove: int | None = None  # serve the live view (estimate, truth, beacons, route) on this port; 0: any
+    # the socket file the host's side relays the live view through (auvgw demo outside its namespace)
+    live_view_socket: Path | None = None
 
 
 @dataclass
@@ -206,7 +209,10 @@ async def run_demo(opts: DemoOptions, inject: Injector | None = None) -> dict[st
         if opts.foxglove is not None:
             live = open_live_view(stack, "127.0.0.1", opts.foxglove, "auvgw demo")
             if live is not None:
-                print(f"live view: {live.url} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
+                if opts.live_view_socket is not None:  # the host's side printed its own address
+                    await stack.enter_async_context(serve_unix_to_tcp(opts.live_view_socket, live.host, live.port))
+                else:
+                    print(f"live view: {live.url} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
                 view = DemoView(plan, live)
         watcher = asyncio.create_task(observe(port, obs, config.vehicle_id, config.usv_id, view), name="observer")
         injector = None if inject is None else asyncio.create_task(inject(system, obs), name="injector")

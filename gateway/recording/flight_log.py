@@ -51,6 +51,7 @@ class Channel:
     schema_encoding: str  # "jsonschema" | "protobuf"
     schema_data: bytes
     message_encoding: str  # "json" | "protobuf"
+    latched: bool = False  # a state, not a stream (the plan, the beacons): a new subscriber gets the last one
 
 
 def _json_channel(topic: str, name: str, properties: dict[str, Any], required: Iterable[str] = ()) -> Channel:
@@ -58,9 +59,9 @@ def _json_channel(topic: str, name: str, properties: dict[str, Any], required: I
     return Channel(topic, name, "jsonschema", json.dumps(schema).encode(), "json")
 
 
-def _foxglove_channel(topic: str, message: type[Any]) -> Channel:
+def _foxglove_channel(topic: str, message: type[Any], latched: bool = False) -> Channel:
     schema = message.get_schema()
-    return Channel(topic, schema.name, schema.encoding, bytes(schema.data), "protobuf")
+    return Channel(topic, schema.name, schema.encoding, bytes(schema.data), "protobuf", latched)
 
 
 _NUMBER, _INT, _TEXT, _BOOL = {"type": "number"}, {"type": "integer"}, {"type": "string"}, {"type": "boolean"}
@@ -97,8 +98,8 @@ LOG = _foxglove_channel("/log", fm.Log)
 # What an observer adds: truth where a simulator gives it, the plan and the beacons on the map
 TRUTH_FIX = {v: _foxglove_channel(f"/truth/{v}/fix", fm.LocationFix) for v in ("auv", "usv")}
 USV_FIX = _foxglove_channel("/usv/fix", fm.LocationFix)
-PLAN_MAP = _foxglove_channel("/plan/map", fm.GeoJson)
-BEACONS_MAP = _foxglove_channel("/beacons/map", fm.GeoJson)
+PLAN_MAP = _foxglove_channel("/plan/map", fm.GeoJson, latched=True)
+BEACONS_MAP = _foxglove_channel("/beacons/map", fm.GeoJson, latched=True)
 
 
 def beacons_geojson(beacons: Iterable[tuple[int, float, float, float]], range_m: float) -> dict[str, Any]:

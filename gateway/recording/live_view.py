@@ -9,16 +9,21 @@ is in the README ("Live view").
 
 The server is ``foxglove-sdk``'s, on its own ``Context`` so nothing else in
 the process logs into it. It runs on threads of its own; ``write`` only
-hands bytes over, and does nothing while no client subscribes.
+hands bytes over, and does nothing while no client subscribes. A latched
+channel (the plan, the beacons: written once, or on a change) is written
+again whenever a client subscribes to it, or a Foxglove opened after the
+start would never see the plan.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import threading
+from typing import Any
 
 import foxglove
-from foxglove.websocket import WebSocketServer
+from foxglove.websocket import ServerListener, WebSocketServer
 
 from gateway.recording.flight_log import Channel
 
@@ -31,10 +36,12 @@ class LiveView:
         self._context = foxglove.Context()
         self._server: WebSocketServer | None = None
         self._channels: dict[str, foxglove.Channel] = {}
+        self._latched: dict[str, tuple[bytes, int]] = {}  # topic -> its last message and log time
+        self._lock = threading.Lock()  # subscriptions arrive on the server's threads
 
     def __enter__(self) -> LiveView:
         self._server = foxglove.start_server(name=self.name, host=self.host, port=self.requested_port,
-                                             context=self._context)
+                                             context=self._context, server_listener=_Subscriptions(self))
         log.info("live view on ws://%s:%d (Foxglove: open connection, Foxglove WebSocket)", self.host, self.port)
         return self
 
@@ -53,13 +60,24 @@ class LiveView:
     def write(self, channel: Channel, data: bytes, log_time_ns: int) -> None:
         if self._server is None:
             return
-        out = self._channels.get(channel.topic)
-        if out is None:
-            out = foxglove.Channel(channel.topic, schema=foxglove.Schema(
-                name=channel.schema_name, encoding=channel.schema_encoding, data=channel.schema_data),
-                message_encoding=channel.message_encoding, context=self._context)
-            self._channels[channel.topic] = out
+        with self._lock:
+            out = self._channels.get(channel.topic)
+            if out is None:
+                out = foxglove.Channel(channel.topic, schema=foxglove.Schema(
+                    name=channel.schema_name, encoding=channel.schema_encoding, data=channel.schema_data),
+                    message_encoding=channel.message_encoding, context=self._context)
+                self._channels[channel.topic] = out
+            if channel.latched:
+                self._latched[channel.topic] = (data, log_time_ns)
         out.log(data, log_time=log_time_ns)
+
+    def subscribed(self, topic: str) -> None:
+        """A client subscribed to ``topic``: a latched one's last message goes out again."""
+        with self._lock:
+            last = self._latched.get(topic)
+            out = self._channels.get(topic)
+        if last is not None and out is not None:
+            out.log(last[0], log_time=last[1])
 
     def close(self) -> None:
         for channel in self._channels.values():
@@ -68,6 +86,14 @@ class LiveView:
         if self._server is not None:
             self._server.stop()
             self._server = None
+
+
+class _Subscriptions(ServerListener):
+    def __init__(self, view: LiveView) -> None:
+        self.view = view
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.view.subscribed(str(channel.topic))
 
 
 def open_live_view(stack: contextlib.ExitStack | contextlib.AsyncExitStack, host: str, port: int,

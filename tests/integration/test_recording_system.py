@@ -62,11 +62,15 @@ async def test_the_live_view_serves_the_estimate_to_a_foxglove_client(tmp_path: 
                     assert channels["/nav/estimate"]["encoding"] == "json"
                     assert channels["/nav/estimate"]["schemaName"] == "auvgw.NavEstimate"
                     await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                        {"id": 1, "channelId": channels["/nav/estimate"]["id"]}]}))
-                    while not isinstance(message := await ws.recv(), bytes):
-                        pass
-                opcode, subscription, log_time_ns = struct.unpack_from("<BIQ", message)
-                estimate = json.loads(message[13:])
+                        {"id": 1, "channelId": channels["/nav/estimate"]["id"]},
+                        {"id": 2, "channelId": channels["/plan/map"]["id"]}]}))
+                    received: dict[int, bytes] = {}
+                    while len(received) < 2:
+                        if isinstance(message := await ws.recv(), bytes):
+                            opcode, subscription, log_time_ns = struct.unpack_from("<BIQ", message)
+                            received.setdefault(subscription, message)
+                opcode, subscription, log_time_ns = struct.unpack_from("<BIQ", received[1])
+                estimate = json.loads(received[1][13:])
         finally:
             stop.set()
             await driver
@@ -80,6 +84,8 @@ async def test_the_live_view_serves_the_estimate_to_a_foxglove_client(tmp_path: 
     # the other topics a Foxglove map needs are advertised in Foxglove's own schemas
     assert channels["/nav/fix"]["schemaName"] == "foxglove.LocationFix"
     assert channels["/plan/map"]["schemaName"] == "foxglove.GeoJSON"
+    # the plan was written once, at the start, long before this client came: latched, it came again
+    assert b"FeatureCollection" in received[2] and b"usv_route" in received[2]
 
 
 async def test_a_killed_gateway_leaves_a_recording_that_replays_up_to_the_cut(
