@@ -219,8 +219,9 @@ def compare(result: ReplayResult) -> dict[str, Any]:
 
 
 def run_replay(paths: list[Path], out: Path, settings: list[str]) -> dict[str, Any]:
+    overrides = filter_overrides(settings)  # a mistyped --set costs nothing: checked before any reading
     files = recording_files(paths)
-    replay = Replay(filter_overrides(settings))
+    replay = Replay(overrides)
     for path in files:
         replay.read(path)
         if not replay.result.ended.complete:

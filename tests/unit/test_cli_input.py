@@ -124,6 +124,15 @@ CASES: list[tuple[str, Argv, tuple[str, ...]]] = [
      ("lockstep",)),
     ("gateway --log-level", lambda f: ["gateway", "--config", str(f.gateway), "--log-level", "LOUD"],
      ("--log-level",)),
+    ("gateway --foxglove", lambda f: ["gateway", "--config", str(f.gateway), "--foxglove", "70000"],
+     ("--foxglove",)),
+    ("gateway --no-record", lambda f: ["gateway", "--config", str(f.gateway), "--no-record=1"], ("--no-record",)),
+    # replay: every flag
+    ("replay recording", lambda f: ["replay", str(f.root / "nowhere.mcap"), "--out", f.out()], ("nowhere.mcap",)),
+    ("replay --out", lambda f: ["replay", str(f.root / "nowhere.mcap"), "--out", str(f.a_file / "sub")],
+     ("--out",)),
+    ("replay --set", lambda f: ["replay", str(f.root / "nowhere.mcap"), "--set", "sigma=1", "--out", f.out()],
+     ("--set", "sigma=1", "filter.FIELD=VALUE")),
     # demo: every flag (nothing is started: see the fixture below)
     ("demo --out", lambda f: ["demo", "--out", str(f.a_file / "sub")], ("--out",)),
     ("demo --scale", lambda f: ["demo", "--scale", "-inf", "--out", f.out()], ("--scale",)),
@@ -135,6 +144,8 @@ CASES: list[tuple[str, Argv, tuple[str, ...]]] = [
     ("demo --no-progress", lambda f: ["demo", "--no-progress=1", "--out", f.out()], ("--no-progress",)),
     ("demo --can", lambda f: ["demo", "--can", "socketcan", "--out", f.out()], ("--can",)),
     ("demo --insecure", lambda f: ["demo", "--insecure=yes", "--out", f.out()], ("--insecure",)),
+    ("demo --foxglove", lambda f: ["demo", "--foxglove", "-1", "--out", f.out()], ("--foxglove",)),
+    ("demo --no-foxglove", lambda f: ["demo", "--no-foxglove=1", "--out", f.out()], ("--no-foxglove",)),
 ]
 
 
@@ -147,6 +158,7 @@ def nothing_starts(monkeypatch: pytest.MonkeyPatch) -> None:
         raise AssertionError("the command went on past a bad value")
 
     monkeypatch.setattr(netns, "reexec_isolated", refuse)
+    monkeypatch.setattr(cli, "_demo_behind_relay", refuse)
     monkeypatch.setattr(gateway.demo, "run_demo", refuse)
     monkeypatch.setattr("gateway.service.run_gateway", refuse)
 
@@ -173,12 +185,12 @@ def test_a_bad_value_is_one_line_naming_it(argv: Argv, names: tuple[str, ...], f
 
 
 def test_every_flag_has_a_row() -> None:
-    """The table above misses no flag of the four commands (a new flag needs its bad value)."""
+    """The table above misses no flag of the five commands (a new flag needs its bad value)."""
     import argparse
 
     sub = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     rows = [name.removeprefix("issue: ") for name, _, _ in CASES]
-    for command in ("plan", "evaluate", "gateway", "demo"):
+    for command in ("plan", "evaluate", "gateway", "replay", "demo"):
         for action in sub.choices[command]._actions:
             if isinstance(action, argparse._HelpAction):
                 continue
