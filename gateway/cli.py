@@ -164,7 +164,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr, format="auvgw replay: %(message)s")
     try:
         _out_dir(args.out)
-        report = run_replay(args.recording, args.out, args.set)
+        report = run_replay(args.recording, args.out, args.set, show_progress=not args.no_progress)
     except (SettingsError, ValueError) as exc:
         print(f"auvgw replay: {exc}", file=sys.stderr)
         return 2
@@ -367,6 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--set", action="append", default=[], metavar="filter.FIELD=VALUE",
                     help="run the filter with this parameter changed (repeatable; filter.usbl.FIELD for the "
                          "USBL's), e.g. --set filter.sigma_compass=0.03")
+    rp.add_argument("--no-progress", action="store_true")
     rp.set_defaults(func=_cmd_replay)
 
     d = sub.add_parser("demo", help="plan the quick scenario and run it on the simulators")

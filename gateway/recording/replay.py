@@ -26,6 +26,7 @@ import json
 import logging
 import math
 import struct
+import sys
 import tomllib
 from collections import Counter
 from dataclasses import dataclass, field
@@ -35,6 +36,7 @@ from typing import Any
 from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
+from tqdm import tqdm
 
 from gateway.config import NavigationSettings
 from gateway.nav.filter import FilterParams, NavState
@@ -176,8 +178,8 @@ class Replay:
             if self.result.outcomes["damaged record"] <= 5:
                 log.warning("message %d on %s is damaged, skipped: %s: %s", index, topic, type(exc).__name__, exc)
 
-    def read(self, path: Path) -> None:
-        """One part of the recording, up to its end or its cut."""
+    def read(self, path: Path, progress: tqdm[Any] | None = None) -> None:
+        """One part of the recording, up to its end or its cut; ``progress`` counts its bytes."""
         ended = Ended(complete=False, file=str(path), reason="cut: the file ends inside a record "
                       "(the gateway was killed, or the file was truncated)")
         channels: dict[int, str] = {}
@@ -186,6 +188,8 @@ class Replay:
         with path.open("rb") as stream:
             try:
                 for record in StreamReader(stream, skip_magic=False).records:
+                    if progress is not None and stream.tell() > readable:
+                        progress.update(stream.tell() - readable)
                     readable = stream.tell()
                     if isinstance(record, Metadata) and record.name == METADATA_NAME:
                         if self.nav is None:
@@ -218,16 +222,19 @@ def compare(result: ReplayResult) -> dict[str, Any]:
             "mean_position_difference_m": sum(diffs) / len(diffs) if diffs else None}
 
 
-def run_replay(paths: list[Path], out: Path, settings: list[str]) -> dict[str, Any]:
+def run_replay(paths: list[Path], out: Path, settings: list[str], show_progress: bool = False) -> dict[str, Any]:
     overrides = filter_overrides(settings)  # a mistyped --set costs nothing: checked before any reading
     files = recording_files(paths)
     replay = Replay(overrides)
-    for path in files:
-        replay.read(path)
-        if not replay.result.ended.complete:
-            if path != files[-1]:
-                log.warning("%s is cut short: the parts after it are not replayed", path)
-            break
+    with tqdm(total=sum(p.stat().st_size for p in files), unit="B", unit_scale=True, desc="replay",
+              disable=not show_progress, file=sys.stderr,
+              mininterval=1.0 if sys.stderr.isatty() else 10.0) as progress:
+        for path in files:
+            replay.read(path, progress)
+            if not replay.result.ended.complete:
+                if path != files[-1]:
+                    log.warning("%s is cut short: the parts after it are not replayed", path)
+                break
     if replay.nav is None:
         raise ReplayError(f"{files[0]}: no {METADATA_NAME!r} metadata: not a recording of auvgw gateway")
     out.mkdir(parents=True, exist_ok=True)

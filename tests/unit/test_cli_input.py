@@ -131,6 +131,8 @@ CASES: list[tuple[str, Argv, tuple[str, ...]]] = [
     ("replay recording", lambda f: ["replay", str(f.root / "nowhere.mcap"), "--out", f.out()], ("nowhere.mcap",)),
     ("replay --out", lambda f: ["replay", str(f.root / "nowhere.mcap"), "--out", str(f.a_file / "sub")],
      ("--out",)),
+    ("replay --no-progress", lambda f: ["replay", str(f.root / "nowhere.mcap"), "--no-progress=1"],
+     ("--no-progress",)),
     ("replay --set", lambda f: ["replay", str(f.root / "nowhere.mcap"), "--set", "sigma=1", "--out", f.out()],
      ("--set", "sigma=1", "filter.FIELD=VALUE")),
     # demo: every flag (nothing is started: see the fixture below)
