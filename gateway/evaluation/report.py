@@ -435,13 +435,17 @@ def _curves_figure(ev: Evaluation, path: Path) -> None:
     fig, axes = _grid_axes(len(ev.beacon_curves))
     for ax, (d, c) in zip(axes, ev.beacon_curves.items(), strict=False):
         right = ax.twinx()
+        floor = min(p["covered_once_fraction"] for kind in ("proposed", "random") for p in c[kind]) - 0.01
         for kind, method in (("proposed", "proposed"), ("random", "random_beacons")):
             b = [p["beacons"] for p in c[kind]]
-            ax.plot(b, [p["covered_once_fraction"] for p in c[kind]], "o-", color=METHOD_COLOURS[method],
+            covered = [p["covered_once_fraction"] for p in c[kind]]
+            ax.fill_between(b, floor, covered, color=METHOD_COLOURS[method], alpha=0.2, lw=0)
+            ax.plot(b, covered, "o-", color=METHOD_COLOURS[method], lw=2,
                     label=f"{METHOD_LABELS[method]}: covered once")
             right.plot(b, [p["rmse_m"] for p in c[kind]], "s--", color=METHOD_COLOURS[method], alpha=0.6,
                        label=f"{METHOD_LABELS[method]}: RMSE")
         ax.axhline(GOAL_COVERED, color="k", ls=":", lw=0.8)
+        ax.set_ylim(bottom=floor)
         ax.set_xlabel("beacons")
         ax.set_ylabel("covered at least once")
         right.set_ylabel("RMSE (m)")
