@@ -381,7 +381,20 @@ def pass_covariances(path: NominalPath, params: FilterParams, p0: FloatArray,
     by_step: dict[int, list[int]] = {}
     for i, k in enumerate(steps.tolist()):
         by_step.setdefault(k, []).append(i)
+    # Cov(e_now, e_early) for the pairs in flight is ``M @ carried``: M, the product of the error
+    # dynamics since ``carried`` was last brought up to date, is a 5x5 a step, while carried is
+    # 5 x 2 per pair in flight (a lane's worth): it is multiplied only when a pair starts or ends.
     carried = np.zeros((models.STATE_DIM, 2 * len(order)))
+    eye = np.eye(models.STATE_DIM)
+    m = eye.copy()
+    dirty = False  # m is not the identity
+
+    def bring_up_to_date() -> None:
+        nonlocal m, dirty
+        if dirty and lo < started:
+            carried[:, 2 * lo:2 * started] = m @ carried[:, 2 * lo:2 * started]
+        m, dirty = eye.copy(), False
+
     done = np.zeros(len(order), dtype=bool)
     position = np.zeros((len(steps), 2, 2))
     cross = np.zeros((len(order), 2, 2))
@@ -391,17 +404,18 @@ def pass_covariances(path: NominalPath, params: FilterParams, p0: FloatArray,
     if beacons is not None:
         fixes = {}
         updates = _heard_updates(path, params, beacons)
+    starts_at = set(early.tolist())
+    ends_at = set(by_late)
     for k in range(n + 1):
         update = updates.get(k)
         if update is not None:
             h, r = update
             ph = p @ h.T
-            gain = ph @ np.linalg.inv(h @ ph + r)
+            gain = ph @ _inverse(h @ ph + r)
             p = p - gain @ ph.T
             p = 0.5 * (p + p.T)
-            if lo < started:
-                block = carried[:, 2 * lo:2 * started]
-                carried[:, 2 * lo:2 * started] = block - gain @ (h @ block)
+            m = m - gain @ (h @ m)
+            dirty = True
         if k in fixes:
             fix_cov, heading_var = fixes[k]
             r = np.zeros((3, 3))
@@ -410,11 +424,12 @@ def pass_covariances(path: NominalPath, params: FilterParams, p0: FloatArray,
             gain = p @ h_fix.T @ np.linalg.inv(h_fix @ p @ h_fix.T + r)
             p = p - gain @ h_fix @ p
             p = 0.5 * (p + p.T)
-            if lo < started:
-                block = carried[:, 2 * lo:2 * started]
-                carried[:, 2 * lo:2 * started] = block - gain @ (h_fix @ block)
+            m = m - gain @ (h_fix @ m)
+            dirty = True
         for i in by_step.get(k, ()):
             position[i] = p[:2, :2]
+        if k in starts_at or k in ends_at:
+            bring_up_to_date()
         while started < len(order) and early[started] == k:
             carried[:, 2 * started:2 * started + 2] = p[:, :2]
             started += 1
@@ -431,12 +446,21 @@ def pass_covariances(path: NominalPath, params: FilterParams, p0: FloatArray,
         scale = 1.0 / (ph[models.THETA] + ph[models.BIAS] + r_compass)
         p = p - np.outer(ph, ph) * scale
         if lo < started:
-            block = f @ carried[:, 2 * lo:2 * started]
-            block -= np.outer(ph * scale, block[models.THETA] + block[models.BIAS])
-            carried[:, 2 * lo:2 * started] = block
+            a = f - np.outer(ph * scale, f[models.THETA] + f[models.BIAS])
+            m = a @ m
+            dirty = True
     out = np.empty_like(cross)
     out[order] = cross
     return PassCovariances(position, out)
+
+
+def _inverse(s: FloatArray) -> FloatArray:
+    """The inverse of a 1x1 or 2x2 innovation covariance, written out (numpy's costs more than the step)."""
+    if s.shape == (1, 1):
+        return np.array([[1.0 / s[0, 0]]])
+    a, b, c, d = s[0, 0], s[0, 1], s[1, 0], s[1, 1]
+    det = a * d - b * c
+    return np.array([[d / det, -b / det], [-c / det, a / det]])
 
 
 def _heard_updates(path: NominalPath, params: FilterParams,
