@@ -65,7 +65,7 @@ class _Attempt:
 
 # Bisection of the calibration threshold for a coverage target: steps, and the lowest threshold tried
 # (a fix leaves some metres of error; below a few times that every step would want one).
-TARGET_BISECTIONS = 7
+TARGET_BISECTIONS = 9
 MIN_THRESHOLD_M = 15.0
 
 
@@ -82,7 +82,7 @@ def _fewest_for_target(attempt: Callable[[float | None], _Attempt], first: _Atte
     best_met: _Attempt | None = None
     best = first
     for _ in range(TARGET_BISECTIONS):
-        if hi <= lo * 1.05:  # 5 %: a beacon or so
+        if hi <= lo * 1.02:  # 2 %: about a beacon
             break
         mid = math.sqrt(lo * hi)
         try:
