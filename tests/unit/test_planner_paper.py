@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import copy
-import itertools
+import dataclasses
 import json
 import math
 import tomllib
@@ -102,12 +102,17 @@ def test_paper_swaths_cover_the_free_target(paper: Scenario, paper_plans: dict[f
     assert len(coverage.cells) >= 4
 
 
-def test_paper_beacon_count_falls_as_d_max_grows(paper_plans: dict[float, Plan]) -> None:
-    counts = [len(paper_plans[d].beacons) for d in D_MAX_M]
+def test_paper_beacon_count_falls_as_d_max_grows(paper: Scenario, paper_plans: dict[float, Plan]) -> None:
+    """Algorithm 1 alone (no coverage target): the count falls with the range. With the default
+    coverage target it follows the coverage instead (``test_coverage_model``), never calibrating
+    later than Algorithm 1 would."""
+    alone = dataclasses.replace(paper, coverage_target=0.0)
+    plans = {d: make_plan(alone, seed=7, d_max=d) for d in D_MAX_M[:2]}
+    counts = [len(plans[d].beacons) for d in D_MAX_M[:2]]
     assert counts[0] > counts[1] > 0, counts
-    assert all(a >= b for a, b in itertools.pairwise(counts)), counts
-    for d, plan in paper_plans.items():
+    for d, plan in [*plans.items(), *paper_plans.items()]:
         assert max(plan.predicted_radius_m) <= plan.eta * d + 1e-9
+        assert plan.calibration_threshold_m <= plan.eta * d + 1e-9
 
 
 def test_paper_beacons_are_dropped_before_their_deadlines(paper_plans: dict[float, Plan]) -> None:
@@ -297,7 +302,12 @@ def test_a_coverage_error_cap_calibrates_sooner(paper: Scenario, paper_plans: di
         assert plan.calibration_threshold_m == 150.0
         assert max(plan.predicted_radius_m) <= 150.0 + 1e-9
         assert len(plan.beacons) > len(paper_plans[d].beacons)
-    assert paper_plans[300.0].calibration_threshold_m == pytest.approx(0.9 * 300.0)
+    # without a cap: Algorithm 1's eta * d_max, or lower where the coverage target (default 0.98) asks
+    default = paper_plans[300.0]
+    assert default.calibration_threshold_m <= 0.9 * 300.0 + 1e-9
+    if default.calibration_threshold_m < 0.9 * 300.0 - 1e-9:
+        assert {b.placed_by for b in default.beacons} == {"coverage"}
+    assert {b.placed_by for b in make_plan(capped, seed=7, d_max=300.0).beacons} <= {"max_error", "coverage"}
     data["planner"]["max_error_m"] = -5.0
     with pytest.raises(ScenarioError, match=r"'planner\.max_error_m'"):
         parse_scenario(data, "bad.toml")
