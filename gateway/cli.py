@@ -16,6 +16,7 @@ import argparse
 import asyncio
 import logging
 import os
+import signal
 import subprocess
 import sys
 from dataclasses import replace
@@ -208,11 +209,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                        d_max=args.d_max, progress=not args.no_progress, lockstep=not args.realtime,
                        secure=not args.insecure, devices=args.devices,
                        foxglove=foxglove, live_view_socket=Path(relayed) if relayed else None)
+    # SIGTERM as Ctrl-C: the demo stops its processes on the way out, instead of leaving them running
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         report = asyncio.run(run_demo(opts))
     except PlanningError as exc:  # the planner's bounds (the flags were checked above)
         print(f"auvgw demo: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("auvgw demo: interrupted; its processes are stopped", file=sys.stderr)
+        return 130
     print(f"\nauvgw demo ({'with' if opts.beacons else 'without'} beacons): {args.out / 'report.json'}, "
           f"{args.out / 'map.png'}")
     print(format_summary(report))
@@ -232,7 +238,6 @@ def _demo_behind_relay(port: int) -> int:
     this process waits for it, and passes a SIGTERM on.
     """
     import contextlib
-    import signal
     import tempfile
 
     from links.relay import serve_tcp_to_unix

@@ -26,6 +26,7 @@ from typing import Any
 
 from gateway.planning.plan import Plan
 from gateway.planning.scenario import Scenario
+from links.process import die_with_parent
 from links.security import CertificateAuthority, dictionary_text, new_password, new_signing_key, write_secret
 from links.zenoh_port import ZenohConfig, free_tcp_port
 from protocols.acoustic import beacon_deployed_key, usbl_ping_key
@@ -201,7 +202,8 @@ async def spawn(name: str, args: list[str], log_dir: Path) -> ManagedProcess:
     try:
         proc = await asyncio.create_subprocess_exec(
             sys.executable, *args, stdout=asyncio.subprocess.PIPE, stderr=log_file,
-            stdin=asyncio.subprocess.DEVNULL, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            stdin=asyncio.subprocess.DEVNULL, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            preexec_fn=die_with_parent)
     finally:
         log_file.close()
     managed = ManagedProcess(name, proc, log_path)

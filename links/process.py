@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import ctypes
 import json
 import signal
 import time
@@ -32,6 +33,20 @@ def run_until_signalled(body: Callable[[asyncio.Event], Awaitable[dict[str, Any]
     summary = asyncio.run(runner())
     print(json.dumps({"summary": summary}), flush=True)
     return 0
+
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent() -> None:
+    """For ``preexec_fn``: the child gets SIGTERM when the process that started it dies, however it
+    dies (a SIGKILLed launcher must not leave a gateway and two simulators running in lockstep on
+    their own). Linux only; elsewhere nothing."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
 
 
 def ready_line(**fields: Any) -> None:

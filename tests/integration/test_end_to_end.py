@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -147,3 +150,45 @@ def test_demo_with_beacons_bounds_the_error_that_dead_reckoning_lets_grow(
     # runs the ratios were 0.27 to 0.47 (RMSE) and 0.47 to 0.66 (maximum).
     assert with_beacons["rmse_m"] < 0.6 * without["rmse_m"]
     assert with_beacons["max_error_m"] < 0.8 * without["max_error_m"]
+
+
+def _processes_of(out: Path) -> list[str]:
+    """Every process on the machine whose command line names ``out`` (the demo's and its children's)."""
+    found = []
+    for pid in os.listdir("/proc"):
+        try:
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if str(out) in cmdline and int(pid) != os.getpid():
+            found.append(f"{pid} {cmdline[:120]}")
+    return found
+
+
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
+def test_a_demo_stopped_by_a_signal_leaves_no_process_running(tmp_path: Path, isolated_netns: None,
+                                                              how: signal.Signals) -> None:
+    """SIGTERM stops the demo as Ctrl-C does (its processes stopped, exit 130); even a SIGKILLed demo
+    takes its gateway and simulators with it, which would otherwise run on in lockstep for ever."""
+    out = tmp_path / "demo"
+    demo = subprocess.Popen([sys.executable, "-m", "gateway.cli", "demo", "--out", str(out), "--no-progress",
+                             "--no-foxglove"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        log = out / "sim_vehicle.log"
+        deadline = time.monotonic() + 120.0
+        while not (log.exists() and len(_processes_of(out)) >= 4):  # the demo and its three processes are up
+            assert demo.poll() is None and time.monotonic() < deadline, demo.stderr.read() if demo.stderr else ""
+            time.sleep(0.2)
+        demo.send_signal(how)
+        code = demo.wait(timeout=60)
+        deadline = time.monotonic() + 30.0
+        while (left := _processes_of(out)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not left, left
+        assert code == (130 if how == signal.SIGTERM else -signal.SIGKILL)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait()
+        if demo.stderr is not None:
+            demo.stderr.close()
