@@ -333,3 +333,24 @@ def test_rejected_fixes_that_disagree_in_bearing_never_reset_the_position() -> N
     run = _run_from_a_wrong_start(40, multipath=np.random.default_rng(5))
     assert not any(r[2] for r in run)
     assert run[-1][1] == 0
+
+
+def test_a_large_compass_innovation_restarts_the_count_to_convergence() -> None:
+    """After the alignment, two good updates, then a reading 10 deg off (rejected): the count of
+    accepted updates in a row starts again, so the heading is trusted on the fifth after it."""
+    fusion = Fusion(0.0, 0.0, 0.0, PARAMS, t0=0.0, sigma_theta0=math.radians(60.0))
+    flags = []
+    for k in range(12 * TICKS_PER_S + 1):
+        t = k / TICKS_PER_S
+        heading = math.radians(10.0) if 3.0 <= t < 4.0 else 0.0  # the step ending at 4 s reads 10 deg
+        frames: list[SensorFrame] = [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
+                                     ImuAttitude(heading=heading, roll=0.0, pitch=0.0, sample_count=k)]
+        if k % 2 == 0:
+            frames.append(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
+                                      sample_count=k // 2))
+        for frame in frames:
+            for s in fusion.on_frame(frame, t):
+                flags.append(Degraded.HEADING_RESET in fusion.degraded_reasons())
+    assert fusion.counters["compass_rejected"] >= 1 and fusion.counters["heading_resets"] == 1
+    # steps 1 (align), 2-3 good, 4 off, 5-8 good: still degraded; 9, the fifth good after it: trusted
+    assert flags[:10] == [True] * 8 + [False, False]
