@@ -404,6 +404,8 @@ def pass_covariances(path: NominalPath, params: FilterParams, p0: FloatArray,
     if beacons is not None:
         fixes = {}
         updates = _heard_updates(path, params, beacons)
+    th, bias = models.THETA, models.BIAS
+    f_t = np.ascontiguousarray(np.swapaxes(f_all, -1, -2))
     starts_at = set(early.tolist())
     ends_at = set(by_late)
     for k in range(n + 1):
@@ -440,14 +442,15 @@ def pass_covariances(path: NominalPath, params: FilterParams, p0: FloatArray,
             lo += 1
         if k == n:
             break
+        # the step, then its compass update (h = e_theta + e_bias), written as broadcasts: np.outer's
+        # own overhead was a third of the whole recursion
         f = f_all[k]
-        p = f @ p @ f.T + q_all[k]
-        ph = p[:, models.THETA] + p[:, models.BIAS]
-        scale = 1.0 / (ph[models.THETA] + ph[models.BIAS] + r_compass)
-        p = p - np.outer(ph, ph) * scale
+        p = f @ p @ f_t[k] + q_all[k]
+        ph = p[:, th] + p[:, bias]
+        gain = ph / (ph[th] + ph[bias] + r_compass)
+        p = p - gain[:, None] * ph
         if lo < started:
-            a = f - np.outer(ph * scale, f[models.THETA] + f[models.BIAS])
-            m = a @ m
+            m = (f - gain[:, None] * (f[th] + f[bias])) @ m
             dirty = True
     out = np.empty_like(cross)
     out[order] = cross
