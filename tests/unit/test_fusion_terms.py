@@ -320,9 +320,10 @@ def test_a_second_dvl_gap_grows_the_along_track_variance_as_much_as_the_first() 
         for frame in frames:
             for s in fusion.on_frame(frame, t):
                 p_xx[round(s.time)] = float(s.covariance[0, 0])
-    first, second = p_xx[10] - p_xx[5], p_xx[20] - p_xx[15]
-    held = PARAMS.held_speed_sigma_mps**2 * (5.0 - PARAMS.dvl_gap_s) ** 2  # 4 s past dvl_gap_s
-    assert first > held  # the held term dominates each gap's growth
+    first, second, good = p_xx[10] - p_xx[5], p_xx[20] - p_xx[15], p_xx[25] - p_xx[20]
+    # the last good velocity at 4.8 s is held past 4.8 + dvl_gap_s until 10 s: (sigma T)^2 from T = 0
+    held = (PARAMS.held_speed_sigma_mps * (10.0 - 4.8 - PARAMS.dvl_gap_s)) ** 2
+    assert first - good == pytest.approx(held, rel=0.1)  # the rest is what 5 s of good velocity add
     assert second == pytest.approx(first, abs=0.1 * held)
 
 
