@@ -219,9 +219,9 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
         predicted_covered_fraction=chosen.predicted.covered_fraction,
         predicted_planned_fraction=chosen.predicted.planned_fraction,
         predicted_p_coverage=chosen.predicted.p_coverage,
-        predicted_covered_fraction_no_fix=predict_coverage(
+        predicted_covered_fraction_no_fix=chosen.predicted.covered_fraction if not calib else predict_coverage(
             geometry, path, params, scenario.initial_covariance(),
-            BeaconField(np.zeros((0, 2)), dz, np.zeros(0), d_max)).covered_fraction,
+            BeaconField(np.zeros((0, 2)), dz, np.zeros(0), d_max)).covered_fraction,  # without beacons: the same
         auv_speed_mps=scenario.auv_speed_mps, auv_depth_m=scenario.auv_depth_m,
         auv_start_heading_deg=scenario.start_heading_deg, usv_speed_mps=scenario.usv_speed_mps,
         auv_start_delay_s=float(delay), sweep_direction_deg=math.degrees(coverage.direction),
