@@ -336,3 +336,29 @@ def test_generated_near_collinear_stops_give_a_finite_route() -> None:
     assert math.isfinite(route.length_m)
     check_route(route, start, drops, deadlines, (), margin, turn_radius)
 
+
+
+@pytest.mark.xfail(strict=True, raises=UsvRouteError, reason=(
+    "issue 16, not fixed yet: the 22nd of 50 runs of the property test above generated this case "
+    "(a drop 82 m from the next stop, squeezed between two obstacles' margins of 61 m) and "
+    "plan_usv_route raised 'no room to smooth'; whether the generator or the route is wrong is undecided"))
+def test_generated_drop_between_two_obstacle_margins_has_room_to_smooth() -> None:
+    from shapely import wkt
+
+    start = (198.59603195510596, 0.864074360037659)
+    drops = [(1178.9250347300183, 1009.2346142390778), (1544.048439086816, 708.8643245113419),
+             (1815.3158059090754, 0.04766834413854655), (721.9593789719336, 1660.9302771827865), (0.0, 0.0)]
+    deadlines = [0.0, 0.0, 0.0, 0.0, 0.0]
+    obstacles = tuple(wkt.loads(w) for w in (
+        "POLYGON ((1459.3347256624786 684.817573361873, 1448.2606277408313 685.0191280966775, "
+        "1313.6060739743716 810.7320833743306, 1459.3347256624786 684.817573361873))",
+        "POLYGON ((1558.758737750008 768.5451516657602, 1546.806593722545 770.4817036395691, "
+        "1478.2418496831142 1205.264565059947, 1511.1833092294855 1220.0552982727374, "
+        "1823.8320900875358 1000.1139705659556, 1558.758737750008 768.5451516657602))",
+        "POLYGON ((790.0391378063604 1358.4906812899644, 743.6510565966327 1472.808730587811, "
+        "781.0780468590702 1458.4277277029526, 806.9694382602415 1412.832673032967, "
+        "807.5055774682744 1404.2656181810987, 807.1970186168564 1397.7609901679618, "
+        "795.7326969180613 1365.8032726122958, 790.0391378063604 1358.4906812899644))"))
+    margin, turn_radius = 61.21701567992264, 30.778898509670416
+    route = plan_usv_route(start, drops, deadlines, obstacles, margin, SPEED, turn_radius, np.random.default_rng(0))
+    check_route(route, start, drops, deadlines, obstacles, margin, turn_radius)
