@@ -349,7 +349,8 @@ def test_without_headings_an_l_shaped_track_is_painted_as_with_its_travel_headin
     with_headings = np.column_stack([xy, _chord_headings(xy)])
     other = lane((120.0, 15.0), (-20.0, 15.0))[:len(xy)]
     other_xy = np.concatenate([other[:, :2], np.repeat(other[-1:, :2], len(xy) - len(other), axis=0)])
-    np.testing.assert_array_equal(coverage_counts(grid, xy[None], 20.0), coverage_counts(grid, with_headings[None], 20.0))
+    np.testing.assert_array_equal(coverage_counts(grid, xy[None], 20.0),
+                                  coverage_counts(grid, with_headings[None], 20.0))
     both = coverage_counts(grid, np.stack([xy, other_xy]), 20.0)
     np.testing.assert_array_equal(both[0], coverage_counts(grid, xy[None], 20.0)[0])
     np.testing.assert_array_equal(both[1], coverage_counts(grid, other_xy[None], 20.0)[0])

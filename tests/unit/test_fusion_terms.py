@@ -350,7 +350,7 @@ def test_a_large_compass_innovation_restarts_the_count_to_convergence() -> None:
             frames.append(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
                                       sample_count=k // 2))
         for frame in frames:
-            for s in fusion.on_frame(frame, t):
+            for _ in fusion.on_frame(frame, t):
                 flags.append(Degraded.HEADING_RESET in fusion.degraded_reasons())
     assert fusion.counters["compass_rejected"] >= 1 and fusion.counters["heading_resets"] == 1
     # steps 1 (align), 2-3 good, 4 off, 5-8 good: still degraded; 9, the fifth good after it: trusted
