@@ -240,6 +240,7 @@ def _demo_behind_relay(port: int) -> int:
     import contextlib
     import tempfile
 
+    from links.process import die_with_parent
     from links.relay import serve_tcp_to_unix
 
     async def main(socket_path: Path) -> int:
@@ -257,7 +258,8 @@ def _demo_behind_relay(port: int) -> int:
             else:
                 print(f"live view: ws://127.0.0.1:{bound} (Foxglove: Open connection, Foxglove WebSocket)",
                       flush=True)
-            proc = await asyncio.create_subprocess_exec(*netns.isolated_command(argv), env=env)
+            proc = await asyncio.create_subprocess_exec(*netns.isolated_command(argv), env=env,
+                                                        preexec_fn=die_with_parent)
             loop.add_signal_handler(signal.SIGINT, lambda: None)  # the demo has it too: let it finish
             loop.add_signal_handler(signal.SIGTERM, lambda: proc.send_signal(signal.SIGTERM))
             return await proc.wait()
