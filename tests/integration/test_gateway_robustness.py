@@ -86,6 +86,8 @@ async def test_bad_input_is_rejected_counted_logged_and_survived(tmp_path: Path,
     assert summary["counters"]["mission_upload_failures"] >= 1
     assert summary["mission"]["auv"]["state"] == summary["mission"]["usv"]["state"] == "uploaded"
     log = (tmp_path / "gateway.log").read_text()
-    assert "no MISSION_REQUEST" in log or "no MISSION" in log
+    # the upload failed for the silence: the gateway gave up first ("no MISSION_REQUEST ... after 5
+    # retries"), or the autopilot did, as ArduPilot does, and cancelled (both use up the same retries)
+    assert "no MISSION" in log or "MISSION_ACK MAV_MISSION_OPERATION_CANCELLED" in log
     assert "DVL_VELOCITY" in log and "unknown" in log.lower()
     assert "auvgw.usbl_ping/1" in log
