@@ -121,7 +121,6 @@ class Replay:
     def __init__(self, overrides: dict[str, Any] | None = None) -> None:
         self.overrides = overrides or {}
         self.nav: Navigation | None = None
-        self.plan: Plan | None = None
         self.counters: Counter[str] = Counter()
         self.result = ReplayResult()
 
@@ -136,7 +135,6 @@ class Replay:
             raise ReplayError(f"{source}: metadata {METADATA_NAME!r} is incomplete ({exc})") from None
         params = FilterParams.from_dict(_merged(plan.filter_params, self.overrides), "--set", "filter",
                                         error=ReplayError)
-        self.plan = plan
         self.nav = Navigation(plan, settings, self._reject, lambda kind, message: None, self.counters, params)
 
     def _reject(self, kind: str, reason: object) -> None:
