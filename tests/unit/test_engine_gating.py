@@ -13,11 +13,10 @@ import functools
 import math
 
 import numpy as np
+from filter_log import Logged
 
 from gateway.evaluation import monte_carlo as mc
 from gateway.nav.batched import BatchedNavFilter
-from gateway.nav.filter import FilterParams
-from gateway.nav.models import FloatArray
 from gateway.planning.plan import Plan, PlannedBeacon
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
@@ -40,27 +39,6 @@ def crowded_plan() -> Plan:
                                   planned_time_s=0.0, deadline_s=0.0, usv_arrival_s=plan.auv_start_delay_s)
                     for k, (x, y) in enumerate(xy))
     return dataclasses.replace(plan, beacons=beacons, d_max_m=D_MAX)
-
-
-class _Logged:
-    """Records the filter's state after every step's compass update."""
-
-    def __init__(self) -> None:
-        self.states: list[FloatArray] = []
-
-    def wrap(self, base: type[mc.FilterpyRuns] | type[BatchedNavFilter]) -> mc.FilterFactory:
-        log = self.states
-
-        class Logged(base):  # type: ignore[valid-type, misc]
-            def update_compass(self, heading: FloatArray, mask: FloatArray | None = None) -> object:
-                out = super().update_compass(heading, mask)
-                log.append(np.array(self.x))
-                return out
-
-        def factory(x0: FloatArray, p0: FloatArray, params: FilterParams) -> mc.RunsFilter:
-            return Logged(x0, p0, params)  # type: ignore[no-any-return]
-
-        return factory
 
 
 def test_each_run_hears_the_nearest_beacon_in_range_once_a_step() -> None:
@@ -92,7 +70,7 @@ def test_each_run_hears_the_nearest_beacon_in_range_once_a_step() -> None:
 def test_the_batched_engines_gating_equals_the_filterpy_loop_to_1e_9() -> None:
     """Same fixes heard and accepted, same states to 1e-9, with a dozen beacons in range."""
     plan = crowded_plan()
-    batched, reference = _Logged(), _Logged()
+    batched, reference = Logged(), Logged()
     a = mc.simulate(plan, "proposed", 3, seed=5, max_steps=150, filter_factory=batched.wrap(BatchedNavFilter))
     b = mc.simulate(plan, "proposed", 3, seed=5, max_steps=150, filter_factory=reference.wrap(mc.FilterpyRuns))
     assert a.in_range_max >= 5

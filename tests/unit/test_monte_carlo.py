@@ -7,11 +7,10 @@ import functools
 
 import numpy as np
 import pytest
+from filter_log import Logged
 
 from gateway.evaluation import monte_carlo as mc
-from gateway.evaluation.coverage import BoolArray
 from gateway.nav.batched import BatchedNavFilter
-from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 from gateway.planning.plan import Plan
 from gateway.planning.planner import make_plan
@@ -175,31 +174,10 @@ def test_the_proposed_plan_navigates_better_than_the_ukf_alone() -> None:
         assert row["completed_share"] == 1.0
 
 
-class _Logged:
-    """Records the filter's float64 state at the end of every step (after the compass)."""
-
-    def __init__(self) -> None:
-        self.states: list[FloatArray] = []
-
-    def wrap(self, base: type[mc.FilterpyRuns] | type[BatchedNavFilter]) -> mc.FilterFactory:
-        log = self.states
-
-        class Logged(base):  # type: ignore[valid-type, misc]
-            def update_compass(self, heading: FloatArray, mask: BoolArray | None = None) -> object:
-                out = super().update_compass(heading, mask)
-                log.append(np.array(self.x))
-                return out
-
-        def factory(x0: FloatArray, p0: FloatArray, params: FilterParams) -> mc.RunsFilter:
-            return Logged(x0, p0, params)  # type: ignore[no-any-return]
-
-        return factory
-
-
 def test_the_batched_engine_equals_a_filterpy_loop_on_the_same_measurements() -> None:
     """Checked against filterpy on the same inputs: closed loop, fixes included (gating, progressive, inflation)."""
     plan = quick_plan()
-    batched, reference = _Logged(), _Logged()
+    batched, reference = Logged(), Logged()
     a = mc.simulate(plan, "proposed", 3, seed=4, max_steps=400, filter_factory=batched.wrap(BatchedNavFilter))
     b = mc.simulate(plan, "proposed", 3, seed=4, max_steps=400, filter_factory=reference.wrap(mc.FilterpyRuns))
     assert len(a.fixes.run) > 30 and np.array_equal(a.fixes.run, b.fixes.run)
