@@ -8,7 +8,7 @@ the gate, a long pass by one beacon for the weighting of repeated fixes.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -141,19 +141,39 @@ def test_usbl_gate_is_the_chi_square_quantile_from_both_sides() -> None:
 
 
 # --------------------------------------------------------------------------
-# repeated fixes of one pass, through Fusion
+# fixes fed one a second, through Fusion
 
 
-def _pass_run(fixes: int) -> list[float]:
-    """A straight run north with an exact compass and ``fixes`` noise-free pings, one a second,
-    from one beacon 150 m east: the position variance towards the beacon after each fix."""
-    fusion = Fusion(0.0, 0.0, 0.0, PARAMS, t0=0.0, sigma_xy0=20.0)
+@dataclass(frozen=True)
+class FixOutcome:
+    """The fusion right after the step holding one fix closed."""
+
+    time: float  # the fix's time of validity
+    position_resets: int  # so far
+    accepted: bool
+    position_reset_degraded: bool  # Degraded.POSITION_RESET among the reasons
+    var_east: float  # the position variance towards the beacon
+
+
+def _fix_by_fix(fixes: int, west: float = 0.0, sigma_xy0: float = 1.0, dead_reckoning_s: int = 0,
+                multipath: np.random.Generator | None = None) -> tuple[Fusion, list[FixOutcome]]:
+    """A straight run north at SPEED with an exact gyro, compass and DVL; the filter starts ``west`` m
+    west of the truth with a ``sigma_xy0`` sigma; after ``dead_reckoning_s`` s, ``fixes`` noise-free
+    pings, one a second at mid-step, from a beacon 150 m east of the track. A fix waits for the frame
+    that closes its step, so each outcome is taken on the step's close. ``multipath`` turns each
+    bearing by 1.5 to 3.1 rad either way.
+
+    Every frame is sent at its own time: none may be dropped as late (a frame half a step early
+    would close the step and make the rest of that step's frames late)."""
+    fusion = Fusion(0.0, -west, 0.0, PARAMS, t0=0.0, sigma_xy0=sigma_xy0)
     lat, lon = FRAME.to_geo(0.0, 150.0)
     bx, by = FRAME.to_local(lat, lon)
     beacon = Beacon(7, bx, by, BEACON_DEPTH)
     dz = BEACON_DEPTH - AUV_DEPTH
-    out = []
-    for k in range(10 * TICKS_PER_S + fixes * TICKS_PER_S + 1):
+    out: list[FixOutcome] = []
+    fix_time: float | None = None  # of the fix waiting for its step to close
+    accepted = 0
+    for k in range((dead_reckoning_s + fixes) * TICKS_PER_S + 1):
         t = k / TICKS_PER_S
         frames: list[SensorFrame] = [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
                                      ImuAttitude(heading=0.0, roll=0.0, pitch=0.0, sample_count=k)]
@@ -162,19 +182,29 @@ def _pass_run(fixes: int) -> list[float]:
                                       sample_count=k // 2))
         if k % TICKS_PER_S == 0:
             frames.append(Depth(depth=AUV_DEPTH, sample_count=k // TICKS_PER_S))
-        for frame in frames:
-            fusion.on_frame(frame, t)
-        if k > 10 * TICKS_PER_S and k % TICKS_PER_S == 5:  # mid-step, after 10 s of dead reckoning
+        closed = [s for frame in frames for s in fusion.on_frame(frame, t)]
+        if closed and fix_time is not None:
+            now_accepted = fusion.counters["fixes_accepted"] > accepted
+            accepted = fusion.counters["fixes_accepted"]
+            out.append(FixOutcome(fix_time, fusion.counters["position_resets"], now_accepted,
+                                  Degraded.POSITION_RESET in fusion.degraded_reasons(),
+                                  float(closed[-1].covariance[1, 1])))
+            fix_time = None
+        if k > dead_reckoning_s * TICKS_PER_S and k % TICKS_PER_S == TICKS_PER_S // 2:
             dx, dy = bx - SPEED * t, by
             slant = math.sqrt(dx * dx + dy * dy + dz * dz)
             ping = UsblPing(beacon_id=7, beacon_lat=lat, beacon_lon=lon, beacon_depth=BEACON_DEPTH,
                             tx_time=t - slant / PARAMS.usbl.sound_speed, rx_time=t,
                             azimuth=math.atan2(dy, dx), elevation=math.asin(dz / slant), quality=1.0)
-            fusion.on_usbl(ping, beacon)
-            fusion.on_frame(ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k), t + 0.5)
-            out.append(float(fusion.filter.state().covariance[1, 1]))  # east: towards the beacon
-    assert fusion.counters["fixes_accepted"] == fixes and fusion.counters["fixes_rejected"] == 0
-    return out
+            if multipath is not None:
+                wild = float(multipath.choice([-1.0, 1.0]) * multipath.uniform(1.5, 3.1))
+                ping = replace(ping, azimuth=float(models.wrap_angle(ping.azimuth + wild)))
+            assert fusion.on_usbl(ping, beacon) == []  # in the open step: it waits for the step's close
+            fix_time = t
+    assert len(out) == fixes
+    assert fusion.counters["late_frames"] == 0
+    assert fusion.counters["fixes_accepted"] + fusion.counters["fixes_rejected"] == fixes
+    return fusion, out
 
 
 def test_a_pass_by_one_beacon_cannot_average_its_constant_error_away() -> None:
@@ -182,7 +212,9 @@ def test_a_pass_by_one_beacon_cannot_average_its_constant_error_away() -> None:
     equal (random_to_constant 1), k fixes hold at most the information of ``1 / (1/2 + 1/(2k))``
     fixes, so 20 fixes leave at least about half the variance one fix leaves (0.525 of it with
     a flat prior and a fixed geometry). Fused as independent, 20 would leave a twentieth."""
-    variances = _pass_run(20)
+    fusion, run = _fix_by_fix(20, sigma_xy0=20.0, dead_reckoning_s=10)
+    assert fusion.counters["fixes_rejected"] == 0
+    variances = [r.var_east for r in run]
     assert PARAMS.usbl.random_to_constant == 1.0
     first, last = variances[0], variances[-1]
     assert last < first  # a pass still helps
@@ -195,64 +227,20 @@ def test_a_pass_by_one_beacon_cannot_average_its_constant_error_away() -> None:
 # a position reset and its reconvergence, fix by fix (issue 16: mutants of the counts)
 
 
-def _run_from_a_wrong_start(fixes: int, west: float = 400.0, out_fusion: list[Fusion] | None = None,
-                            multipath: np.random.Generator | None = None) -> list[tuple[float, int, bool, bool]]:
-    """A straight run north with an exact compass; the filter starts ``west`` m west of the truth with
-    a 1 m sigma; ``fixes`` noise-free pings, one a second (mid-step, fused at the step's end), from a
-    beacon 150 m east of the track. Per fix: (its time, position resets so far, accepted, degraded for
-    POSITION_RESET). ``multipath`` turns each bearing by 1.5 to 3.1 rad either way."""
-    fusion = Fusion(0.0, -west, 0.0, PARAMS, t0=0.0, sigma_xy0=1.0)
-    lat, lon = FRAME.to_geo(0.0, 150.0)
-    bx, by = FRAME.to_local(lat, lon)
-    beacon = Beacon(7, bx, by, BEACON_DEPTH)
-    dz = BEACON_DEPTH - AUV_DEPTH
-    out = []
-    accepted = 0
-    for k in range(fixes * TICKS_PER_S + 1):
-        t = k / TICKS_PER_S
-        frames: list[SensorFrame] = [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
-                                     ImuAttitude(heading=0.0, roll=0.0, pitch=0.0, sample_count=k)]
-        if k % 2 == 0:
-            frames.append(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
-                                      sample_count=k // 2))
-        if k % TICKS_PER_S == 0:
-            frames.append(Depth(depth=AUV_DEPTH, sample_count=k // TICKS_PER_S))
-        for frame in frames:
-            fusion.on_frame(frame, t)
-        if k % TICKS_PER_S == 5:
-            dx, dy = bx - SPEED * t, by
-            slant = math.sqrt(dx * dx + dy * dy + dz * dz)
-            ping = UsblPing(beacon_id=7, beacon_lat=lat, beacon_lon=lon, beacon_depth=BEACON_DEPTH,
-                            tx_time=t - slant / PARAMS.usbl.sound_speed, rx_time=t,
-                            azimuth=math.atan2(dy, dx), elevation=math.asin(dz / slant), quality=1.0)
-            if multipath is not None:
-                wild = float(multipath.choice([-1.0, 1.0]) * multipath.uniform(1.5, 3.1))
-                ping = replace(ping, azimuth=float(models.wrap_angle(ping.azimuth + wild)))
-            fusion.on_usbl(ping, beacon)
-            fusion.on_frame(ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k), t + 0.5)
-            now_accepted = fusion.counters["fixes_accepted"] > accepted
-            accepted = fusion.counters["fixes_accepted"]
-            out.append((t, fusion.counters["position_resets"], now_accepted,
-                        Degraded.POSITION_RESET in fusion.degraded_reasons()))
-    if out_fusion is not None:
-        out_fusion.append(fusion)
-    return out
-
-
 def test_the_position_resets_on_the_fix_that_spans_20_s_and_reconverges_on_the_fifth_accepted() -> None:
     """FilterParams' promise: position_reset_after (15) rejected fixes agreeing with each other over
     at least position_reset_min_span_s (20 s) reset the position; it is converged again after
     converged_after (5) accepted fixes in a row."""
     assert (PARAMS.position_reset_after, PARAMS.position_reset_min_span_s, PARAMS.converged_after) == (15, 20.0, 5)
-    run = _run_from_a_wrong_start(40)
-    first = run[0][0]
-    assert not any(r[2] for r in run[:20])  # 400 m off: rejected from the first fix on
-    reset = next(i for i, r in enumerate(run) if r[1] == 1)
-    assert run[reset][0] - first == 20.0  # the 21st fix: the first whose run spans 20 s (not 15 fixes, 14 s)
-    assert all(r[1] == 1 for r in run[reset:])  # once
+    _, run = _fix_by_fix(40, west=400.0)
+    first = run[0].time
+    assert not any(r.accepted for r in run[:20])  # 400 m off: rejected from the first fix on
+    reset = next(i for i, r in enumerate(run) if r.position_resets == 1)
+    assert run[reset].time - first == 20.0  # the 21st fix: the first whose run spans 20 s (not 15 fixes, 14 s)
+    assert all(r.position_resets == 1 for r in run[reset:])  # once
     after = run[reset + 1:]
-    assert all(r[2] for r in after)  # fused from the next fix on
-    assert [r[3] for r in after[:6]] == [True, True, True, True, False, False]
+    assert all(r.accepted for r in after)  # fused from the next fix on
+    assert [r.position_reset_degraded for r in after[:6]] == [True, True, True, True, False, False]
 
 
 def test_a_wide_heading_prior_in_a_gyro_gap_is_capped_at_a_resets_sigma() -> None:
@@ -273,10 +261,9 @@ def test_a_wide_heading_prior_in_a_gyro_gap_is_capped_at_a_resets_sigma() -> Non
 
 def test_rejected_fixes_stop_counting_against_the_estimate_after_a_silence_of_120_s() -> None:
     """PASS_GAP_S: a run of rejected fixes is news for two minutes after the last one, then stale."""
-    holder: list[Fusion] = []
-    run = _run_from_a_wrong_start(3, out_fusion=holder)
-    fusion, last = holder[0], run[-1][0]
-    assert not any(r[2] for r in run)
+    fusion, run = _fix_by_fix(3, west=400.0)
+    last = run[-1].time
+    assert not any(r.accepted for r in run)
     assert Degraded.FIXES_REJECTED in fusion.degraded_reasons(now=last + 119.0)
     assert Degraded.FIXES_REJECTED not in fusion.degraded_reasons(now=last + 121.0)
 
@@ -331,9 +318,9 @@ def test_rejected_fixes_that_disagree_in_bearing_never_reset_the_position() -> N
     """The same 400 m error, but each bearing wild its own way (multipath): the implied positions
     scatter by hundreds of metres against their few metres of noise and the heading's lever arm,
     so no run agrees for 20 s and the position is never reset."""
-    run = _run_from_a_wrong_start(40, multipath=np.random.default_rng(5))
-    assert not any(r[2] for r in run)
-    assert run[-1][1] == 0
+    _, run = _fix_by_fix(40, west=400.0, multipath=np.random.default_rng(5))
+    assert not any(r.accepted for r in run)
+    assert run[-1].position_resets == 0
 
 
 def test_a_large_compass_innovation_restarts_the_count_to_convergence() -> None:
