@@ -3,8 +3,8 @@
 The sonar sees ``swath`` metres either side of the **true** track, and the
 AUV steers its **estimate** onto the lanes, so a lane is swept where the
 navigation error puts it. Coverage is lost in three ways, each from the
-predicted error covariance along the path (``prediction.pass_covariances``, with the fixes
-the vehicle hears from the plan's beacons, ``prediction.heard_beacons``):
+predicted error covariance along the path (``pass_prediction.PassPredictor``, with the fixes
+the vehicle hears from the plan's beacons, ``pass_prediction.heard_beacons``):
 
 * **Between neighbouring lanes** (a *strip*): lanes ``g`` apart with swaths
   overlapping by ``o = 2 swath - g`` leave a gap wherever their relative
@@ -55,7 +55,8 @@ from shapely.geometry import Polygon
 from gateway.evaluation.coverage import BoolArray, coverage_counts, target_grid
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
-from gateway.nav.prediction import BeaconField, NominalPath, PassCovariances, pass_covariances
+from gateway.nav.pass_prediction import PassCovariances, PassPredictor
+from gateway.nav.prediction import NominalPath
 from gateway.planning.lanes import Lane
 from gateway.planning.plan import is_swept
 
@@ -258,16 +259,14 @@ def sample_steps(geom: CoverageGeometry) -> tuple[IntArray, IntArray]:
     return np.concatenate([s_steps[:, 0], s_steps[:, 1], geom.edge_steps, geom.end_steps]), s_steps
 
 
-def predict_coverage(geom: CoverageGeometry, path: NominalPath, params: FilterParams, p0: FloatArray,
-                     beacons: BeaconField, delta: float = 0.1,
-                     covariances: PassCovariances | None = None) -> CoveragePrediction:
-    """The coverage the plan's beacons give (see the module's docstring).
+def pass_predictor(geom: CoverageGeometry, path: NominalPath, params: FilterParams, p0: FloatArray) -> PassPredictor:
+    """The error prediction at the steps and pairs the model reads, for any set of beacons."""
+    return PassPredictor(path, params, p0, *sample_steps(geom))
 
-    ``covariances`` replaces the predicted error at ``sample_steps(geom)`` (a known law, for tests).
-    """
+
+def predict_coverage(geom: CoverageGeometry, cov: PassCovariances, delta: float = 0.1) -> CoveragePrediction:
+    """The coverage the predicted error ``cov`` at ``sample_steps(geom)`` gives (see the module's docstring)."""
     s_steps = geom.strip_steps
-    steps, pairs = sample_steps(geom)
-    cov = covariances if covariances is not None else pass_covariances(path, params, p0, {}, steps, pairs, beacons)
     ns = len(s_steps)
     ne = len(geom.edge_steps)
     p_first, p_second = cov.position[:ns], cov.position[ns:2 * ns]

@@ -10,11 +10,12 @@ import numpy as np
 from shapely.geometry import Point
 from shapely.prepared import prep
 
-from gateway.nav.prediction import BeaconField, eq4_radius, predict_radius, sample_path
+from gateway.nav.pass_prediction import BeaconField
+from gateway.nav.prediction import eq4_radius, predict_radius, sample_path
 from gateway.planning.beacons import CalibrationPoint, ErrorWalk, calibration_threshold, place_calibration_points
 from gateway.planning.bounds import MAX_BEACONS, MAX_DECOYS, PlanningError, lane_bound_problem, steps_bound_problem
 from gateway.planning.concealment import concealment_score, naive_usv_route
-from gateway.planning.coverage_model import CoveragePrediction, coverage_geometry, predict_coverage
+from gateway.planning.coverage_model import CoveragePrediction, coverage_geometry, pass_predictor, predict_coverage
 from gateway.planning.lanes import Coverage, keep_out, plan_lanes
 from gateway.planning.plan import Plan, PlannedBeacon, UsvWaypoint, Waypoint
 from gateway.planning.scenario import Scenario, usbl_reach_problem
@@ -53,14 +54,22 @@ def auv_route(scenario: Scenario, coverage: Coverage) -> list[tuple[float, float
 
 
 @dataclass(frozen=True)
-class _Attempt:
-    walk: ErrorWalk | None
-    calib: tuple[CalibrationPoint, ...]
-    deadlines: list[float]
-    usv: UsvRoute
-    delay: int
-    predicted: CoveragePrediction
+class _Trial:
+    """The walk at one calibration threshold, the USV route that drops its beacons, the coverage predicted."""
+
     threshold: float | None  # the walk's max_error (None: Algorithm 1's eta * d_max)
+    walk: ErrorWalk | None
+    usv: UsvRoute
+    delay: int  # whole seconds: the AUV waits this long after the USV
+    predicted: CoveragePrediction
+
+    @property
+    def calib(self) -> tuple[CalibrationPoint, ...]:
+        return self.walk.points if self.walk is not None else ()
+
+    @property
+    def beacons(self) -> int:
+        return len(self.calib)
 
 
 # Bisection of the calibration threshold for a coverage target: steps, and the lowest threshold tried
@@ -69,39 +78,41 @@ TARGET_BISECTIONS = 9
 MIN_THRESHOLD_M = 15.0
 
 
-def _fewest_for_target(attempt: Callable[[float | None], _Attempt], first: _Attempt, algorithm1: float,
-                       target: float) -> _Attempt:
+def _fewest_for_target(trial: Callable[[float], _Trial], first: _Trial, algorithm1: float,
+                       target: float) -> _Trial:
     """The largest calibration threshold (so the fewest beacons) whose predicted coverage meets ``target``.
 
     The coverage grows as the threshold falls (more, earlier fixes), not strictly (the drop
     points are random): a geometric bisection between Algorithm 1's threshold, which fails,
-    and ``MIN_THRESHOLD_M``; a threshold asking for more than ``MAX_BEACONS`` counts as failing.
-    When even the lowest fails, the best coverage tried is kept (the plan says it falls short).
+    and ``MIN_THRESHOLD_M``, until the two ends are one beacon apart; a threshold asking
+    for more than ``MAX_BEACONS`` counts as failing. When even the lowest fails, the best
+    coverage tried is kept (the plan says it falls short).
     """
     lo, hi = MIN_THRESHOLD_M, algorithm1  # lo: assumed to meet it, hi: fails
-    best_met: _Attempt | None = None
+    lo_beacons, hi_beacons = math.inf, first.beacons
+    best_met: _Trial | None = None
     best = first
     for _ in range(TARGET_BISECTIONS):
-        if hi <= lo * 1.02:  # 2 %: about a beacon
+        if hi <= lo * 1.02 or lo_beacons <= hi_beacons + 1:
             break
         mid = math.sqrt(lo * hi)
         try:
-            trial = attempt(mid)
+            candidate = trial(mid)
         except PlanningError:
             lo = mid  # too many beacons: the answer lies above
             continue
-        if trial.predicted.share_of_planned >= target:
-            best_met, lo = trial, mid
+        if candidate.predicted.share_of_planned >= target:
+            best_met, lo, lo_beacons = candidate, mid, candidate.beacons
         else:
-            hi = mid
-            if trial.predicted.covered_fraction > best.predicted.covered_fraction:
-                best = trial
+            hi, hi_beacons = mid, candidate.beacons
+            if candidate.predicted.covered_fraction > best.predicted.covered_fraction:
+                best = candidate
     if best_met is None:
         try:
-            trial = attempt(lo)
+            candidate = trial(lo)
         except PlanningError:
             return best
-        return trial if trial.predicted.covered_fraction >= best.predicted.covered_fraction else best
+        return candidate if candidate.predicted.covered_fraction >= best.predicted.covered_fraction else best
     return best_met
 
 
@@ -160,41 +171,44 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     eq4 = scenario.prediction == "eq4"
     cap = None if eq4 else scenario.max_error_m
     target = scenario.coverage_target if use_beacons and not eq4 and scenario.coverage_target > 0.0 else None
+    predictor = pass_predictor(geometry, path, params, scenario.initial_covariance())
 
-    def attempt(threshold: float | None) -> _Attempt:
-        """The walk at ``threshold`` (None: Algorithm 1's own), the USV route, the predicted coverage."""
-        trial_rng = np.random.default_rng(seed)
+    def auv_deadlines(calib: tuple[CalibrationPoint, ...]) -> list[float]:
+        """When each beacon must be on the seabed, in the AUV's clock (the USV's is shifted by the delay)."""
+        return [c.time_s - scenario.deadline_margin_s for c in calib]
+
+    def trial(threshold: float | None) -> _Trial:
+        """The walk at ``threshold`` (None: Algorithm 1's own), its USV route, its predicted coverage."""
+        rng = np.random.default_rng(seed)
         walk = place_calibration_points(path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
-                                        rng=trial_rng if irregular else None, allowed=allowed,
+                                        rng=rng if irregular else None, allowed=allowed,
                                         max_error=threshold, max_points=MAX_BEACONS,
                                         prediction=scenario.prediction) if use_beacons else None
         calib = walk.points if walk is not None else ()
-        # deadline in the AUV's clock; the USV's is shifted by the start delay found below
-        deadlines = [c.time_s - scenario.deadline_margin_s for c in calib]
-        usv = plan_usv_route(scenario.usv_start, [(c.x, c.y) for c in calib], deadlines, scenario.obstacles,
-                             scenario.obstacle_margin_m, scenario.usv_speed_mps, scenario.usv_turn_radius_m,
-                             trial_rng, decoys)
-        delay = math.ceil(usv.delay_s)  # whole seconds: the AUV waits this long after the USV
+        usv = plan_usv_route(scenario.usv_start, [(c.x, c.y) for c in calib], auv_deadlines(calib),
+                             scenario.obstacles, scenario.obstacle_margin_m, scenario.usv_speed_mps,
+                             scenario.usv_turn_radius_m, rng, decoys)
+        delay = math.ceil(usv.delay_s)
         on_seabed = np.array([(usv.arrival_s[k] - delay) / scenario.filter_step_s for k in range(len(calib))])
-        beacon_field = BeaconField(np.array([(c.x, c.y) for c in calib]).reshape(-1, 2), dz, on_seabed, d_max)
-        predicted = predict_coverage(geometry, path, params, scenario.initial_covariance(), beacon_field)
-        return _Attempt(walk, calib, deadlines, usv, delay, predicted, threshold)
+        field = BeaconField(np.array([(c.x, c.y) for c in calib]).reshape(-1, 2), dz, on_seabed, d_max)
+        return _Trial(threshold, walk, usv, delay, predict_coverage(geometry, predictor.covariances(field)))
 
     algorithm1 = calibration_threshold(d_max, scenario.eta, cap)
-    chosen = attempt(cap)
+    chosen = trial(cap)
     if target is not None and chosen.predicted.share_of_planned < target:
-        chosen = _fewest_for_target(attempt, chosen, algorithm1, target)
-    walk, calib, auv_deadlines, usv, delay = chosen.walk, chosen.calib, chosen.deadlines, chosen.usv, chosen.delay
+        chosen = _fewest_for_target(trial, chosen, algorithm1, target)
+    walk, calib, usv, delay, predicted = chosen.walk, chosen.calib, chosen.usv, chosen.delay, chosen.predicted
     threshold_used = algorithm1 if chosen.threshold is None else min(chosen.threshold, algorithm1)
     placed_by = ("coverage" if threshold_used < algorithm1 - 1e-9
                  else "max_error" if cap is not None and cap < scenario.eta * d_max else "range")
 
+    deadlines = auv_deadlines(calib)
     beacons = []
     for k, c in enumerate(calib):
         lat, lon = frame.to_geo(c.x, c.y)
         beacons.append(PlannedBeacon(
             beacon_id=k + 1, x=c.x, y=c.y, lat=lat, lon=lon, depth=scenario.beacon_depth_m,
-            planned_time_s=c.time_s, deadline_s=auv_deadlines[k] + delay, usv_arrival_s=usv.arrival_s[k],
+            planned_time_s=c.time_s, deadline_s=deadlines[k] + delay, usv_arrival_s=usv.arrival_s[k],
             placed_by=placed_by))
     release_at = {idx: k + 1 for k, idx in enumerate(usv.drop_after)}
     usv_wps = tuple(UsvWaypoint(x, y, *frame.to_geo(x, y), release_at.get(i))
@@ -216,12 +230,11 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
         scenario=scenario.name, origin=(frame.lat0, frame.lon0), seed=seed, d_max_m=d_max,
         eta=scenario.eta, prediction=scenario.prediction, calibration_threshold_m=threshold_used,
         coverage_target=0.0 if target is None else target,
-        predicted_covered_fraction=chosen.predicted.covered_fraction,
-        predicted_planned_fraction=chosen.predicted.planned_fraction,
-        predicted_p_coverage=chosen.predicted.p_coverage,
-        predicted_covered_fraction_no_fix=chosen.predicted.covered_fraction if not calib else predict_coverage(
-            geometry, path, params, scenario.initial_covariance(),
-            BeaconField(np.zeros((0, 2)), dz, np.zeros(0), d_max)).covered_fraction,  # without beacons: the same
+        predicted_covered_fraction=predicted.covered_fraction,
+        predicted_planned_fraction=predicted.planned_fraction,
+        predicted_p_coverage=predicted.p_coverage,
+        predicted_covered_fraction_no_fix=predicted.covered_fraction if not calib else predict_coverage(
+            geometry, predictor.covariances()).covered_fraction,
         auv_speed_mps=scenario.auv_speed_mps, auv_depth_m=scenario.auv_depth_m,
         auv_start_heading_deg=scenario.start_heading_deg, usv_speed_mps=scenario.usv_speed_mps,
         auv_start_delay_s=float(delay), sweep_direction_deg=math.degrees(coverage.direction),

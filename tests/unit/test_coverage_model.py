@@ -11,15 +11,15 @@ import pytest
 
 from gateway.evaluation import monte_carlo as mc
 from gateway.evaluation.coverage import coverage_counts, target_grid
-from gateway.nav.prediction import (
-    BeaconField,
-    ErrorPropagator,
-    NominalPath,
-    PassCovariances,
-    pass_covariances,
-    sample_path,
+from gateway.nav.pass_prediction import BeaconField, PassCovariances, PassPredictor
+from gateway.nav.prediction import ErrorPropagator, NominalPath, sample_path
+from gateway.planning.coverage_model import (
+    coverage_geometry,
+    expected_excess,
+    pass_predictor,
+    predict_coverage,
+    sample_steps,
 )
-from gateway.planning.coverage_model import coverage_geometry, expected_excess, predict_coverage, sample_steps
 from gateway.planning.lanes import Lane
 from gateway.planning.plan import Plan
 from gateway.planning.planner import make_plan
@@ -80,9 +80,7 @@ def test_two_parallel_lanes_against_their_own_monte_carlo() -> None:
     position[:, 1, 1] = np.where(on_first, sd1**2, sd2**2)
     cross = np.zeros((len(pairs), 2, 2))
     cross[:, 1, 1] = rho * sd1 * sd2
-    model = predict_coverage(geom, path, load_scenario("quick").filter_params(), np.eye(5),
-                             BeaconField(np.zeros((0, 2)), 0.0, np.zeros(0), 1.0),
-                             covariances=PassCovariances(position, cross))
+    model = predict_coverage(geom, PassCovariances(position, cross))
     assert model.covered_fraction == pytest.approx(predicted, abs=1e-9)
     assert np.allclose(model.strip_probability, 0.5 * (1 + math.erf((2 * SWATH - gap) / rel_sd / math.sqrt(2))))
     # the same by painting: offsets constant along each lane (fully correlated along it)
@@ -109,7 +107,7 @@ def test_cross_covariance_of_passes_matches_the_reference_recursion() -> None:
     path = sample_path(np.array([(w.x, w.y) for w in plan.auv_route]), plan.auv_speed_mps, 1.0)
     params, p0 = plan_scenario.filter_params(), plan_scenario.initial_covariance()
     steps = np.array([0, 10, 500, 1500])
-    out = pass_covariances(path, params, p0, {}, steps, [(500, 500), (10, 1500)])
+    out = PassPredictor(path, params, p0, steps, [(500, 500), (10, 1500)]).covariances()
     prop = ErrorPropagator(params, p0, path)
     ref = {0: prop.p[:2, :2].copy()}
     for k in range(1500):
@@ -175,9 +173,10 @@ def test_beacons_in_the_model_are_heard_only_once_on_the_seabed() -> None:
                      scenario.start, scenario.end, None)
     geom = coverage_geometry(route, cov.lanes, path, scenario.target, plan.swath_each_side_m, cov.spacing,
                              cov.direction, plan.auv_speed_mps, 1.0)
-    a = predict_coverage(geom, path, params, p0, never).covered_fraction
-    b = predict_coverage(geom, path, params, p0, nothing).covered_fraction
-    c = predict_coverage(geom, path, params, p0, always).covered_fraction
+    predictor = pass_predictor(geom, path, params, p0)
+    a = predict_coverage(geom, predictor.covariances(never)).covered_fraction
+    b = predict_coverage(geom, predictor.covariances(nothing)).covered_fraction
+    c = predict_coverage(geom, predictor.covariances(always)).covered_fraction
     assert a == pytest.approx(b, abs=1e-12)
     assert c > b
 
@@ -190,7 +189,7 @@ def test_cross_covariance_against_a_simulated_error_process() -> None:
     path = sample_path(np.array([(w.x, w.y) for w in plan.auv_route]), plan.auv_speed_mps, 1.0)
     params, p0 = scenario.filter_params(), scenario.initial_covariance()
     early, late = 300, 1200
-    out = pass_covariances(path, params, p0, {}, [early, late], [(early, late)])
+    out = PassPredictor(path, params, p0, [early, late], [(early, late)]).covariances()
     prop = ErrorPropagator(params, p0, path)
     rng = np.random.default_rng(4)
     samples = 20_000

@@ -1,0 +1,341 @@
+"""The predicted error at the passes over the target and between them: the coverage model's input.
+
+The planner asks, for a candidate set of beacons, how far apart the passes
+that sweep neighbouring strips drift (``planning.coverage_model``). That is
+the filter's linearised error recursion along the nominal path with its
+compass updates and the USBL fixes the vehicle would hear, carried step by
+step: a fix depends on where the vehicle is, so there is no closed form per
+leg as there is without fixes (``error_segments``). The recursion runs once
+per candidate, so it is compiled (numba): in numpy each 5x5 product of a
+step costs more in call overhead than in arithmetic, and the planner's
+search over thresholds runs it a dozen times per plan.
+
+This module is apart from ``prediction`` because numba costs 0.4 s to
+import: the gateway reads plans through ``prediction`` and never runs this.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+from gateway.nav import models
+from gateway.nav.filter import FilterParams
+from gateway.nav.fusion import PASS_GAP_S
+from gateway.nav.models import FloatArray
+from gateway.nav.prediction import NominalPath
+
+IntArray = npt.NDArray[np.int64]
+
+
+@dataclass(frozen=True, slots=True)
+class PassCovariances:
+    """What the coverage model needs of the predicted error at the passes over the target."""
+
+    position: FloatArray  # (S, 2, 2) position covariance at each requested step
+    cross: FloatArray  # (Q, 2, 2) Cov(position error at the later step, at the earlier step) per pair
+
+
+@dataclass(frozen=True, slots=True)
+class BeaconField:
+    """Beacons on the seabed as the coverage model hears them along the nominal path."""
+
+    xy: FloatArray  # (B, 2)
+    dz: float  # beacon depth less the AUV's
+    from_step: FloatArray  # (B,) path step from which each is on the seabed
+    d_max: float
+
+
+def heard_beacons(path: NominalPath, beacons: BeaconField) -> IntArray:
+    """Per pose 1..n of the path: the beacon heard (the nearest in slant range, on the seabed), or -1.
+
+    The Monte Carlo's rule (``monte_carlo``: one fix a ping cycle, the first arrival).
+    """
+    return _nearest_heard(np.ascontiguousarray(path.xy[1:]), np.ascontiguousarray(beacons.xy, dtype=np.float64),
+                          beacons.dz**2, beacons.d_max**2, np.asarray(beacons.from_step, dtype=np.float64))
+
+
+@numba.njit(cache=True)
+def _nearest_heard(xy: FloatArray, bxy: FloatArray, dz2: float, reach2: float,
+                   from_step: FloatArray) -> IntArray:  # pragma: no cover (compiled)
+    heard = np.full(xy.shape[0], -1, dtype=np.int64)
+    for i in range(xy.shape[0]):
+        best = np.inf
+        for b in range(bxy.shape[0]):
+            d2 = (xy[i, 0] - bxy[b, 0]) ** 2 + (xy[i, 1] - bxy[b, 1]) ** 2 + dz2
+            if d2 <= reach2 and i + 1 >= from_step[b] and d2 < best:
+                best, heard[i] = d2, b
+    return heard
+
+
+@dataclass(frozen=True, slots=True)
+class _Fixes:
+    """The fixes heard along the path as the kernel takes them, in step order."""
+
+    step: IntArray  # (U,) pose of each fix
+    dim: IntArray  # (U,) 2: slant and azimuth, 1: slant alone (steep)
+    h: FloatArray  # (U, 2, 5) the measurement Jacobian (row 1 unused when dim is 1)
+    r: FloatArray  # (U, 2, 2) its noise
+
+
+class PassPredictor:
+    """The predicted position covariance at ``steps`` of a path and the cross-covariance of each pair
+    of ``pairs`` (earlier step, later step), for any set of beacons.
+
+    The filter's linearised error recursion with compass updates (``prediction.ErrorPropagator``'s)
+    and the fixes the vehicle hears from the beacons (``heard_beacons``): every
+    step in range of a beacon a linearised ``[slant, azimuth]`` update (range
+    alone when steep) at the nominal pose, eq. 9's noise inflated by
+    ``models.pass_inflation`` for the k-th fix of a pass, as the filter takes them.
+
+    Two passes over neighbouring strips are correlated: the later error is the
+    earlier one carried by the error dynamics (``A = (I - K h) F`` a step,
+    ``I - K H`` at a fix) plus noise drawn since, so
+    ``Cov(e_late, e_early) = (prod A) P_early``.
+
+    What does not depend on the beacons (the path's Jacobians and noise, the
+    order of the steps) is computed once: the planner tries many beacon sets
+    on one path.
+    """
+
+    def __init__(self, path: NominalPath, params: FilterParams, p0: FloatArray, steps: npt.ArrayLike,
+                 pairs: npt.ArrayLike) -> None:
+        steps = np.asarray(steps, dtype=np.int64).reshape(-1)
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        n = len(path.u)
+        if pairs.size and np.any(pairs[:, 0] > pairs[:, 1]):
+            raise ValueError("each pair is (earlier step, later step)")
+        if np.any((steps < 0) | (steps > n)) or np.any((pairs < 0) | (pairs > n)):
+            raise ValueError(f"steps and pairs must lie on the path, in [0, {n}]")
+        self.path, self.params = path, params
+        self._p0 = np.ascontiguousarray(p0, dtype=np.float64)
+        s = np.zeros((n, models.STATE_DIM))
+        s[:, models.THETA] = path.theta[:-1]
+        f_all, g = models.motion_jacobians(s, path.u, params.bias_decay)
+        q_all = g @ np.diag([params.sigma_d**2, params.sigma_omega**2]) @ np.swapaxes(g, -1, -2)
+        q_all[:, models.BIAS, models.BIAS] += params.bias_process_var
+        self._f, self._q = np.ascontiguousarray(f_all), np.ascontiguousarray(q_all)
+        self._step_order = np.argsort(steps, kind="stable")
+        self._steps = steps[self._step_order]
+        self._pair_order = np.argsort(pairs[:, 0], kind="stable")
+        self._early = pairs[self._pair_order, 0].copy()
+        self._late_slot = np.argsort(pairs[self._pair_order, 1], kind="stable")
+        self._late = pairs[self._pair_order, 1][self._late_slot].copy()
+
+    def covariances(self, beacons: BeaconField | None = None) -> PassCovariances:
+        fixes = _heard_fixes(self.path, self.params, beacons)
+        position, cross = _recursion(self._f, self._q, self.params.sigma_compass**2, self._p0, fixes.step,
+                                     fixes.dim, fixes.h, fixes.r, self._steps, self._early, self._late,
+                                     self._late_slot)
+        out_position = np.empty_like(position)
+        out_position[self._step_order] = position
+        out_cross = np.empty_like(cross)
+        out_cross[self._pair_order] = cross
+        return PassCovariances(out_position, out_cross)
+
+
+def _heard_fixes(path: NominalPath, params: FilterParams, beacons: BeaconField | None) -> _Fixes:
+    """Per pose with a fix: ``H`` and ``R`` of the linearised ``[slant, azimuth]`` update at the nominal
+    pose (the slant alone when steep), eq. 9's ``R`` inflated for the k-th fix of its pass."""
+    heard = heard_beacons(path, beacons) if beacons is not None else np.zeros(0, dtype=np.int64)
+    poses = np.flatnonzero(heard >= 0) + 1
+    h = np.zeros((len(poses), 2, models.STATE_DIM))
+    if not poses.size or beacons is None:
+        return _Fixes(poses.astype(np.int64), np.zeros(0, dtype=np.int64), h, np.zeros((0, 2, 2)))
+    which = heard[poses - 1]
+    count = _fix_of_pass(poses, which, len(beacons.xy), PASS_GAP_S / params.step_s)
+    dx = beacons.xy[which, 0] - path.xy[poses, 0]
+    dy = beacons.xy[which, 1] - path.xy[poses, 1]
+    horiz2 = np.maximum(dx * dx + dy * dy, 1e-6)
+    slant = np.sqrt(horiz2 + beacons.dz**2)
+    azimuth = np.arctan2(dy, dx) - path.theta[poses]
+    r = models.usbl_noise(slant, azimuth, beacons.dz, params.usbl)
+    r = r * models.pass_inflation(count, params.usbl.random_to_constant)[:, None, None]
+    h[:, 0, models.X], h[:, 0, models.Y] = -dx / slant, -dy / slant
+    h[:, 1, models.X], h[:, 1, models.Y], h[:, 1, models.THETA] = dy / horiz2, -dx / horiz2, -1.0
+    bearing = models.bearing_usable(slant, beacons.dz, params.max_bearing_elevation_rad)
+    return _Fixes(poses.astype(np.int64), np.where(bearing, 2, 1).astype(np.int64), h, np.ascontiguousarray(r))
+
+
+_TH, _BIAS, _N = models.THETA, models.BIAS, models.STATE_DIM
+
+
+@numba.njit(cache=True)
+def _recursion(f_all: FloatArray, q_all: FloatArray, r_compass: float, p0: FloatArray,
+               fix_step: IntArray, fix_dim: IntArray, fix_h: FloatArray, fix_r: FloatArray,
+               steps: IntArray, early: IntArray, late_sorted: IntArray,
+               late_slot: IntArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
+    """The recursion of ``pass_covariances``; ``steps`` sorted, pairs sorted by ``early``, and
+    ``late_sorted[j]`` the later step of pair ``late_slot[j]``, in increasing order.
+
+    ``Cov(e_now, e_early)`` of the pairs in flight is ``m @ carried``: ``m`` (5x5), the product
+    of the error dynamics since ``carried`` was last brought up to date, is one product a step,
+    while ``carried`` is 5x2 per pair in flight (a lane's worth): it is multiplied only when a
+    pair starts or ends.
+    """
+    n = f_all.shape[0]
+    pairs = early.shape[0]
+    position = np.zeros((steps.shape[0], 2, 2))
+    cross = np.zeros((pairs, 2, 2))
+    carried = np.zeros((_N, 2 * pairs))
+    # the pairs in flight, in any order (a pair leaves by swapping with the last)
+    active = np.zeros(pairs, dtype=np.int64)
+    where = np.zeros(pairs, dtype=np.int64)
+    in_flight = 0
+    p = p0.copy()
+    m = np.eye(_N)
+    fp = np.zeros((_N, _N))
+    a_step = np.zeros((_N, _N))
+    ph = np.zeros(_N)
+    g = np.zeros(_N)
+    column = np.zeros(_N)
+    dirty = False
+    started = next_fix = next_step = next_late = 0
+    for k in range(n + 1):
+        if next_fix < fix_step.shape[0] and fix_step[next_fix] == k:
+            _fuse(p, m, fix_h[next_fix], fix_r[next_fix], fix_dim[next_fix])
+            dirty = True
+            next_fix += 1
+        while next_step < steps.shape[0] and steps[next_step] == k:
+            position[next_step] = p[:2, :2]
+            next_step += 1
+        event = (started < pairs and early[started] == k) or (next_late < pairs and late_sorted[next_late] == k)
+        if event:
+            if dirty:  # bring carried up to date
+                for e in range(in_flight):
+                    for c in range(2 * active[e], 2 * active[e] + 2):
+                        for j in range(_N):
+                            column[j] = carried[j, c]
+                        for i in range(_N):
+                            acc = 0.0
+                            for j in range(_N):
+                                acc += m[i, j] * column[j]
+                            carried[i, c] = acc
+            for i in range(_N):
+                for j in range(_N):
+                    m[i, j] = 1.0 if i == j else 0.0
+            dirty = False
+        while started < pairs and early[started] == k:
+            carried[:, 2 * started:2 * started + 2] = p[:, :2]
+            active[in_flight], where[started] = started, in_flight
+            in_flight += 1
+            started += 1
+        while next_late < pairs and late_sorted[next_late] == k:
+            slot = late_slot[next_late]
+            cross[slot] = carried[:2, 2 * slot:2 * slot + 2]
+            in_flight -= 1
+            moved = active[in_flight]
+            active[where[slot]], where[moved] = moved, where[slot]
+            next_late += 1
+        if k == n:
+            break
+        # the step, then its compass update (h = e_theta + e_bias), written out: 5x5 products through
+        # BLAS cost more in calls than in arithmetic
+        f = f_all[k]
+        for i in range(_N):
+            for j in range(_N):
+                acc = 0.0
+                for a in range(_N):
+                    acc += f[i, a] * p[a, j]
+                fp[i, j] = acc
+        for i in range(_N):
+            for j in range(_N):
+                acc = q_all[k, i, j]
+                for a in range(_N):
+                    acc += fp[i, a] * f[j, a]
+                p[i, j] = acc
+        denom = p[_TH, _TH] + p[_TH, _BIAS] + p[_BIAS, _TH] + p[_BIAS, _BIAS] + r_compass
+        for i in range(_N):
+            ph[i] = p[i, _TH] + p[i, _BIAS]
+            g[i] = ph[i] / denom
+        for i in range(_N):
+            for j in range(_N):
+                p[i, j] -= g[i] * ph[j]
+        if in_flight:
+            for i in range(_N):
+                for j in range(_N):
+                    a_step[i, j] = f[i, j] - g[i] * (f[_TH, j] + f[_BIAS, j])
+            for i in range(_N):
+                for j in range(_N):
+                    acc = 0.0
+                    for a in range(_N):
+                        acc += a_step[i, a] * m[a, j]
+                    fp[i, j] = acc
+            m[:, :] = fp
+            dirty = True
+    return position, cross
+
+
+@numba.njit(cache=True)
+def _fuse(p: FloatArray, m: FloatArray, h: FloatArray, r: FloatArray, dim: int) -> None:  # pragma: no cover
+    """One fix's Kalman update of ``p`` (5x5) and of the carried dynamics ``m``, in place:
+    ``K = P H^T S^-1``, ``P -= K H P`` (symmetrised), ``m -= K H m``; ``dim`` rows of ``h`` and ``r``."""
+    ph = np.zeros((_N, 2))
+    for i in range(_N):
+        for c in range(dim):
+            acc = 0.0
+            for a in range(_N):
+                acc += p[i, a] * h[c, a]
+            ph[i, c] = acc
+    s = np.zeros((2, 2))
+    for c in range(dim):
+        for d in range(dim):
+            acc = r[c, d]
+            for a in range(_N):
+                acc += h[c, a] * ph[a, d]
+            s[c, d] = acc
+    s_inv = np.zeros((2, 2))
+    if dim == 1:
+        s_inv[0, 0] = 1.0 / s[0, 0]
+    else:
+        det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
+        s_inv[0, 0], s_inv[0, 1] = s[1, 1] / det, -s[0, 1] / det
+        s_inv[1, 0], s_inv[1, 1] = -s[1, 0] / det, s[0, 0] / det
+    gain = np.zeros((_N, 2))
+    for i in range(_N):
+        for d in range(dim):
+            acc = 0.0
+            for c in range(dim):
+                acc += ph[i, c] * s_inv[c, d]
+            gain[i, d] = acc
+    for i in range(_N):
+        for j in range(_N):
+            acc = 0.0
+            for c in range(dim):
+                acc += gain[i, c] * ph[j, c]
+            p[i, j] -= acc
+    for i in range(_N):
+        for j in range(i + 1, _N):
+            mean = 0.5 * (p[i, j] + p[j, i])
+            p[i, j] = p[j, i] = mean
+    hm = np.zeros((2, _N))
+    for c in range(dim):
+        for j in range(_N):
+            acc = 0.0
+            for a in range(_N):
+                acc += h[c, a] * m[a, j]
+            hm[c, j] = acc
+    for i in range(_N):
+        for j in range(_N):
+            acc = 0.0
+            for c in range(dim):
+                acc += gain[i, c] * hm[c, j]
+            m[i, j] -= acc
+
+
+@numba.njit(cache=True)
+def _fix_of_pass(poses: IntArray, which: IntArray, beacons: int, gap_steps: float) -> FloatArray:  # pragma: no cover
+    """The k of each fix, the k-th of its pass by its beacon: a pass restarts after ``gap_steps``
+    without that beacon."""
+    last = np.full(beacons, -(10**12), dtype=np.int64)
+    count = np.zeros(beacons)
+    out = np.empty(poses.shape[0])
+    for i in range(poses.shape[0]):
+        b = which[i]
+        count[b] = 1.0 if poses[i] - last[b] > gap_steps else count[b] + 1.0
+        last[b] = poses[i]
+        out[i] = count[b]
+    return out
