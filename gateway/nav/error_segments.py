@@ -1,43 +1,34 @@
-"""The planner's predicted error over a run of filter steps, in closed form.
+"""The planner's predicted error over a run of filter steps between fixes, compiled.
 
 The planner's error model (``prediction``) is the filter's linearised
 covariance recursion along the nominal path: predict with the path's
-Jacobians, then a scalar compass update. Stepping it in Python costs about
-15 us a step, seconds for a day-long sweep. Its structure gives it away:
+Jacobians, then a scalar compass update, plus the eq. 4 bias the heading
+variance left after each update causes. Algorithm 1 (``planning.beacons``)
+runs it from each fix to the next, and the coverage target's search runs
+Algorithm 1 a dozen times per plan, over a day-long sweep of 10^4 to 10^5
+steps each time.
 
-* The heading, compass bias and scale errors (``z``) do not depend on the
-  position, and the compass sees only ``theta + b``. Their 3x3 block obeys a
-  *time-invariant* Riccati recursion, the same on every leg of every path.
-  A time-invariant Riccati recursion is a linear fractional map of a 6x6
-  matrix ``M`` (predict: ``[[F, Q F^-T], [0, F^-T]]``; update:
-  ``[[I, 0], [H, I]]``), so ``P_k = N_k D_k^-1`` with ``[N_k; D_k] = M^k [P_0; I]``.
-  In ``M``'s eigenbasis the powers are scalar powers; dividing the dominant
-  modes out of ``[N_k; D_k]`` (which leaves ``N D^-1`` unchanged) leaves only
-  decaying ratios, so every step's ``P_k`` comes out at once, without
-  overflow and without stepping.
-* Given that block, the position-to-``z`` cross-covariance follows a linear
-  recursion ``X_{k+1} = X_k B_k + C_k``, whose transition ``B_k`` is ``D_k``'s
-  own (``D_{k+1} = B_k^-1 D_k``): in the eigenbasis it becomes a first-order
-  filter per mode with a pole inside the unit circle (``scipy.signal.lfilter``).
-* The position block and the eq. 4 bias are then plain cumulative sums.
+Stepped in numpy, each 5x5 product of a step costs more in call overhead
+than in arithmetic (some 15 us a step: ``prediction.ErrorPropagator``, kept
+as the reference the tests hold this module to). An earlier version solved
+the heading block's time-invariant Riccati recursion in closed form (in the
+eigenbasis of its linear fractional map) and the position block by
+cumulative sums; it took some 2 us a step in blocks of numpy arrays. The
+same recursion compiled (numba) takes a fraction of that, has none of the
+closed form's preconditions (it runs without a compass too) and is the
+recursion itself rather than a derivation of it.
 
-``SegmentPredictor.segment`` gives every step of a run from any state;
-Algorithm 1 (``planning.beacons``) calls it between fixes. Where the model
-leaves the closed form's assumptions (no compass, a heading block that does
-not settle), ``closed_form`` is false and the caller steps instead
-(``prediction.ErrorPropagator``), which is also the reference the tests hold
-this module to.
+This module imports numba (0.4 s): the gateway, which reads plans but never
+predicts, does not import it.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
+import numba
 import numpy as np
-import numpy.typing as npt
-from scipy.signal import lfilter
 
 from gateway.nav import models
 from gateway.nav.filter import FilterParams
@@ -46,15 +37,6 @@ from gateway.nav.models import FloatArray
 # Radius containing 95 % of a 2-D Gaussian, in units of its largest sigma
 # (sqrt of the chi-square 95 % quantile with 2 degrees of freedom).
 CONFIDENCE_95_2D = math.sqrt(5.991464547107979)
-
-# The eigenbasis is trusted while its condition number keeps ~1e-6 of
-# relative precision in the covariance; beyond that the caller steps.
-MAX_EIGENBASIS_CONDITION = 1e10
-# Steps computed at once (memory: some hundred bytes a step).
-MAX_SEGMENT_STEPS = 1 << 16
-
-_Z = slice(models.THETA, models.STATE_DIM)  # theta, compass bias, scale
-_P = slice(models.X, models.Y + 1)
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,203 +55,113 @@ def radius_of(ppp: FloatArray, bias: FloatArray) -> FloatArray:
     return np.asarray(np.hypot(bias[..., 0], bias[..., 1]) + CONFIDENCE_95_2D * np.sqrt(np.maximum(lam, 0.0)))
 
 
+def step_matrices(params: FilterParams, theta: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The filter's state Jacobian ``F`` and process noise ``Q`` of every step of a nominal path
+    (headings ``theta``, inputs ``u``): the nominal states are known in advance."""
+    s = np.zeros((len(u), models.STATE_DIM))
+    s[:, models.THETA] = theta[:-1]
+    f, g = models.motion_jacobians(s, u, params.bias_decay)
+    q = g @ np.diag([params.sigma_d**2, params.sigma_omega**2]) @ np.swapaxes(g, -1, -2)
+    q[:, models.BIAS, models.BIAS] += params.bias_process_var
+    return np.ascontiguousarray(f), np.ascontiguousarray(q)
+
+
 @dataclass(frozen=True, slots=True)
 class Segment:
     """Every step of a run: ``index 0`` is the state given, ``i`` the state after ``i`` steps."""
 
     start: int  # path step of index 0
-    ppp: FloatArray  # (L+1, 2, 2) position covariance
-    pxz: FloatArray  # (L+1, 2, 3) position to (theta, bias, scale)
-    pzz: FloatArray  # (L+1, 3, 3)
+    p: FloatArray  # (L+1, 5, 5) covariance
     bias: FloatArray  # (L+1, 2) eq. 4 dead-reckoning bias
     radius: FloatArray  # (L+1,)
     steps_since_fix: int  # at index 0
 
     def state(self, i: int) -> ErrorState:
-        p = np.empty((models.STATE_DIM, models.STATE_DIM))
-        p[_P, _P] = self.ppp[i]
-        p[_P, _Z] = self.pxz[i]
-        p[_Z, _P] = self.pxz[i].T
-        p[_Z, _Z] = self.pzz[i]
-        return ErrorState(p, (float(self.bias[i, 0]), float(self.bias[i, 1])), self.steps_since_fix + i)
-
-    def covariance(self) -> FloatArray:
-        """(L+1, 5, 5): the full covariance at every step."""
-        n = len(self.radius)
-        p = np.empty((n, models.STATE_DIM, models.STATE_DIM))
-        p[:, _P, _P] = self.ppp
-        p[:, _P, _Z] = self.pxz
-        p[:, _Z, _P] = np.swapaxes(self.pxz, 1, 2)
-        p[:, _Z, _Z] = self.pzz
-        return p
+        return ErrorState(self.p[i].copy(), (float(self.bias[i, 0]), float(self.bias[i, 1])),
+                          self.steps_since_fix + i)
 
 
 class SegmentPredictor:
-    """The predicted error along one nominal path (headings ``theta``, inputs ``u``), any run at once."""
+    """The predicted error along one nominal path (headings ``theta``, inputs ``u``), any run of it.
 
-    def __init__(self, params: FilterParams, theta: FloatArray, u: FloatArray) -> None:
+    ``use_compass=False`` leaves the compass out: the heading error then grows
+    as a random walk, and the eq. 4 bias uses ``i sigma_w^2`` for the
+    heading variance ``i`` steps after the last fix.
+    """
+
+    def __init__(self, params: FilterParams, theta: FloatArray, u: FloatArray, use_compass: bool = True) -> None:
         self.n = len(u)
-        d = u[:, 0]
+        self._f, self._q = step_matrices(params, theta, u)
         heading = theta[:-1] + u[:, 1]  # turn first, then step: the heading the step moves along
-        c, s = np.cos(heading), np.sin(heading)
-        sd2, so2 = params.sigma_d**2, params.sigma_omega**2
-        # d position / d (theta, bias, scale) per step (the scale enters as d(1 + s))
-        g = np.zeros((self.n, 2, 3))
-        g[:, 0, 0], g[:, 1, 0] = -d * s, d * c
-        g[:, 0, 2], g[:, 1, 2] = d * c, d * s
-        along = np.stack([c, s], axis=1)
-        across = np.stack([-s, c], axis=1)
-        qpp = (sd2 * along[:, :, None] * along[:, None, :]
-               + (so2 * d * d)[:, None, None] * across[:, :, None] * across[:, None, :])
-        qpz = np.zeros((self.n, 2, 3))
-        qpz[:, :, 0] = (so2 * d)[:, None] * across  # the turn's noise moves the step sideways
-        self._g, self._qpp, self._qpz = g, qpp, qpz
-        self._run = np.stack([d * c, d * s], axis=1)
-        decay = params.bias_decay
-        self._fz = np.array([1.0, decay, 1.0])  # diagonal
-        self._qz = np.diag([so2, params.bias_process_var, 0.0])
-        self._h = np.array([1.0, 1.0, 0.0])
-        self._r = params.sigma_compass**2
-        self.closed_form = self._eigenbasis(decay, so2, params.bias_process_var)
-
-    def _eigenbasis(self, decay: float, q_theta: float, q_bias: float) -> bool:
-        """Eigen-decomposition of the heading block's Riccati map; false if it does not settle."""
-        if self._r <= 0.0 or q_theta <= 0.0 or q_bias <= 0.0 or decay <= 0.0:
-            return False
-        f = np.diag([1.0, decay])
-        f_inv_t = np.diag([1.0, 1.0 / decay])
-        h = np.outer([1.0, 1.0], [1.0, 1.0]) / self._r
-        predict = np.block([[f, np.diag([q_theta, q_bias]) @ f_inv_t], [np.zeros((2, 2)), f_inv_t]])
-        update = np.block([[np.eye(2), np.zeros((2, 2))], [h, np.eye(2)]])
-        lam, vec = np.linalg.eig(update @ predict)
-        order = np.argsort(-np.abs(lam))
-        lam, vec = lam[order], vec[:, order]
-        # a stabilisable, detectable pair: two modes grow, their reciprocals decay
-        if not (np.all(np.abs(lam[:2]) > 1.0 + 1e-12) and np.all(np.abs(lam[2:]) < 1.0 - 1e-12)):
-            return False
-        if np.linalg.cond(vec) > MAX_EIGENBASIS_CONDITION:
-            return False
-        # The scale error is neither driven nor observed: its two modes (top and bottom
-        # coordinate of M's identity block) have eigenvalue 1; the bottom one joins the
-        # dominant set, so that D keeps its identity part.
-        # real arithmetic where the modes are real (the usual case: 5 times faster)
-        real = bool(np.all(np.abs(lam.imag) <= 1e-12 * np.abs(lam)))
-        dtype = np.float64 if real else np.complex128
-        if real:
-            lam, vec = lam.real, vec.real
-        v = np.zeros((6, 6), dtype=dtype)
-        top = [0, 1]
-        bottom = [3, 4]
-        v[np.ix_(top, [0, 1, 3, 4])] = vec[:2]
-        v[np.ix_(bottom, [0, 1, 3, 4])] = vec[2:]
-        v[5, 2] = 1.0  # dominant: bottom scale coordinate
-        v[2, 5] = 1.0  # sub-dominant: top scale coordinate
-        self._dtype = dtype
-        self._lam_dom = np.array([lam[0], lam[1], 1.0], dtype=dtype)
-        self._lam_sub = np.array([lam[2], lam[3], 1.0], dtype=dtype)
-        # E_k = Lambda_sub^k Y Lambda_dom^-k: entry (i, j) is Y_ij times this ratio to the k
-        self._ratio = self._lam_sub[:, None] / self._lam_dom[None, :]
-        self._v_inv = np.linalg.inv(v)
-        self._vt_dom, self._vb_dom = v[:3, :3], v[3:, :3]
-        self._vt_sub, self._vb_sub = v[:3, 3:], v[3:, 3:]
-        return True
+        self._run = np.ascontiguousarray(np.column_stack([u[:, 0] * np.cos(heading), u[:, 0] * np.sin(heading)]))
+        self._r_compass = params.sigma_compass**2
+        self._sigma_omega2 = params.sigma_omega**2
+        self._use_compass = use_compass
 
     def segment(self, state: ErrorState, start: int, steps: int) -> Segment:
         """The predicted error over path steps ``start`` to ``start + steps`` from ``state``."""
-        if not self.closed_form:
-            raise ValueError("the heading block has no closed form here: step the propagator instead")
-        steps = min(steps, self.n - start)
-        parts = []
-        while True:
-            part = self._block(state, start, min(steps, MAX_SEGMENT_STEPS))
-            parts.append(part)
-            steps -= len(part.radius) - 1
-            start += len(part.radius) - 1
-            if steps <= 0:
-                break
-            state = part.state(len(part.radius) - 1)
-        if len(parts) == 1:
-            return parts[0]
-        return Segment(
-            start=parts[0].start, steps_since_fix=parts[0].steps_since_fix,
-            **{name: np.concatenate([getattr(parts[0], name)] + [getattr(p, name)[1:] for p in parts[1:]])
-               for name in ("ppp", "pxz", "pzz", "bias", "radius")})
-
-    def _block(self, state: ErrorState, start: int, steps: int) -> Segment:
-        p0 = state.p
-        # heading block: P_k = N_k D_k^-1 with the dominant modes divided out
-        w = self._v_inv @ np.vstack([p0[_Z, _Z], np.eye(3)])
-        w_dom = w[:3]
-        y = w[3:] @ np.linalg.inv(w_dom)
-        e = _powers(self._ratio, steps + 1) * y[None]
-        n_k = self._vt_dom[None] + self._vt_sub[None] @ e
-        d_k = self._vb_dom[None] + self._vb_sub[None] @ e
-        d_inv = _inv3(d_k)
-        pzz = np.asarray((n_k @ d_inv).real, dtype=np.float64)
-        pzz = 0.5 * (pzz + np.swapaxes(pzz, 1, 2))
-        # the compass update after each step's predict
-        fz = self._fz
-        pred = pzz[:-1] * fz[None, :, None] * fz[None, None, :] + self._qz[None]
-        ph = pred @ self._h  # (L, 3)
-        s_k = ph @ self._h + self._r
-        a_k = np.eye(3)[None] - self._h[None, :, None] * (ph / s_k[:, None])[:, None, :]
-        idx = slice(start, start + steps)
-        g, qpz = self._g[idx], self._qpz[idx]
-        gp = g @ pzz[:-1]
-        c_k = ((gp * fz[None, None, :]) + qpz) @ a_k
-        # cross-covariance: Y_{k+1} = Y_k Lambda_dom^-1 + C_k D~_{k+1}, X_k = Y_k D~_k^-1
-        u_k = c_k @ d_k[1:]
-        y_k = np.empty((steps + 1, 2, 3), dtype=self._dtype)
-        y_k[0] = p0[_P, _Z] @ d_k[0]
-        for m in range(3):
-            pole = 1.0 / self._lam_dom[m]
-            out, _ = lfilter([1.0], [1.0, -pole], u_k[:, :, m], axis=0, zi=(pole * y_k[0, :, m])[None, :])
-            y_k[1:, :, m] = out
-        pxz = np.asarray((y_k @ d_inv).real, dtype=np.float64)
-        # position block and eq. 4 bias: sums over the steps
-        x_prev = pxz[:-1]
-        m_vec = ((x_prev + gp) * fz[None, None, :] + qpz) @ self._h  # (L, 2): P^- h, position rows
-        gx = g @ np.swapaxes(x_prev, 1, 2)
-        dppp = (gx + np.swapaxes(gx, 1, 2) + gp @ np.swapaxes(g, 1, 2) + self._qpp[idx]
-                - m_vec[:, :, None] * m_vec[:, None, :] / s_k[:, None, None])
-        ppp = np.empty((steps + 1, 2, 2))
-        ppp[0] = p0[_P, _P]
-        np.cumsum(dppp, axis=0, out=ppp[1:])
-        ppp[1:] += p0[_P, _P]
-        shrink = np.exp(-pzz[1:, 0, 0] / 2.0) - 1.0  # heading variance after each step's update
-        bias = np.empty((steps + 1, 2))
-        bias[0] = state.bias
-        np.cumsum(self._run[idx] * shrink[:, None], axis=0, out=bias[1:])
-        bias[1:] += bias[0]
-        return Segment(start=start, ppp=ppp, pxz=pxz, pzz=pzz, bias=bias, radius=radius_of(ppp, bias),
-                       steps_since_fix=state.steps_since_fix)
+        if not 0 <= start <= self.n:
+            raise ValueError(f"start {start} is not a step of the path (0 to {self.n})")
+        steps = max(min(steps, self.n - start), 0)
+        p, bias, radius = _run(self._f, self._q, self._run, self._r_compass, self._use_compass,
+                               self._sigma_omega2, np.ascontiguousarray(state.p, dtype=np.float64),
+                               float(state.bias[0]), float(state.bias[1]), state.steps_since_fix, start, steps)
+        return Segment(start, p, bias, radius, state.steps_since_fix)
 
 
-def _powers(ratio: npt.NDArray[np.inexact[Any]], count: int, block: int = 256) -> npt.NDArray[np.inexact[Any]]:
-    """``ratio ** k`` elementwise for k = 0 .. count-1, as products of two table look-ups
-    (a power per element would cost most of a segment)."""
-    with np.errstate(under="ignore"):
-        low = np.power(ratio[None], np.arange(block)[:, None, None])
-        high = np.power((ratio**block)[None], np.arange(-(-count // block))[:, None, None])
-        out = high[:, None] * low[None]
-    return np.asarray(out.reshape(-1, *ratio.shape)[:count])
+_TH, _BIAS, _N = models.THETA, models.BIAS, models.STATE_DIM
 
 
-def _inv3(a: npt.NDArray[np.inexact[Any]]) -> npt.NDArray[np.inexact[Any]]:
-    """Inverses of a stack of 3x3 matrices by cofactors (numpy's batched inverse is 20 times slower)."""
-    c00 = a[:, 1, 1] * a[:, 2, 2] - a[:, 1, 2] * a[:, 2, 1]
-    c01 = a[:, 1, 2] * a[:, 2, 0] - a[:, 1, 0] * a[:, 2, 2]
-    c02 = a[:, 1, 0] * a[:, 2, 1] - a[:, 1, 1] * a[:, 2, 0]
-    det = a[:, 0, 0] * c00 + a[:, 0, 1] * c01 + a[:, 0, 2] * c02
-    out = np.empty_like(a)
-    out[:, 0, 0] = c00
-    out[:, 1, 0] = c01
-    out[:, 2, 0] = c02
-    out[:, 0, 1] = a[:, 0, 2] * a[:, 2, 1] - a[:, 0, 1] * a[:, 2, 2]
-    out[:, 1, 1] = a[:, 0, 0] * a[:, 2, 2] - a[:, 0, 2] * a[:, 2, 0]
-    out[:, 2, 1] = a[:, 0, 1] * a[:, 2, 0] - a[:, 0, 0] * a[:, 2, 1]
-    out[:, 0, 2] = a[:, 0, 1] * a[:, 1, 2] - a[:, 0, 2] * a[:, 1, 1]
-    out[:, 1, 2] = a[:, 0, 2] * a[:, 1, 0] - a[:, 0, 0] * a[:, 1, 2]
-    out[:, 2, 2] = a[:, 0, 0] * a[:, 1, 1] - a[:, 0, 1] * a[:, 1, 0]
-    out /= det[:, None, None]
-    return out
+@numba.njit(cache=True)
+def _run(f_all: FloatArray, q_all: FloatArray, run: FloatArray, r_compass: float, use_compass: bool,
+         sigma_omega2: float, p0: FloatArray, bias_x: float, bias_y: float, since_fix: int, start: int,
+         steps: int) -> tuple[FloatArray, FloatArray, FloatArray]:  # pragma: no cover (compiled)
+    """``ErrorPropagator.step`` ``steps`` times from step ``start``: covariance, bias and radius after each."""
+    p_out = np.empty((steps + 1, _N, _N))
+    bias = np.empty((steps + 1, 2))
+    radius = np.empty(steps + 1)
+    p = p0.copy()
+    fp = np.empty((_N, _N))
+    ph = np.empty(_N)
+    p_out[0] = p
+    bias[0, 0], bias[0, 1] = bias_x, bias_y
+    radius[0] = _radius(p, bias_x, bias_y)
+    for i in range(steps):
+        k = start + i
+        f = f_all[k]
+        for a in range(_N):
+            for b in range(_N):
+                acc = 0.0
+                for c in range(_N):
+                    acc += f[a, c] * p[c, b]
+                fp[a, b] = acc
+        for a in range(_N):
+            for b in range(_N):
+                acc = q_all[k, a, b]
+                for c in range(_N):
+                    acc += fp[a, c] * f[b, c]
+                p[a, b] = acc
+        if use_compass:  # h = e_theta + e_bias
+            for a in range(_N):
+                ph[a] = p[a, _TH] + p[a, _BIAS]
+            s = ph[_TH] + ph[_BIAS] + r_compass
+            for a in range(_N):
+                for b in range(_N):
+                    p[a, b] -= ph[a] * (ph[b] / s)
+            heading_var = p[_TH, _TH]
+        else:
+            heading_var = (since_fix + i + 1) * sigma_omega2
+        shrink = math.exp(-heading_var / 2.0) - 1.0
+        bias_x += run[k, 0] * shrink
+        bias_y += run[k, 1] * shrink
+        p_out[i + 1] = p
+        bias[i + 1, 0], bias[i + 1, 1] = bias_x, bias_y
+        radius[i + 1] = _radius(p, bias_x, bias_y)
+    return p_out, bias, radius
+
+
+@numba.njit(cache=True)
+def _radius(p: FloatArray, bias_x: float, bias_y: float) -> float:  # pragma: no cover (compiled)
+    a, b, c = p[0, 0], p[0, 1], p[1, 1]
+    lam = 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)
+    return math.hypot(bias_x, bias_y) + CONFIDENCE_95_2D * math.sqrt(max(lam, 0.0))

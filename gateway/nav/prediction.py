@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gateway.nav import models
-from gateway.nav.error_segments import CONFIDENCE_95_2D, ErrorState, SegmentPredictor
+from gateway.nav.error_segments import CONFIDENCE_95_2D, ErrorState, SegmentPredictor, step_matrices
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 
@@ -84,8 +84,7 @@ class ErrorPropagator:
     The reference recursion: the path's Jacobians and input noise are computed
     for every step at once (the nominal states are known in advance), so a step
     is two 5x5 products and a scalar compass update, some 15 us. The planner
-    uses ``error_segments`` (the same recursion in closed form, all steps of a
-    run at once) and steps only where that has no closed form (no compass).
+    uses ``error_segments`` (the same recursion compiled, a run at a time).
     """
 
     def __init__(self, params: FilterParams, p0: FloatArray, path: NominalPath,
@@ -95,11 +94,7 @@ class ErrorPropagator:
         self.p = np.asarray(p0, dtype=np.float64).copy()
         self.bias = (0.0, 0.0)
         self.steps_since_fix = 0
-        s = np.zeros((len(path.u), models.STATE_DIM))
-        s[:, models.THETA] = path.theta[:-1]
-        f, g = models.motion_jacobians(s, path.u, params.bias_decay)
-        q = g @ np.diag([params.sigma_d**2, params.sigma_omega**2]) @ np.swapaxes(g, -1, -2)
-        q[:, models.BIAS, models.BIAS] += params.bias_process_var
+        f, q = step_matrices(params, path.theta, path.u)
         self._f, self._ft, self._q = f, np.ascontiguousarray(np.swapaxes(f, -1, -2)), q
         theta_after = path.theta[:-1] + path.u[:, 1]
         self._run = list(zip((path.u[:, 0] * np.cos(theta_after)).tolist(),
@@ -177,34 +172,14 @@ def pass_heading_variance(fix_cov: FloatArray, d_max: float, dz: float) -> float
 def predict_error(path: NominalPath, params: FilterParams, p0: FloatArray,
                   use_compass: bool = True) -> PredictedError:
     """Predicted bias, covariance and error radius at every step, without fixes."""
-    n = len(path.u)
-    if use_compass:
-        fast = SegmentPredictor(params, path.theta, path.u)
-        if fast.closed_form:
-            seg = fast.segment(ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, n)
-            return PredictedError(bias=seg.bias, covariance=seg.covariance(), radius=seg.radius)
-    prop = ErrorPropagator(params, p0, path, use_compass)
-    bias = np.zeros((n + 1, 2))
-    cov = np.zeros((n + 1, models.STATE_DIM, models.STATE_DIM))
-    radius = np.zeros(n + 1)
-    cov[0] = prop.p
-    radius[0] = prop.radius()
-    for k in range(n):
-        radius[k + 1] = prop.step(k)
-        bias[k + 1] = prop.bias
-        cov[k + 1] = prop.p
-    return PredictedError(bias=bias, covariance=cov, radius=radius)
+    seg = SegmentPredictor(params, path.theta, path.u, use_compass).segment(
+        ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, len(path.u))
+    return PredictedError(bias=seg.bias, covariance=seg.p, radius=seg.radius)
 
 
 def predict_radius(path: NominalPath, params: FilterParams, p0: FloatArray) -> FloatArray:
     """The error radius alone at every step, without fixes (with compass updates)."""
-    fast = SegmentPredictor(params, path.theta, path.u)
-    if not fast.closed_form:
-        return predict_error(path, params, p0).radius
-    return fast.segment(ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, len(path.u)).radius
-
-
-PREDICTIONS = ("filter", "eq4")
+    return predict_error(path, params, p0).radius
 
 
 def eq4_bias(path: NominalPath, sigma_omega: float, start: int = 0, stop: int | None = None) -> FloatArray:

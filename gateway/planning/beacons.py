@@ -21,9 +21,9 @@ reachable:
 
 Without a random generator the points stay on the track (the naive plan).
 
-The walk computes the error a run of steps at a time in closed form
-(``gateway.nav.error_segments``), each run about as long as the last
-interval between fixes, and finds the first step at the threshold in it.
+The walk computes the error a run of steps at a time (``gateway.nav.error_segments``,
+compiled), each run about as long as the last interval between fixes, and
+finds the first step at the threshold in it.
 
 ``prediction="eq4"`` is the paper as written: the error is eq. 4 alone
 (``prediction.eq4_radius``, no compass, no covariance), reset to zero at each
@@ -43,8 +43,6 @@ from gateway.nav.error_segments import ErrorState, Segment, SegmentPredictor, ra
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 from gateway.nav.prediction import (
-    PREDICTIONS,
-    ErrorPropagator,
     NominalPath,
     after_fix,
     eq4_radius,
@@ -52,6 +50,7 @@ from gateway.nav.prediction import (
     pass_heading_variance,
 )
 from gateway.planning.bounds import PlanningError
+from gateway.planning.scenario import PREDICTIONS
 
 # Share of the way back to the previous fix a drop point may move up the track.
 MAX_ADVANCE = 0.5
@@ -95,10 +94,7 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
         raise ValueError(f"prediction is {prediction!r}, must be one of {', '.join(map(repr, PREDICTIONS))}")
     if prediction == "eq4":
         return _eq4_walk(path, params, d_max, eta, dz, rng, allowed, max_advance, max_points)
-    fast = SegmentPredictor(params, path.theta, path.u) if use_compass else None
-    if fast is None or not fast.closed_form:
-        return _stepped_walk(path, params, p0, d_max, eta, dz, use_compass, rng, allowed, max_advance, max_error,
-                             max_points)
+    fast = SegmentPredictor(params, path.theta, path.u, use_compass)
     v_max = calibration_threshold(d_max, eta, max_error)
     reach = models.horizontal_reach(d_max, dz)
     n = len(path.u)
@@ -169,45 +165,6 @@ def _eq4_walk(path: NominalPath, params: FilterParams, d_max: float, eta: float,
 
 def _radius(state: ErrorState) -> float:
     return float(radius_of(state.p[None, :2, :2], np.asarray(state.bias)[None])[0])
-
-
-def _stepped_walk(path: NominalPath, params: FilterParams, p0: FloatArray, d_max: float, eta: float,
-                  dz: float, use_compass: bool, rng: np.random.Generator | None,
-                  allowed: Callable[[float, float], bool] | None, max_advance: float,
-                  max_error: float | None, max_points: int | None = None) -> ErrorWalk:
-    """Algorithm 1 a step at a time (``ErrorPropagator``), where the error has no closed form."""
-    v_max = calibration_threshold(d_max, eta, max_error)
-    reach = models.horizontal_reach(d_max, dz)
-    n = len(path.u)
-    prop = ErrorPropagator(params, p0, path, use_compass)
-    radius = np.zeros(n + 1)
-    radius[0] = prop.radius()
-    # the propagator's state at every step since the last fix, to move a fix earlier
-    keep_history = rng is not None
-    history = [prop.snapshot()]
-    last_fix = 0
-    points: list[CalibrationPoint] = []
-    k = 0
-    while k < n:
-        r = prop.step(k)
-        k += 1
-        radius[k] = r
-        if keep_history:
-            history.append(prop.snapshot())
-        if r < v_max:
-            continue
-        j, x, y, offset = k, float(path.xy[k, 0]), float(path.xy[k, 1]), 0.0
-        if rng is not None:
-            j, x, y, offset = _irregular(path, radius, k, last_fix, reach, rng, allowed, max_advance)
-            prop.restore(history[j - last_fix])
-        reset = fix_covariance(params, math.hypot(offset, dz), dz)
-        points.append(CalibrationPoint(j, x, y, float(path.time[j]), float(radius[j]), k, offset))
-        _check_count(points, max_points, path, v_max)
-        prop.reset(reset, pass_heading_variance(reset, d_max, dz))
-        radius[j] = prop.radius()
-        k = last_fix = j
-        history = [prop.snapshot()]
-    return ErrorWalk(tuple(points), radius)
 
 
 def _check_count(points: list[CalibrationPoint], max_points: int | None, path: NominalPath, v_max: float) -> None:

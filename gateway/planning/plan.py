@@ -29,7 +29,6 @@ from shapely.geometry import LineString, Point, Polygon
 
 from gateway.nav.filter import FILTER_LIMITS, FilterParams
 from gateway.nav.models import horizontal_reach
-from gateway.nav.prediction import PREDICTIONS
 from gateway.planning import scenario as sc
 from gateway.planning.bounds import MAX_POLYGON_POINTS
 from gateway.planning.scenario_geojson import checked_polygon, far_problem
@@ -258,7 +257,7 @@ def _read_plan(r: Reader) -> Plan:
         concealment_by_reconstruction={k: conceal_r.number(k, lo=0.0, hi=1.0) for k in conceal_r.data},
         sensor_grades={k: getattr(grades, k) for k in grades_r.data},
         calibration_threshold_m=r.number("calibration_threshold_m", 0.0, lo=0.0),
-        prediction=r.text("prediction", "filter", choices=PREDICTIONS),
+        prediction=r.text("prediction", "filter", choices=sc.PREDICTIONS),
         coverage_target=_number_or(r, "coverage_target", _SHARE),
         predicted_covered_fraction=_number_or(r, "predicted_covered_fraction", _SHARE),
         predicted_planned_fraction=_number_or(r, "predicted_planned_fraction", _SHARE),

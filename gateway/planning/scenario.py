@@ -31,7 +31,6 @@ from shapely.geometry import Point, Polygon
 
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray, UsblConstants, horizontal_reach
-from gateway.nav.prediction import PREDICTIONS
 from gateway.planning.bounds import MAP_RADIUS_M, MAX_OBSTACLES, MAX_POLYGON_POINTS, lane_bound_problem
 from gateway.planning.lanes import free_area
 from gateway.planning.scenario_geojson import checked_polygon, far_problem, geometry_from_geojson
@@ -41,6 +40,8 @@ from protocols.settings import Reader, SettingsError, with_values
 
 SCHEMA_VERSION = 1
 DEFAULT_COVERAGE_TARGET = 0.98
+# The planner's error models (gateway.nav.prediction's module docstring).
+PREDICTIONS = ("filter", "eq4")
 KNOT = 1852.0 / 3600.0
 
 

@@ -1,4 +1,4 @@
-"""The closed-form predicted error (``error_segments``) against the step-by-step recursion it replaces."""
+"""The compiled predicted error (``error_segments``) against the reference recursion in numpy (``ErrorPropagator``)."""
 
 from __future__ import annotations
 
@@ -9,18 +9,28 @@ import pytest
 from shapely.geometry import Point
 from test_prediction import lawnmower_10km
 
+from gateway.nav import models
 from gateway.nav.error_segments import ErrorState, SegmentPredictor
 from gateway.nav.filter import FilterParams
-from gateway.nav.prediction import ErrorPropagator, after_fix, fix_covariance, predict_error, sample_path
+from gateway.nav.models import FloatArray
+from gateway.nav.prediction import (
+    ErrorPropagator,
+    NominalPath,
+    after_fix,
+    fix_covariance,
+    pass_heading_variance,
+    predict_error,
+    sample_path,
+)
 from gateway.planning import beacons
 from gateway.planning.lanes import keep_out, plan_lanes
 from gateway.planning.planner import auv_route
 from gateway.planning.scenario import load_scenario
 
 
-def _stepped(params: FilterParams, p0: np.ndarray, path: object, start: int, steps: int,
-             bias: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
-    prop = ErrorPropagator(params, p0, path)  # type: ignore[arg-type]
+def _stepped(params: FilterParams, p0: np.ndarray, path: NominalPath, start: int, steps: int,
+             bias: tuple[float, float] = (0.0, 0.0), use_compass: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    prop = ErrorPropagator(params, p0, path, use_compass)
     prop.restore((p0, bias, 0))
     radius = [prop.radius()]
     for k in range(start, start + steps):
@@ -29,13 +39,12 @@ def _stepped(params: FilterParams, p0: np.ndarray, path: object, start: int, ste
 
 
 @pytest.mark.parametrize("name", ["paper", "quick"])
-def test_closed_form_equals_the_recursion_along_a_lawnmower(name: str) -> None:
+def test_compiled_run_equals_the_recursion_along_a_lawnmower(name: str) -> None:
     """Turns, lane changes and the compass's slow heading/bias mode: every step within 1e-8."""
     scenario = load_scenario(name)
     params, p0 = scenario.filter_params(), scenario.initial_covariance()
     path = lawnmower_10km()
     fast = SegmentPredictor(params, path.theta, path.u)
-    assert fast.closed_form
     n = len(path.u)
     seg = fast.segment(ErrorState(p0, (0.0, 0.0), 0), 0, n)
     radius, p_end = _stepped(params, p0, path, 0, n)
@@ -44,9 +53,9 @@ def test_closed_form_equals_the_recursion_along_a_lawnmower(name: str) -> None:
     assert radius[-1] > 5.0 * radius[0]  # the error does grow: the comparison is not of constants
 
 
-def test_closed_form_from_a_fix_with_cross_correlations() -> None:
+def test_compiled_run_from_a_fix_with_cross_correlations() -> None:
     """A run that starts after a fix (position, heading, bias and scale errors correlated),
-    mid-path, with a dead-reckoning bias already built up; long enough to be split in blocks."""
+    mid-path, with a dead-reckoning bias already built up."""
     scenario = load_scenario("paper")
     params = scenario.filter_params()
     path = lawnmower_10km()
@@ -63,21 +72,65 @@ def test_closed_form_from_a_fix_with_cross_correlations() -> None:
     assert seg.radius == pytest.approx(radius, rel=1e-8)
 
 
-def test_predict_error_without_compass_falls_back_to_stepping() -> None:
+def test_compiled_run_without_compass_equals_the_recursion() -> None:
+    """No compass: the heading error a random walk, the eq. 4 bias from ``i sigma_w^2``, counted
+    from the state's own steps since its fix."""
     scenario = load_scenario("quick")
+    params, p0 = scenario.filter_params(), scenario.initial_covariance()
     path = lawnmower_10km()
-    fast = SegmentPredictor(FilterParams(sigma_compass=0.0), path.theta, path.u)
-    assert not fast.closed_form
-    with pytest.raises(ValueError):
-        fast.segment(ErrorState(scenario.initial_covariance(), (0.0, 0.0), 0), 0, 10)
-    no_compass = predict_error(path, scenario.filter_params(), scenario.initial_covariance(), use_compass=False)
-    with_compass = predict_error(path, scenario.filter_params(), scenario.initial_covariance())
-    assert no_compass.radius[-1] > with_compass.radius[-1]
+    n = len(path.u)
+    seg = SegmentPredictor(params, path.theta, path.u, use_compass=False).segment(ErrorState(p0, (0.0, 0.0), 0), 0, n)
+    radius, p_end = _stepped(params, p0, path, 0, n, use_compass=False)
+    assert seg.radius == pytest.approx(radius, rel=1e-8)
+    assert seg.state(n).p == pytest.approx(p_end, rel=1e-7, abs=1e-12)
+    with_compass = predict_error(path, params, p0)
+    assert radius[-1] > 2.0 * with_compass.radius[-1]  # the compass matters: the two are not the same run
+    later = SegmentPredictor(params, path.theta, path.u, use_compass=False).segment(ErrorState(p0, (0.0, 0.0), 40),
+                                                                                    0, 10)
+    prop = ErrorPropagator(params, p0, path, use_compass=False)
+    prop.restore((p0, (0.0, 0.0), 40))
+    assert later.radius[1:] == pytest.approx([prop.step(k) for k in range(10)], rel=1e-10)
+    assert later.state(10).steps_since_fix == 50
+    with pytest.raises(ValueError, match="not a step of the path"):
+        SegmentPredictor(params, path.theta, path.u).segment(ErrorState(p0, (0.0, 0.0), 0), n + 1, 10)
+
+
+def _reference_walk(path: NominalPath, params: FilterParams, p0: FloatArray, d_max: float, eta: float, dz: float,
+                    rng: np.random.Generator | None,
+                    allowed: object) -> tuple[list[beacons.CalibrationPoint], np.ndarray]:
+    """Algorithm 1 a step at a time on the numpy reference, the same random draws as the planner's walk."""
+    v_max = eta * d_max
+    reach = models.horizontal_reach(d_max, dz)
+    n = len(path.u)
+    prop = ErrorPropagator(params, p0, path)
+    radius = np.zeros(n + 1)
+    radius[0] = prop.radius()
+    history = [prop.snapshot()]
+    last_fix = k = 0
+    points: list[beacons.CalibrationPoint] = []
+    while k < n:
+        radius[k + 1] = prop.step(k)
+        k += 1
+        history.append(prop.snapshot())
+        if radius[k] < v_max:
+            continue
+        j, x, y, offset = k, float(path.xy[k, 0]), float(path.xy[k, 1]), 0.0
+        if rng is not None:
+            j, x, y, offset = beacons._irregular(path, radius, k, last_fix, reach, rng, allowed,  # type: ignore[arg-type]
+                                                 beacons.MAX_ADVANCE)
+            prop.restore(history[j - last_fix])
+        reset = fix_covariance(params, math.hypot(offset, dz), dz)
+        points.append(beacons.CalibrationPoint(j, x, y, float(path.time[j]), float(radius[j]), k, offset))
+        prop.reset(reset, pass_heading_variance(reset, d_max, dz))
+        radius[j] = prop.radius()
+        k = last_fix = j
+        history = [prop.snapshot()]
+    return points, radius
 
 
 @pytest.mark.parametrize(("d_max", "seed"), [(300.0, None), (300.0, 3), (500.0, 5)])
-def test_closed_form_walk_places_the_same_beacons_as_the_stepped_one(d_max: float, seed: int | None) -> None:
-    """Algorithm 1 by runs in closed form and a step at a time: the same fixes, the same curve."""
+def test_walk_by_runs_places_the_same_beacons_as_a_stepped_one(d_max: float, seed: int | None) -> None:
+    """Algorithm 1 by compiled runs and a step at a time on the reference: the same fixes, the same curve."""
     sc = load_scenario("paper")
     coverage = plan_lanes(sc.target, sc.obstacles, sc.lane_spacing_m, sc.obstacle_margin_m, sc.start, sc.end)
     route = auv_route(sc, coverage)
@@ -93,24 +146,12 @@ def test_closed_form_walk_places_the_same_beacons_as_the_stepped_one(d_max: floa
 
     args = (path, sc.filter_params(), sc.initial_covariance(), d_max, sc.eta, dz)
     fast = beacons.place_calibration_points(*args, rng=rng(), allowed=allowed)
-    slow = beacons._stepped_walk(*args, True, rng(), allowed, beacons.MAX_ADVANCE, None)
+    slow_points, slow_radius = _reference_walk(*args, rng(), allowed)
     assert len(fast.points) >= 2
-    assert [(p.step, p.threshold_step) for p in fast.points] == [(p.step, p.threshold_step) for p in slow.points]
-    for a, b in zip(fast.points, slow.points, strict=True):
+    assert [(p.step, p.threshold_step) for p in fast.points] == [(p.step, p.threshold_step) for p in slow_points]
+    for a, b in zip(fast.points, slow_points, strict=True):
         assert (a.x, a.y) == pytest.approx((b.x, b.y), abs=1e-6)
         assert a.predicted_radius_m == pytest.approx(b.predicted_radius_m, rel=1e-8)
-    assert fast.radius == pytest.approx(slow.radius, rel=1e-8)
+    assert fast.radius == pytest.approx(slow_radius, rel=1e-8)
     assert max(fast.radius) <= sc.eta * d_max + 1e-9
     assert math.isfinite(float(fast.radius.sum()))
-
-
-def test_the_closed_form_3x3_inverses_equal_numpys() -> None:
-    """The cofactor inverse behind every segment's Riccati solution (issue 16: a mutant of one
-    cofactor's product survived the end-to-end checks), real and complex stacks."""
-    from gateway.nav.error_segments import _inv3
-
-    rng = np.random.default_rng(16)
-    real = rng.normal(size=(50, 3, 3)) + 3.0 * np.eye(3)
-    cplx = real + 1j * rng.normal(size=(50, 3, 3))
-    for a in (real, cplx):
-        np.testing.assert_allclose(_inv3(a), np.linalg.inv(a), rtol=1e-9, atol=1e-12)
