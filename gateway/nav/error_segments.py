@@ -128,26 +128,9 @@ def _run(f_all: FloatArray, q_all: FloatArray, run: FloatArray, r_compass: float
     radius[0] = _radius(p, bias_x, bias_y)
     for i in range(steps):
         k = start + i
-        f = f_all[k]
-        for a in range(_N):
-            for b in range(_N):
-                acc = 0.0
-                for c in range(_N):
-                    acc += f[a, c] * p[c, b]
-                fp[a, b] = acc
-        for a in range(_N):
-            for b in range(_N):
-                acc = q_all[k, a, b]
-                for c in range(_N):
-                    acc += fp[a, c] * f[b, c]
-                p[a, b] = acc
-        if use_compass:  # h = e_theta + e_bias
-            for a in range(_N):
-                ph[a] = p[a, _TH] + p[a, _BIAS]
-            s = ph[_TH] + ph[_BIAS] + r_compass
-            for a in range(_N):
-                for b in range(_N):
-                    p[a, b] -= ph[a] * (ph[b] / s)
+        predict_step(f_all[k], q_all[k], p, fp)
+        if use_compass:
+            compass_update(p, ph, r_compass)
             heading_var = p[_TH, _TH]
         else:
             heading_var = (since_fix + i + 1) * sigma_omega2
@@ -158,6 +141,37 @@ def _run(f_all: FloatArray, q_all: FloatArray, run: FloatArray, r_compass: float
         bias[i + 1, 0], bias[i + 1, 1] = bias_x, bias_y
         radius[i + 1] = _radius(p, bias_x, bias_y)
     return p_out, bias, radius
+
+
+@numba.njit(cache=True)
+def predict_step(f: FloatArray, q: FloatArray, p: FloatArray, fp: FloatArray) -> None:  # pragma: no cover
+    """``p = f p f^T + q`` in place (``fp`` a 5x5 scratch), written out: through BLAS a 5x5 product
+    costs more in the call than in arithmetic."""
+    for a in range(_N):
+        for b in range(_N):
+            acc = 0.0
+            for c in range(_N):
+                acc += f[a, c] * p[c, b]
+            fp[a, b] = acc
+    for a in range(_N):
+        for b in range(_N):
+            acc = q[a, b]
+            for c in range(_N):
+                acc += fp[a, c] * f[b, c]
+            p[a, b] = acc
+
+
+@numba.njit(cache=True)
+def compass_update(p: FloatArray, ph: FloatArray, r_compass: float) -> float:  # pragma: no cover (compiled)
+    """The compass's scalar update of ``p`` in place (``h = e_theta + e_bias``); leaves ``P h`` (before
+    the update) in ``ph`` and returns the innovation variance, from which the caller has the gain."""
+    for a in range(_N):
+        ph[a] = p[a, _TH] + p[a, _BIAS]
+    s = ph[_TH] + ph[_BIAS] + r_compass
+    for a in range(_N):
+        for b in range(_N):
+            p[a, b] -= ph[a] * (ph[b] / s)
+    return float(s)
 
 
 @numba.njit(cache=True)

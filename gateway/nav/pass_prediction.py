@@ -3,15 +3,10 @@
 The planner asks, for a candidate set of beacons, how far apart the passes
 that sweep neighbouring strips drift (``planning.coverage_model``). That is
 the filter's linearised error recursion along the nominal path with its
-compass updates and the USBL fixes the vehicle would hear, carried step by
-step: a fix depends on where the vehicle is, so there is no closed form per
-leg as there is without fixes (``error_segments``). The recursion runs once
-per candidate, so it is compiled (numba): in numpy each 5x5 product of a
-step costs more in call overhead than in arithmetic, and the planner's
-search over thresholds runs it a dozen times per plan.
-
-This module is apart from ``prediction`` because numba costs 0.4 s to
-import: the gateway reads plans through ``prediction`` and never runs this.
+compass updates (``error_segments``'s) and the USBL fixes the vehicle would
+hear, and the cross-covariance between any two steps carried along with it.
+It runs once per candidate set of beacons, a dozen times per plan, so it is
+compiled (numba) like ``error_segments``.
 """
 
 from __future__ import annotations
@@ -23,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gateway.nav import models
+from gateway.nav.error_segments import compass_update, predict_step, step_matrices
 from gateway.nav.filter import FilterParams
 from gateway.nav.fusion import PASS_GAP_S
 from gateway.nav.models import FloatArray
@@ -112,12 +108,7 @@ class PassPredictor:
             raise ValueError(f"steps and pairs must lie on the path, in [0, {n}]")
         self.path, self.params = path, params
         self._p0 = np.ascontiguousarray(p0, dtype=np.float64)
-        s = np.zeros((n, models.STATE_DIM))
-        s[:, models.THETA] = path.theta[:-1]
-        f_all, g = models.motion_jacobians(s, path.u, params.bias_decay)
-        q_all = g @ np.diag([params.sigma_d**2, params.sigma_omega**2]) @ np.swapaxes(g, -1, -2)
-        q_all[:, models.BIAS, models.BIAS] += params.bias_process_var
-        self._f, self._q = np.ascontiguousarray(f_all), np.ascontiguousarray(q_all)
+        self._f, self._q = step_matrices(params, path.theta, path.u)
         self._step_order = np.argsort(steps, kind="stable")
         self._steps = steps[self._step_order]
         self._pair_order = np.argsort(pairs[:, 0], kind="stable")
@@ -232,29 +223,12 @@ def _recursion(f_all: FloatArray, q_all: FloatArray, r_compass: float, p0: Float
             next_late += 1
         if k == n:
             break
-        # the step, then its compass update (h = e_theta + e_bias), written out: 5x5 products through
-        # BLAS cost more in calls than in arithmetic
         f = f_all[k]
-        for i in range(_N):
-            for j in range(_N):
-                acc = 0.0
-                for a in range(_N):
-                    acc += f[i, a] * p[a, j]
-                fp[i, j] = acc
-        for i in range(_N):
-            for j in range(_N):
-                acc = q_all[k, i, j]
-                for a in range(_N):
-                    acc += fp[i, a] * f[j, a]
-                p[i, j] = acc
-        denom = p[_TH, _TH] + p[_TH, _BIAS] + p[_BIAS, _TH] + p[_BIAS, _BIAS] + r_compass
-        for i in range(_N):
-            ph[i] = p[i, _TH] + p[i, _BIAS]
-            g[i] = ph[i] / denom
-        for i in range(_N):
-            for j in range(_N):
-                p[i, j] -= g[i] * ph[j]
+        predict_step(f, q_all[k], p, fp)
+        s = compass_update(p, ph, r_compass)
         if in_flight:
+            for i in range(_N):
+                g[i] = ph[i] / s
             for i in range(_N):
                 for j in range(_N):
                     a_step[i, j] = f[i, j] - g[i] * (f[_TH, j] + f[_BIAS, j])
