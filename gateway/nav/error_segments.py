@@ -55,15 +55,21 @@ def radius_of(ppp: FloatArray, bias: FloatArray) -> FloatArray:
     return np.asarray(np.hypot(bias[..., 0], bias[..., 1]) + CONFIDENCE_95_2D * np.sqrt(np.maximum(lam, 0.0)))
 
 
-def step_matrices(params: FilterParams, theta: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """The filter's state Jacobian ``F`` and process noise ``Q`` of every step of a nominal path
-    (headings ``theta``, inputs ``u``): the nominal states are known in advance."""
-    s = np.zeros((len(u), models.STATE_DIM))
-    s[:, models.THETA] = theta[:-1]
-    f, g = models.motion_jacobians(s, u, params.bias_decay)
-    q = g @ np.diag([params.sigma_d**2, params.sigma_omega**2]) @ np.swapaxes(g, -1, -2)
-    q[:, models.BIAS, models.BIAS] += params.bias_process_var
-    return np.ascontiguousarray(f), np.ascontiguousarray(q)
+@dataclass(frozen=True, slots=True)
+class StepModel:
+    """What the filter's ``F`` and ``Q`` of each step of a nominal path come from (``step_matrix``):
+    the nominal states are known in advance, so a compiled recursion builds them as it goes
+    instead of holding two 5x5 matrices a step (100 MB for a week-long sweep)."""
+
+    heading: FloatArray  # (n,) the heading each step moves along (turn first, then step)
+    distance: FloatArray  # (n,)
+    noise: FloatArray  # [bias_decay, sigma_d^2, sigma_omega^2, bias_process_var]
+
+    @staticmethod
+    def of(params: FilterParams, theta: FloatArray, u: FloatArray) -> StepModel:
+        return StepModel(np.ascontiguousarray(theta[:-1] + u[:, 1]), np.ascontiguousarray(u[:, 0], dtype=np.float64),
+                         np.array([params.bias_decay, params.sigma_d**2, params.sigma_omega**2,
+                                   params.bias_process_var]))
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,9 +97,7 @@ class SegmentPredictor:
 
     def __init__(self, params: FilterParams, theta: FloatArray, u: FloatArray, use_compass: bool = True) -> None:
         self.n = len(u)
-        self._f, self._q = step_matrices(params, theta, u)
-        heading = theta[:-1] + u[:, 1]  # turn first, then step: the heading the step moves along
-        self._run = np.ascontiguousarray(np.column_stack([u[:, 0] * np.cos(heading), u[:, 0] * np.sin(heading)]))
+        self._steps = StepModel.of(params, theta, u)
         self._r_compass = params.sigma_compass**2
         self._sigma_omega2 = params.sigma_omega**2
         self._use_compass = use_compass
@@ -103,17 +107,18 @@ class SegmentPredictor:
         if not 0 <= start <= self.n:
             raise ValueError(f"start {start} is not a step of the path (0 to {self.n})")
         steps = max(min(steps, self.n - start), 0)
-        p, bias, radius = _run(self._f, self._q, self._run, self._r_compass, self._use_compass,
+        m = self._steps
+        p, bias, radius = _run(m.heading, m.distance, m.noise, self._r_compass, self._use_compass,
                                self._sigma_omega2, np.ascontiguousarray(state.p, dtype=np.float64),
                                float(state.bias[0]), float(state.bias[1]), state.steps_since_fix, start, steps)
         return Segment(start, p, bias, radius, state.steps_since_fix)
 
 
-_TH, _BIAS, _N = models.THETA, models.BIAS, models.STATE_DIM
+_X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, models.SCALE, models.STATE_DIM
 
 
 @numba.njit(cache=True)
-def _run(f_all: FloatArray, q_all: FloatArray, run: FloatArray, r_compass: float, use_compass: bool,
+def _run(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float, use_compass: bool,
          sigma_omega2: float, p0: FloatArray, bias_x: float, bias_y: float, since_fix: int, start: int,
          steps: int) -> tuple[FloatArray, FloatArray, FloatArray]:  # pragma: no cover (compiled)
     """``ErrorPropagator.step`` ``steps`` times from step ``start``: covariance, bias and radius after each."""
@@ -121,6 +126,8 @@ def _run(f_all: FloatArray, q_all: FloatArray, run: FloatArray, r_compass: float
     bias = np.empty((steps + 1, 2))
     radius = np.empty(steps + 1)
     p = p0.copy()
+    f = np.empty((_N, _N))
+    q = np.empty((_N, _N))
     fp = np.empty((_N, _N))
     ph = np.empty(_N)
     p_out[0] = p
@@ -128,19 +135,43 @@ def _run(f_all: FloatArray, q_all: FloatArray, run: FloatArray, r_compass: float
     radius[0] = _radius(p, bias_x, bias_y)
     for i in range(steps):
         k = start + i
-        predict_step(f_all[k], q_all[k], p, fp)
+        step_matrix(heading[k], distance[k], noise, f, q)
+        predict_step(f, q, p, fp)
         if use_compass:
             compass_update(p, ph, r_compass)
             heading_var = p[_TH, _TH]
         else:
             heading_var = (since_fix + i + 1) * sigma_omega2
         shrink = math.exp(-heading_var / 2.0) - 1.0
-        bias_x += run[k, 0] * shrink
-        bias_y += run[k, 1] * shrink
+        bias_x += distance[k] * math.cos(heading[k]) * shrink
+        bias_y += distance[k] * math.sin(heading[k]) * shrink
         p_out[i + 1] = p
         bias[i + 1, 0], bias[i + 1, 1] = bias_x, bias_y
         radius[i + 1] = _radius(p, bias_x, bias_y)
     return p_out, bias, radius
+
+
+@numba.njit(cache=True)
+def step_matrix(heading: float, d: float, noise: FloatArray, f: FloatArray, q: FloatArray) -> None:  # pragma: no cover
+    """``F`` and ``Q`` of one step at the nominal state, into ``f`` and ``q``: ``models.motion_jacobians``
+    with no scale error, and ``Q = G diag(sigma_d^2, sigma_w^2) G^T`` plus the bias's process noise."""
+    c, sn = math.cos(heading), math.sin(heading)
+    decay, sd2, so2, bias_q = noise[0], noise[1], noise[2], noise[3]
+    f[:, :] = 0.0
+    for a in range(_N):
+        f[a, a] = 1.0
+    f[_BIAS, _BIAS] = decay
+    f[_X, _TH], f[_Y, _TH] = -d * sn, d * c
+    f[_X, _SCALE], f[_Y, _SCALE] = d * c, d * sn
+    q[:, :] = 0.0
+    # G's columns: the distance noise along the heading, the turn noise across it (and on the heading)
+    q[_X, _X] = sd2 * c * c + so2 * d * d * sn * sn
+    q[_Y, _Y] = sd2 * sn * sn + so2 * d * d * c * c
+    q[_X, _Y] = q[_Y, _X] = (sd2 - so2 * d * d) * c * sn
+    q[_X, _TH] = q[_TH, _X] = -so2 * d * sn
+    q[_Y, _TH] = q[_TH, _Y] = so2 * d * c
+    q[_TH, _TH] = so2
+    q[_BIAS, _BIAS] = bias_q
 
 
 @numba.njit(cache=True)

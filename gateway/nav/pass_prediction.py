@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gateway.nav import models
-from gateway.nav.error_segments import compass_update, predict_step, step_matrices
+from gateway.nav.error_segments import StepModel, compass_update, predict_step, step_matrix
 from gateway.nav.filter import FilterParams
 from gateway.nav.fusion import PASS_GAP_S
 from gateway.nav.models import FloatArray
@@ -108,7 +108,7 @@ class PassPredictor:
             raise ValueError(f"steps and pairs must lie on the path, in [0, {n}]")
         self.path, self.params = path, params
         self._p0 = np.ascontiguousarray(p0, dtype=np.float64)
-        self._f, self._q = step_matrices(params, path.theta, path.u)
+        self._model = StepModel.of(params, path.theta, path.u)
         self._step_order = np.argsort(steps, kind="stable")
         self._steps = steps[self._step_order]
         self._pair_order = np.argsort(pairs[:, 0], kind="stable")
@@ -118,9 +118,10 @@ class PassPredictor:
 
     def covariances(self, beacons: BeaconField | None = None) -> PassCovariances:
         fixes = _heard_fixes(self.path, self.params, beacons)
-        position, cross = _recursion(self._f, self._q, self.params.sigma_compass**2, self._p0, fixes.step,
-                                     fixes.dim, fixes.h, fixes.r, self._steps, self._early, self._late,
-                                     self._late_slot)
+        m = self._model
+        position, cross = _recursion(m.heading, m.distance, m.noise, self.params.sigma_compass**2, self._p0,
+                                     fixes.step, fixes.dim, fixes.h, fixes.r, self._steps, self._early,
+                                     self._late, self._late_slot)
         out_position = np.empty_like(position)
         out_position[self._step_order] = position
         out_cross = np.empty_like(cross)
@@ -155,11 +156,11 @@ _TH, _BIAS, _N = models.THETA, models.BIAS, models.STATE_DIM
 
 
 @numba.njit(cache=True)
-def _recursion(f_all: FloatArray, q_all: FloatArray, r_compass: float, p0: FloatArray,
+def _recursion(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float, p0: FloatArray,
                fix_step: IntArray, fix_dim: IntArray, fix_h: FloatArray, fix_r: FloatArray,
                steps: IntArray, early: IntArray, late_sorted: IntArray,
                late_slot: IntArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
-    """The recursion of ``pass_covariances``; ``steps`` sorted, pairs sorted by ``early``, and
+    """The recursion of ``PassPredictor.covariances``; ``steps`` sorted, pairs sorted by ``early``, and
     ``late_sorted[j]`` the later step of pair ``late_slot[j]``, in increasing order.
 
     ``Cov(e_now, e_early)`` of the pairs in flight is ``m @ carried``: ``m`` (5x5), the product
@@ -167,7 +168,7 @@ def _recursion(f_all: FloatArray, q_all: FloatArray, r_compass: float, p0: Float
     while ``carried`` is 5x2 per pair in flight (a lane's worth): it is multiplied only when a
     pair starts or ends.
     """
-    n = f_all.shape[0]
+    n = heading.shape[0]
     pairs = early.shape[0]
     position = np.zeros((steps.shape[0], 2, 2))
     cross = np.zeros((pairs, 2, 2))
@@ -178,6 +179,8 @@ def _recursion(f_all: FloatArray, q_all: FloatArray, r_compass: float, p0: Float
     in_flight = 0
     p = p0.copy()
     m = np.eye(_N)
+    f = np.zeros((_N, _N))
+    q = np.zeros((_N, _N))
     fp = np.zeros((_N, _N))
     a_step = np.zeros((_N, _N))
     ph = np.zeros(_N)
@@ -223,8 +226,8 @@ def _recursion(f_all: FloatArray, q_all: FloatArray, r_compass: float, p0: Float
             next_late += 1
         if k == n:
             break
-        f = f_all[k]
-        predict_step(f, q_all[k], p, fp)
+        step_matrix(heading[k], distance[k], noise, f, q)
+        predict_step(f, q, p, fp)
         s = compass_update(p, ph, r_compass)
         if in_flight:
             for i in range(_N):

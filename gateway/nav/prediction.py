@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gateway.nav import models
-from gateway.nav.error_segments import CONFIDENCE_95_2D, ErrorState, SegmentPredictor, step_matrices
+from gateway.nav.error_segments import CONFIDENCE_95_2D, ErrorState, SegmentPredictor
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 
@@ -94,7 +94,11 @@ class ErrorPropagator:
         self.p = np.asarray(p0, dtype=np.float64).copy()
         self.bias = (0.0, 0.0)
         self.steps_since_fix = 0
-        f, q = step_matrices(params, path.theta, path.u)
+        s = np.zeros((len(path.u), models.STATE_DIM))
+        s[:, models.THETA] = path.theta[:-1]
+        f, g = models.motion_jacobians(s, path.u, params.bias_decay)
+        q = g @ np.diag([params.sigma_d**2, params.sigma_omega**2]) @ np.swapaxes(g, -1, -2)
+        q[:, models.BIAS, models.BIAS] += params.bias_process_var
         self._f, self._ft, self._q = f, np.ascontiguousarray(np.swapaxes(f, -1, -2)), q
         theta_after = path.theta[:-1] + path.u[:, 1]
         self._run = list(zip((path.u[:, 0] * np.cos(theta_after)).tolist(),
