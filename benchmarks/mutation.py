@@ -94,6 +94,14 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "zip(weights, run, strict=...): weights is built from run, one per entry, so they never differ in length",
     ("gateway/nav/fusion.py", 252, 103, "Constant: True -> False"):
         "zip(weights, run, strict=...): weights is built from run, one per entry, so they never differ in length",
+    ("gateway/nav/fusion.py", 387, 58, "Constant: 0 -> 1"):
+        "the fix count of a beacon never heard (_passes.get's default (0, -inf)): its last time -inf makes "
+        "rx_time - last > PASS_GAP_S true for every rx_time (a NaN one is stale and dropped, and max(-inf, "
+        "nan) keeps -inf), so the count is set to 1 and the default's 0 is never read",
+    ("gateway/nav/fusion.py", 252, 24, "BinOp: - -> +"):
+        "_weighted_mean's spread with (o + m)^T W (o - m) for (o - m)^T W (o - m): the two sums differ by "
+        "2 m^T sum_e W_e (o_e - m), which is zero because m = (sum W_e)^-1 sum W_e o_e is the weighted mean "
+        "(the same spread to round-off)",
     ("gateway/nav/fusion.py", 621, 16, "BinOp: - -> +"):
         "dead branch: k is None only if no step of the compass run is in the history, but the run's last "
         "step is the one just closed, appended to the history before _after_compass runs",
