@@ -20,6 +20,10 @@ reachable:
 * never inside an obstacle's keep-out (offsets are redrawn, then dropped).
 
 Without a random generator the points stay on the track (the naive plan).
+The k-th beacon draws from its own stream (seeded by one draw of the
+generator and k), so a walk at a slightly different threshold moves each
+beacon by the same share of its room: the planner's search over thresholds
+then sees the coverage change with the threshold, not with the dice.
 
 The walk computes the error a run of steps at a time (``gateway.nav.error_segments``,
 compiled), each run about as long as the last interval between fixes, and
@@ -92,8 +96,9 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
     ``prediction`` is ``"filter"`` or ``"eq4"`` (the module's docstring); ``"eq4"`` ignores ``max_error``."""
     if prediction not in PREDICTIONS:
         raise ValueError(f"prediction is {prediction!r}, must be one of {', '.join(map(repr, PREDICTIONS))}")
+    streams = None if rng is None else _BeaconStreams(int(rng.integers(2**63)))
     if prediction == "eq4":
-        return _eq4_walk(path, params, d_max, eta, dz, rng, allowed, max_advance, max_points)
+        return _eq4_walk(path, params, d_max, eta, dz, streams, allowed, max_advance, max_points)
     fast = SegmentPredictor(params, path.theta, path.u, use_compass)
     v_max = calibration_threshold(d_max, eta, max_error)
     reach = models.horizontal_reach(d_max, dz)
@@ -119,8 +124,9 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
         due = k + int(over[0]) + 1
         radius[k + 1:due + 1] = seg.radius[1:due - k + 1]
         j, x, y, offset = due, float(path.xy[due, 0]), float(path.xy[due, 1]), 0.0
-        if rng is not None:
-            j, x, y, offset = _irregular(path, radius, due, last_fix, reach, rng, allowed, max_advance)
+        if streams is not None:
+            j, x, y, offset = _irregular(path, radius, due, last_fix, reach, streams.of(len(points)), allowed,
+                                         max_advance)
         run = next(s for s in reversed(since_fix) if s.start <= j)
         at_j = run.state(j - run.start)
         reset = fix_covariance(params, math.hypot(offset, dz), dz)
@@ -136,7 +142,7 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
 
 
 def _eq4_walk(path: NominalPath, params: FilterParams, d_max: float, eta: float, dz: float,
-              rng: np.random.Generator | None, allowed: Callable[[float, float], bool] | None,
+              streams: _BeaconStreams | None, allowed: Callable[[float, float], bool] | None,
               max_advance: float, max_points: int | None) -> ErrorWalk:
     """Algorithm 1 on eq. 4: a fix where ``|mu|`` reaches ``eta * d_max``, ``mu`` restarting there."""
     v_max = eta * d_max
@@ -154,8 +160,8 @@ def _eq4_walk(path: NominalPath, params: FilterParams, d_max: float, eta: float,
         due = k + int(over[0]) + 1
         radius[k:due + 1] = run[:due - k + 1]
         j, x, y, offset = due, float(path.xy[due, 0]), float(path.xy[due, 1]), 0.0
-        if rng is not None:
-            j, x, y, offset = _irregular(path, radius, due, k, reach, rng, allowed, max_advance)
+        if streams is not None:
+            j, x, y, offset = _irregular(path, radius, due, k, reach, streams.of(len(points)), allowed, max_advance)
         points.append(CalibrationPoint(j, x, y, float(path.time[j]), float(radius[j]), due, offset))
         _check_count(points, max_points, path, v_max)
         radius[j] = 0.0
@@ -173,6 +179,15 @@ def _check_count(points: list[CalibrationPoint], max_points: int | None, path: N
             f"more than {max_points} beacons are due in the first {points[-1].time_s / 3600:.2g} h of a "
             f"{float(path.time[-1]) / 3600:.2g} h mission (calibration threshold {v_max:.3g} m): raise usbl.eta, "
             "usbl.d_max_m or planner.max_error_m, or plan a smaller area")
+
+
+@dataclass(frozen=True, slots=True)
+class _BeaconStreams:
+    seed: int
+
+    def of(self, k: int) -> np.random.Generator:
+        """The k-th beacon's own random stream."""
+        return np.random.default_rng([self.seed, k])
 
 
 def _irregular(path: NominalPath, radius: FloatArray, k: int, last_fix: int, reach: float,

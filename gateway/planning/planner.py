@@ -55,11 +55,17 @@ def auv_route(scenario: Scenario, coverage: Coverage) -> list[tuple[float, float
 
 @dataclass(frozen=True)
 class _Trial:
-    """The walk at one calibration threshold, the USV route that drops its beacons, the coverage predicted."""
+    """The walk at one calibration threshold, the USV route that drops its beacons, the coverage predicted.
 
-    threshold: float | None  # the walk's max_error (None: Algorithm 1's eta * d_max)
+    A trial without a route (``usv`` None) takes every beacon as on the seabed from the start: the
+    route drops most long before the AUV comes near (it is predicted 0.1 to 0.8 points of coverage
+    above the routed plan on the paper scenario), and costs nothing to find, so the search runs on
+    those and checks its answer with the route.
+    """
+
+    threshold: float  # the walk's max_error
     walk: ErrorWalk | None
-    usv: UsvRoute
+    usv: UsvRoute | None
     delay: int  # whole seconds: the AUV waits this long after the USV
     predicted: CoveragePrediction
 
@@ -72,56 +78,99 @@ class _Trial:
         return len(self.calib)
 
 
-# Bisection of the calibration threshold for a coverage target: steps, and the lowest threshold tried
-# (a fix leaves some metres of error; below a few times that every step would want one).
-TARGET_BISECTIONS = 9
+# The search of the calibration threshold for a coverage target: trials at most, and the lowest
+# threshold tried (a fix leaves some metres of error; below a few times that every step would want one).
+TARGET_TRIALS = 8
 MIN_THRESHOLD_M = 15.0
 
 
-def _fewest_for_target(trial: Callable[[float], _Trial], first: _Trial, algorithm1: float,
-                       target: float) -> _Trial:
-    """The largest calibration threshold (so the fewest beacons) whose predicted coverage meets ``target``.
+def _fewest_for_target(trial: Callable[[float], _Trial], first: _Trial, target: float,
+                       first_step: float) -> _Trial:
+    """The largest calibration threshold (so the fewest beacons) below ``first``'s, which fails,
+    whose predicted coverage meets ``target``.
 
-    The coverage grows as the threshold falls (more, earlier fixes), not strictly (the drop
-    points are random): a geometric bisection between Algorithm 1's threshold, which fails,
-    and ``MIN_THRESHOLD_M``, until the two ends are one beacon apart; a threshold asking
-    for more than ``MAX_BEACONS`` counts as failing. When even the lowest fails, the best
-    coverage tried is kept (the plan says it falls short).
+    The coverage grows as the threshold falls (more, earlier fixes), smoothly in the
+    logarithm of the threshold but not strictly (the drop points are random). So the
+    threshold is searched by regula falsi on ``log(threshold)``: the first trial lowers it
+    by ``first_step``; while nothing meets the target the secant through the last two
+    extrapolates down (by ``first_step`` at least); once bracketed, the secant between the
+    ends (Illinois: an end kept twice has its shortfall halved), kept inside the middle
+    80 % of the bracket. It stops when the ends are one beacon or 2 % apart. A threshold
+    asking for more than ``MAX_BEACONS`` counts as meeting it with no known margin (the
+    answer lies above). When nothing tried meets it, the best coverage tried is returned.
     """
-    lo, hi = MIN_THRESHOLD_M, algorithm1  # lo: assumed to meet it, hi: fails
-    lo_beacons, hi_beacons = math.inf, first.beacons
+    def gap(t: _Trial) -> float:
+        return t.predicted.share_of_planned - target
+
+    hi = (math.log(first.threshold), gap(first), first.beacons)  # fails
+    hi_kept = 0
+    lo: tuple[float, float | None, float] | None = None  # meets: log threshold, gap (None: too many), beacons
+    floor = math.log(MIN_THRESHOLD_M)
     best_met: _Trial | None = None
     best = first
-    for _ in range(TARGET_BISECTIONS):
-        if hi <= lo * 1.02 or lo_beacons <= hi_beacons + 1:
-            break
-        mid = math.sqrt(lo * hi)
+    previous = hi
+    u = hi[0] - first_step
+    for _ in range(TARGET_TRIALS):
+        u = max(u, floor)
         try:
-            candidate = trial(mid)
+            candidate = trial(math.exp(u))
         except PlanningError:
-            lo = mid  # too many beacons: the answer lies above
-            continue
-        if candidate.predicted.share_of_planned >= target:
-            best_met, lo, lo_beacons = candidate, mid, candidate.beacons
+            lo = (u, None, math.inf)
         else:
-            hi, hi_beacons = mid, candidate.beacons
-            if candidate.predicted.covered_fraction > best.predicted.covered_fraction:
-                best = candidate
-    if best_met is None:
-        try:
-            candidate = trial(lo)
-        except PlanningError:
-            return best
-        return candidate if candidate.predicted.covered_fraction >= best.predicted.covered_fraction else best
-    return best_met
+            g = gap(candidate)
+            if g >= 0.0:
+                lo, best_met = (u, g, candidate.beacons), candidate
+                if hi_kept >= 1:
+                    hi = (hi[0], hi[1] / 2.0, hi[2])
+                hi_kept += 1
+            else:
+                previous, hi, hi_kept = hi, (u, g, candidate.beacons), 0
+                if candidate.predicted.covered_fraction > best.predicted.covered_fraction:
+                    best = candidate
+        if lo is None:  # not bracketed: extrapolate down the secant of the last two failures
+            if u <= floor:
+                break
+            slope = (hi[1] - previous[1]) / (hi[0] - previous[0]) if hi[0] != previous[0] else 0.0
+            step = -hi[1] / slope if slope < 0.0 else -math.inf
+            u = hi[0] + max(min(step * 1.2, -first_step), -math.log(2.0))  # at most halving
+            continue
+        if hi[0] - lo[0] <= math.log(1.02) or lo[2] <= hi[2] + 1:
+            break
+        width = hi[0] - lo[0]
+        if lo[1] is None:
+            u = lo[0] + 0.5 * width
+        else:
+            u = lo[0] + width * lo[1] / (lo[1] - hi[1])
+            u = min(max(u, lo[0] + 0.1 * width), hi[0] - 0.1 * width)
+    return best_met if best_met is not None else best
 
 
-def check_options(scenario: Scenario, d_max: float, direction_deg: float | None, decoys: int | None) -> None:
+def _routed_for_target(trial: Callable[[float, bool], _Trial], algorithm1: float, target: float) -> _Trial:
+    """The fewest beacons whose routed plan is predicted to meet ``target`` (``_fewest_for_target``).
+
+    The search runs on unrouted trials (beacons on the seabed from the start), and its answer
+    is routed. A route drops some beacons late, so that plan may fall short: the search then
+    goes on from there on routed trials, in steps of a tenth of the threshold to begin with.
+    """
+    first = trial(algorithm1, False)
+    found = first
+    if first.predicted.share_of_planned < target:
+        found = _fewest_for_target(lambda t: trial(t, False), first, target, math.log(2.0))
+    routed = trial(found.threshold, True)
+    if routed.predicted.share_of_planned >= target or found.predicted.share_of_planned < target:
+        return routed  # met, or out of reach even unrouted: the best found, which falls short
+    return _fewest_for_target(lambda t: trial(t, True), routed, target, math.log(1.0 / 0.9))
+
+
+def check_options(scenario: Scenario, d_max: float, direction_deg: float | None, decoys: int | None,
+                  seed: int = 0) -> None:
     """What a caller may pass besides a checked scenario, checked as the scenario reader checks it;
     and the lanes within the planner's bounds (a scenario may have been built in code)."""
     problem = usbl_reach_problem(d_max, scenario.water_depth_m, scenario.auv_depth_m)
     if problem:
         raise PlanningError(f"scenario {scenario.name}: d_max {problem}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise PlanningError(f"seed is {seed!r}, must be an integer >= 0")
     if decoys is not None and not 0 <= decoys <= MAX_DECOYS:
         raise PlanningError(f"decoys is {decoys}, must be in [0, {MAX_DECOYS}]")
     if direction_deg is not None and not math.isfinite(direction_deg):
@@ -143,7 +192,7 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     number of decoy stops on the USV route (default: the route's own choice).
     """
     d_max = scenario.d_max_m if d_max is None else d_max
-    check_options(scenario, d_max, direction_deg, decoys)
+    check_options(scenario, d_max, direction_deg, decoys, seed)
     frame = scenario.frame
     params = scenario.filter_params()
     direction = None if direction_deg is None else math.radians(direction_deg)
@@ -177,28 +226,38 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
         """When each beacon must be on the seabed, in the AUV's clock (the USV's is shifted by the delay)."""
         return [c.time_s - scenario.deadline_margin_s for c in calib]
 
-    def trial(threshold: float | None) -> _Trial:
-        """The walk at ``threshold`` (None: Algorithm 1's own), its USV route, its predicted coverage."""
-        rng = np.random.default_rng(seed)
-        walk = place_calibration_points(path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
-                                        rng=rng if irregular else None, allowed=allowed,
-                                        max_error=threshold, max_points=MAX_BEACONS,
-                                        prediction=scenario.prediction) if use_beacons else None
+    walks: dict[float, ErrorWalk | None] = {}
+
+    def walk_at(threshold: float) -> ErrorWalk | None:
+        if threshold not in walks:
+            walks[threshold] = place_calibration_points(
+                path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
+                rng=np.random.default_rng([seed, 0]) if irregular else None, allowed=allowed, max_error=threshold,
+                max_points=MAX_BEACONS, prediction=scenario.prediction) if use_beacons else None
+        return walks[threshold]
+
+    def trial(threshold: float, routed: bool = True) -> _Trial:
+        """The walk at ``threshold``, its USV route (``routed``), its predicted coverage."""
+        walk = walk_at(threshold)
         calib = walk.points if walk is not None else ()
-        usv = plan_usv_route(scenario.usv_start, [(c.x, c.y) for c in calib], auv_deadlines(calib),
-                             scenario.obstacles, scenario.obstacle_margin_m, scenario.usv_speed_mps,
-                             scenario.usv_turn_radius_m, rng, decoys)
-        delay = math.ceil(usv.delay_s)
-        on_seabed = np.array([(usv.arrival_s[k] - delay) / scenario.filter_step_s for k in range(len(calib))])
+        usv, delay, on_seabed = None, 0, np.zeros(len(calib))
+        if routed:
+            usv = plan_usv_route(scenario.usv_start, [(c.x, c.y) for c in calib], auv_deadlines(calib),
+                                 scenario.obstacles, scenario.obstacle_margin_m, scenario.usv_speed_mps,
+                                 scenario.usv_turn_radius_m, np.random.default_rng([seed, 1]), decoys)
+            delay = math.ceil(usv.delay_s)
+            on_seabed = np.array([(usv.arrival_s[k] - delay) / scenario.filter_step_s for k in range(len(calib))])
         field = BeaconField(np.array([(c.x, c.y) for c in calib]).reshape(-1, 2), dz, on_seabed, d_max)
         return _Trial(threshold, walk, usv, delay, predict_coverage(geometry, predictor.covariances(field)))
 
     algorithm1 = calibration_threshold(d_max, scenario.eta, cap)
-    chosen = trial(cap)
-    if target is not None and chosen.predicted.share_of_planned < target:
-        chosen = _fewest_for_target(trial, chosen, algorithm1, target)
+    if target is None:
+        chosen = trial(algorithm1)
+    else:
+        chosen = _routed_for_target(trial, algorithm1, target)
+    assert chosen.usv is not None
     walk, calib, usv, delay, predicted = chosen.walk, chosen.calib, chosen.usv, chosen.delay, chosen.predicted
-    threshold_used = algorithm1 if chosen.threshold is None else min(chosen.threshold, algorithm1)
+    threshold_used = min(chosen.threshold, algorithm1)
     placed_by = ("coverage" if threshold_used < algorithm1 - 1e-9
                  else "max_error" if cap is not None and cap < scenario.eta * d_max else "range")
 

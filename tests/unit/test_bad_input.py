@@ -324,3 +324,9 @@ def test_options_given_in_code_are_checked_like_flags() -> None:
     assert "cannot reach" in _timed(lambda: make_plan(sc, d_max=10.0))
     assert "decoys" in _timed(lambda: make_plan(sc, decoys=bounds.MAX_DECOYS + 1))
     assert "direction_deg" in _timed(lambda: make_plan(sc, direction_deg=float("nan")))
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, True])
+def test_a_seed_that_is_not_a_natural_number_is_named(seed: object) -> None:
+    with pytest.raises(PlanningError, match=r"seed is .*, must be an integer >= 0"):
+        make_plan(load_scenario("quick"), seed=seed)  # type: ignore[arg-type]

@@ -108,6 +108,7 @@ def _reference_walk(path: NominalPath, params: FilterParams, p0: FloatArray, d_m
     history = [prop.snapshot()]
     last_fix = k = 0
     points: list[beacons.CalibrationPoint] = []
+    streams = None if rng is None else beacons._BeaconStreams(int(rng.integers(2**63)))
     while k < n:
         radius[k + 1] = prop.step(k)
         k += 1
@@ -115,9 +116,9 @@ def _reference_walk(path: NominalPath, params: FilterParams, p0: FloatArray, d_m
         if radius[k] < v_max:
             continue
         j, x, y, offset = k, float(path.xy[k, 0]), float(path.xy[k, 1]), 0.0
-        if rng is not None:
-            j, x, y, offset = beacons._irregular(path, radius, k, last_fix, reach, rng, allowed,  # type: ignore[arg-type]
-                                                 beacons.MAX_ADVANCE)
+        if streams is not None:
+            j, x, y, offset = beacons._irregular(path, radius, k, last_fix, reach, streams.of(len(points)),
+                                                 allowed, beacons.MAX_ADVANCE)  # type: ignore[arg-type]
             prop.restore(history[j - last_fix])
         reset = fix_covariance(params, math.hypot(offset, dz), dz)
         points.append(beacons.CalibrationPoint(j, x, y, float(path.time[j]), float(radius[j]), k, offset))
