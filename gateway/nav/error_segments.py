@@ -74,17 +74,32 @@ class StepModel:
 
 @dataclass(frozen=True, slots=True)
 class Segment:
-    """Every step of a run: ``index 0`` is the state given, ``i`` the state after ``i`` steps."""
+    """Every step of a run: ``index 0`` is the state given, ``i`` the state after ``i`` steps.
+
+    The covariance of every step is kept only when asked for (``covariance``): Algorithm 1
+    needs the radius of every step but the covariance of one, and writing 25 numbers a step
+    cost more than computing them. ``state(i)`` runs the ``i`` steps again from the start.
+    """
 
     start: int  # path step of index 0
-    p: FloatArray  # (L+1, 5, 5) covariance
     bias: FloatArray  # (L+1, 2) eq. 4 dead-reckoning bias
     radius: FloatArray  # (L+1,)
-    steps_since_fix: int  # at index 0
+    first: ErrorState  # index 0
+    last: FloatArray  # (5, 5) the covariance at index L
+    covariance: FloatArray | None  # (L+1, 5, 5), when kept
+    predictor: SegmentPredictor
 
     def state(self, i: int) -> ErrorState:
-        return ErrorState(self.p[i].copy(), (float(self.bias[i, 0]), float(self.bias[i, 1])),
-                          self.steps_since_fix + i)
+        if not 0 <= i < len(self.radius):
+            raise IndexError(f"step {i} of a run of {len(self.radius) - 1}")
+        bias = (float(self.bias[i, 0]), float(self.bias[i, 1]))
+        if i == len(self.radius) - 1:
+            p = self.last
+        elif self.covariance is not None:
+            p = self.covariance[i]
+        else:
+            p = self.predictor.segment(self.first, self.start, i).last
+        return ErrorState(p.copy(), bias, self.first.steps_since_fix + i)
 
 
 class SegmentPredictor:
@@ -102,7 +117,7 @@ class SegmentPredictor:
         self._sigma_omega2 = params.sigma_omega**2
         self._use_compass = use_compass
 
-    def segment(self, state: ErrorState, start: int, steps: int) -> Segment:
+    def segment(self, state: ErrorState, start: int, steps: int, keep_covariance: bool = False) -> Segment:
         """The predicted error over path steps ``start`` to ``start + steps`` from ``state``."""
         if not 0 <= start <= self.n:
             raise ValueError(f"start {start} is not a step of the path (0 to {self.n})")
@@ -110,8 +125,9 @@ class SegmentPredictor:
         m = self._steps
         p, bias, radius = _run(m.heading, m.distance, m.noise, self._r_compass, self._use_compass,
                                self._sigma_omega2, np.ascontiguousarray(state.p, dtype=np.float64),
-                               float(state.bias[0]), float(state.bias[1]), state.steps_since_fix, start, steps)
-        return Segment(start, p, bias, radius, state.steps_since_fix)
+                               float(state.bias[0]), float(state.bias[1]), state.steps_since_fix, start, steps,
+                               keep_covariance)
+        return Segment(start, bias, radius, state, p[-1], p if keep_covariance else None, self)
 
 
 _X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, models.SCALE, models.STATE_DIM
@@ -120,9 +136,10 @@ _X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, 
 @numba.njit(cache=True)
 def _run(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float, use_compass: bool,
          sigma_omega2: float, p0: FloatArray, bias_x: float, bias_y: float, since_fix: int, start: int,
-         steps: int) -> tuple[FloatArray, FloatArray, FloatArray]:  # pragma: no cover (compiled)
-    """``ErrorPropagator.step`` ``steps`` times from step ``start``: covariance, bias and radius after each."""
-    p_out = np.empty((steps + 1, _N, _N))
+         steps: int, keep: bool) -> tuple[FloatArray, FloatArray, FloatArray]:  # pragma: no cover (compiled)
+    """``ErrorPropagator.step`` ``steps`` times from step ``start``: bias and radius after each, and the
+    covariance after each (``keep``) or after the last."""
+    p_out = np.empty((steps + 1 if keep else 1, _N, _N))
     bias = np.empty((steps + 1, 2))
     radius = np.empty(steps + 1)
     p = p0.copy()
@@ -145,9 +162,12 @@ def _run(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass
         shrink = math.exp(-heading_var / 2.0) - 1.0
         bias_x += distance[k] * math.cos(heading[k]) * shrink
         bias_y += distance[k] * math.sin(heading[k]) * shrink
-        p_out[i + 1] = p
+        if keep:
+            p_out[i + 1] = p
         bias[i + 1, 0], bias[i + 1, 1] = bias_x, bias_y
         radius[i + 1] = _radius(p, bias_x, bias_y)
+    if not keep:
+        p_out[0] = p
     return p_out, bias, radius
 
 

@@ -177,13 +177,15 @@ def predict_error(path: NominalPath, params: FilterParams, p0: FloatArray,
                   use_compass: bool = True) -> PredictedError:
     """Predicted bias, covariance and error radius at every step, without fixes."""
     seg = SegmentPredictor(params, path.theta, path.u, use_compass).segment(
-        ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, len(path.u))
-    return PredictedError(bias=seg.bias, covariance=seg.p, radius=seg.radius)
+        ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, len(path.u), keep_covariance=True)
+    assert seg.covariance is not None
+    return PredictedError(bias=seg.bias, covariance=seg.covariance, radius=seg.radius)
 
 
 def predict_radius(path: NominalPath, params: FilterParams, p0: FloatArray) -> FloatArray:
     """The error radius alone at every step, without fixes (with compass updates)."""
-    return predict_error(path, params, p0).radius
+    return SegmentPredictor(params, path.theta, path.u).segment(
+        ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, len(path.u)).radius
 
 
 def eq4_bias(path: NominalPath, sigma_omega: float, start: int = 0, stop: int | None = None) -> FloatArray:
