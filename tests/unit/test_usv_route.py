@@ -258,11 +258,16 @@ def scenario(draw: st.DrawFn) -> tuple[Point2, list[Point2], list[float], tuple[
     turn between them, stops a few turn radii apart (closer stops are fine
     in open water, see the fixed cases, but may find no room against an
     obstacle).
+
+    Turning between two obstacles takes both their leg margins plus a turning
+    circle's diameter. The filter once counted one margin and one radius, so
+    two obstacles' margins could overlap and close a pocket that no USV can
+    get into or out of: see the issue-16 example below.
     """
     turn_radius = draw(st.floats(5.0, 40.0))
     margin = draw(st.floats(5.0, 80.0))
     obstacles = tuple(draw(st.lists(convex_obstacle(), max_size=3)))
-    gap = leg_margin(margin, turn_radius) + turn_radius
+    gap = 2.0 * (leg_margin(margin, turn_radius) + turn_radius)
     assume(all(a.distance(b) > gap for a, b in itertools.combinations(obstacles, 2)))
 
     def clear(p: Point2) -> bool:
@@ -337,19 +342,17 @@ def test_generated_near_collinear_stops_give_a_finite_route() -> None:
     check_route(route, start, drops, deadlines, (), margin, turn_radius)
 
 
+ISSUE_16_START: Point2 = (198.59603195510596, 0.864074360037659)
+ISSUE_16_DROPS: list[Point2] = [(1178.9250347300183, 1009.2346142390778), (1544.048439086816, 708.8643245113419),
+                                (1815.3158059090754, 0.04766834413854655), (721.9593789719336, 1660.9302771827865),
+                                (0.0, 0.0)]
+ISSUE_16_MARGIN, ISSUE_16_TURN_RADIUS = 61.21701567992264, 30.778898509670416
 
-@pytest.mark.xfail(strict=True, raises=UsvRouteError, reason=(
-    "issue 16, not fixed yet: the 22nd of 50 runs of the property test above generated this case "
-    "(a drop 82 m from the next stop, squeezed between two obstacles' margins of 61 m) and "
-    "plan_usv_route raised 'no room to smooth'; whether the generator or the route is wrong is undecided"))
-def test_generated_drop_between_two_obstacle_margins_has_room_to_smooth() -> None:
+
+def _issue_16_obstacles() -> tuple[Polygon, ...]:
     from shapely import wkt
 
-    start = (198.59603195510596, 0.864074360037659)
-    drops = [(1178.9250347300183, 1009.2346142390778), (1544.048439086816, 708.8643245113419),
-             (1815.3158059090754, 0.04766834413854655), (721.9593789719336, 1660.9302771827865), (0.0, 0.0)]
-    deadlines = [0.0, 0.0, 0.0, 0.0, 0.0]
-    obstacles = tuple(wkt.loads(w) for w in (
+    return tuple(wkt.loads(w) for w in (
         "POLYGON ((1459.3347256624786 684.817573361873, 1448.2606277408313 685.0191280966775, "
         "1313.6060739743716 810.7320833743306, 1459.3347256624786 684.817573361873))",
         "POLYGON ((1558.758737750008 768.5451516657602, 1546.806593722545 770.4817036395691, "
@@ -359,6 +362,40 @@ def test_generated_drop_between_two_obstacle_margins_has_room_to_smooth() -> Non
         "781.0780468590702 1458.4277277029526, 806.9694382602415 1412.832673032967, "
         "807.5055774682744 1404.2656181810987, 807.1970186168564 1397.7609901679618, "
         "795.7326969180613 1365.8032726122958, 790.0391378063604 1358.4906812899644))"))
-    margin, turn_radius = 61.21701567992264, 30.778898509670416
-    route = plan_usv_route(start, drops, deadlines, obstacles, margin, SPEED, turn_radius, np.random.default_rng(0))
-    check_route(route, start, drops, deadlines, obstacles, margin, turn_radius)
+
+
+def test_generated_drop_between_two_overlapping_obstacle_margins_has_no_route() -> None:
+    """Issue 16: the property test once generated a drop in a corner that no USV can get through.
+
+    The drop lies 5 cm outside the second obstacle's margin, where that
+    margin is straight, so the USV must cross it along the margin. Either
+    way along it, the USV comes from or goes on into the corner where that
+    margin meets the first obstacle's (the obstacles are 122.43 m apart,
+    their margins 2 x 61.22 m), too tight to turn in within the radius;
+    only shapely's chord allowance (clearance_tolerance) leaves a 16 cm slot
+    between them. The generator now keeps obstacles far enough apart for
+    the USV to turn between them, as documented. Here the route is
+    impossible and says where; with the obstacles as far apart as the
+    generator asks, the same drop is routed.
+    """
+    from shapely import affinity
+    from shapely.ops import nearest_points
+
+    obstacles = _issue_16_obstacles()
+    deadlines = [0.0] * len(ISSUE_16_DROPS)
+    margin, turn_radius = ISSUE_16_MARGIN, ISSUE_16_TURN_RADIUS
+    assert obstacles[0].distance(obstacles[1]) < 2.0 * margin
+    with pytest.raises(UsvRouteError, match=r"no room to smooth the USV's stop at \(1544\.0, 708\.9\)"):
+        plan_usv_route(ISSUE_16_START, ISSUE_16_DROPS, deadlines, obstacles, margin, SPEED, turn_radius,
+                       np.random.default_rng(0))
+
+    # the first obstacle moved straight away from the second to the generator's gap
+    gap = 2.0 * (leg_margin(margin, turn_radius) + turn_radius)
+    a, b = nearest_points(obstacles[0], obstacles[1])
+    away = np.array([a.x - b.x, a.y - b.y])
+    shift = (gap - obstacles[0].distance(obstacles[1])) * away / np.hypot(*away)
+    moved = (affinity.translate(obstacles[0], float(shift[0]), float(shift[1])), *obstacles[1:])
+    assert moved[0].distance(moved[1]) == pytest.approx(gap)
+    route = plan_usv_route(ISSUE_16_START, ISSUE_16_DROPS, deadlines, moved, margin, SPEED, turn_radius,
+                           np.random.default_rng(0))
+    check_route(route, ISSUE_16_START, ISSUE_16_DROPS, deadlines, moved, margin, turn_radius)
