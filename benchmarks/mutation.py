@@ -105,6 +105,9 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/fusion.py", 621, 16, "BinOp: - -> +"):
         "dead branch: k is None only if no step of the compass run is in the history, but the run's last "
         "step is the one just closed, appended to the history before _after_compass runs",
+    ("gateway/nav/batched.py", 227, 20, "Constant: 1 -> 2"):
+        "w = self.wc[1] -> self.wc[2]: the covariance weights of the 2n non-central sigma points are all "
+        "np.full's 0.5 / (n + lambda) (only wc[0] is set apart), so wc[2] is wc[1] to the bit",
     ("gateway/nav/error_segments.py", 156, 47, "Constant: 1e-12 -> 2e-12"):
         "numpy's eig of a real matrix (LAPACK geev) gives real eigenvalues an imaginary part of exactly 0; "
         "only a complex pair with |imag| between 1e-12 and 2e-12 of |lambda| would take the real path, and "

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from gateway.nav import models
 from gateway.nav.batched import BatchedNavFilter
@@ -54,6 +56,8 @@ def test_batched_filter_equals_filterpy_step_by_step() -> None:
             diff[2] = (diff[2] + math.pi) % (2 * math.pi) - math.pi
             worst = max(worst, float(np.abs(diff).max()), float(np.abs(s.covariance - batched.p[r]).max()))
     assert worst < 1e-9, worst
+    # the covariances stayed positive definite: every factor was the written-out one, not LAPACK's repair
+    assert batched.cholesky_recoveries == 0 and not any(f.cholesky_recoveries for f in singles)
 
 
 def test_gate_rejects_a_50_m_outlier_in_every_run() -> None:
@@ -70,15 +74,17 @@ def test_gate_rejects_a_50_m_outlier_in_every_run() -> None:
     assert np.array_equal(f.x, x0)
 
 
-def test_batched_filter_equals_filterpy_on_fixes_from_a_wide_prior() -> None:
-    """The body-frame offset form (a beacon inside the position spread) is the same in both filters."""
+@pytest.mark.parametrize("origin", [(0.0, 0.0), (-600.0, 450.0)])
+def test_batched_filter_equals_filterpy_on_fixes_from_a_wide_prior(origin: tuple[float, float]) -> None:
+    """The body-frame offset form (a beacon inside the position spread) is the same in both filters,
+    wherever the scene lies in the local frame (the form is chosen on ranges, not on coordinates)."""
     rng = np.random.default_rng(12)
     params = FilterParams()
     runs = 8
-    beacon = np.array([40.0, 25.0])
+    beacon = np.array([40.0, 25.0]) + origin
     dz = 30.0
-    x0 = np.column_stack([rng.normal(0, 30, runs), rng.normal(0, 30, runs), rng.uniform(-3, 3, runs),
-                          rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
+    x0 = np.column_stack([rng.normal(0, 30, runs) + origin[0], rng.normal(0, 30, runs) + origin[1],
+                          rng.uniform(-3, 3, runs), rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
     p0 = np.diag([40.0**2, 30.0**2, math.radians(3) ** 2, params.sigma_compass_bias**2, params.sigma_scale**2])
     singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
     batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
@@ -111,3 +117,197 @@ def test_batched_filter_equals_filterpy_on_fixes_from_a_wide_prior() -> None:
             worst = max(worst, float(np.abs(diff).max()), float(np.abs(s.covariance - batched.p[r]).max()))
     assert offset_fixes >= runs // 2, offset_fixes  # the form under test was taken (then the polar one)
     assert worst < 1e-9, worst
+    assert batched.cholesky_recoveries == 0
+
+
+def _worst(singles: list[NavFilter], batched: BatchedNavFilter) -> float:
+    """Largest difference of state (heading wrapped) and covariance between filterpy's and the batch."""
+    worst = 0.0
+    for r, f in enumerate(singles):
+        s = f.state()
+        diff = np.array([s.x, s.y, s.theta, s.compass_bias, s.scale]) - batched.x[r]
+        diff[2] = (diff[2] + math.pi) % (2 * math.pi) - math.pi
+        worst = max(worst, float(np.abs(diff).max()), float(np.abs(s.covariance - batched.p[r]).max()))
+    return worst
+
+
+def test_steep_fixes_are_ranges_in_both_filters() -> None:
+    """A beacon 100 m below and at most 40 m across is steeper than max_bearing_elevation (60 deg):
+    both filters fuse the slant alone (models.bearing_usable), with the same result."""
+    rng = np.random.default_rng(13)
+    params = FilterParams()
+    runs = 6
+    beacon = np.array([20.0, -10.0])
+    dz = 100.0
+    x0 = np.column_stack([rng.normal(0, 3, runs), rng.normal(0, 3, runs), rng.uniform(-3, 3, runs),
+                          np.zeros(runs), np.zeros(runs)])
+    p0 = params.initial_covariance(3.0, math.radians(3.0))
+    singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
+    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    for _ in range(8):
+        u = np.column_stack([rng.uniform(0.5, 1.0, runs), rng.normal(0, 0.05, runs)])
+        batched.predict(u, 1.0)
+        for r, f in enumerate(singles):
+            f.predict(u[r], f.time + 1.0)
+        horiz = np.array([math.hypot(beacon[0] - f.state().x, beacon[1] - f.state().y) for f in singles])
+        assert (horiz < dz / math.tan(params.max_bearing_elevation_rad)).all()  # steep: range only
+        slant = np.hypot(horiz, dz) + rng.normal(0, 0.5, runs)
+        az = rng.uniform(-math.pi, math.pi, runs)  # a steep fix's bearing is not used: any will do
+        accepted, d2 = batched.update_usbl(slant, az, np.broadcast_to(beacon, (runs, 2)), np.full(runs, dz),
+                                           np.ones(runs, bool))
+        for r, f in enumerate(singles):
+            result = f.update_usbl(float(slant[r]), float(az[r]), beacon, dz)
+            assert result.accepted == accepted[r]
+            assert result.mahalanobis2 == pytest.approx(float(d2[r]), rel=1e-9)
+            assert len(result.innovation) == 1
+    assert _worst(singles, batched) < 1e-9
+
+
+def test_a_far_fix_from_a_wide_prior_is_split_progressively_in_both_filters() -> None:
+    """Position sigma 30 m against a beacon 400 m away: polar form (far outside the spread), and a
+    spread in measurement space far above eq. 9's noise (30 m against 5 to 7 m in slant), so the
+    update is split into several progressive steps (models.update_splits), in both filters alike."""
+    rng = np.random.default_rng(14)
+    params = FilterParams()
+    runs = 5
+    beacon = np.array([400.0, 30.0])
+    dz = 30.0
+    x0 = np.column_stack([rng.normal(0, 30, runs), rng.normal(0, 30, runs), rng.uniform(-0.3, 0.3, runs),
+                          np.zeros(runs), np.zeros(runs)])
+    p0 = params.initial_covariance(30.0, math.radians(2.0))
+    singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
+    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    truth = x0[:, :2] + rng.normal(0, 10.0, (runs, 2))
+    horiz = np.hypot(beacon[0] - truth[:, 0], beacon[1] - truth[:, 1])
+    slant = np.hypot(horiz, dz)
+    az = np.arctan2(beacon[1] - truth[:, 1], beacon[0] - truth[:, 0]) - x0[:, 2]
+    r = models.usbl_noise(slant, az, dz, params.usbl)
+    assert (np.sqrt(r[..., 0, 0]) < 8.0).all()
+    splits = models.update_splits(np.broadcast_to(np.diag([30.0**2, (30.0 / 400.0) ** 2]), r.shape), r)
+    assert (splits >= 3).all(), splits
+    accepted, _ = batched.update_usbl(slant, az, np.broadcast_to(beacon, (runs, 2)), np.full(runs, dz),
+                                      np.ones(runs, bool), noise_scale=np.linspace(1.0, 3.0, runs))
+    assert accepted.all()
+    for k, f in enumerate(singles):
+        assert f.update_usbl(float(slant[k]), float(az[k]), beacon, dz, float(np.linspace(1.0, 3.0, runs)[k])).accepted
+    assert _worst(singles, batched) < 1e-9
+    # and the progressive steps brought the estimates to the fixes' range (the beacon lies along x;
+    # across, a bearing through a 2 deg heading at 400 m holds the position to 14 m only)
+    assert np.abs(batched.x[:, 0] - truth[:, 0]).max() < 1.5
+
+
+def test_a_covariance_that_lost_definiteness_is_repaired_as_filterpys_is() -> None:
+    """One run's covariance is not positive definite (a correlation of 1.2 between x and y): its
+    sigma points come from the nearest positive definite matrix, counted once, as in NavFilter; the
+    other runs are untouched by the repair."""
+    params = FilterParams()
+    runs = 3
+    x0 = np.zeros((runs, 5))
+    x0[:, 2] = [0.1, 0.5, -1.0]
+    p0 = np.broadcast_to(params.initial_covariance(2.0, math.radians(3.0)), (runs, 5, 5)).copy()
+    p0[1, 0, 1] = p0[1, 1, 0] = 1.2 * 4.0
+    assert np.linalg.eigvalsh(p0[1]).min() < 0.0
+    singles = [NavFilter(x0[r], p0[r], params) for r in range(runs)]
+    batched = BatchedNavFilter(x0, p0, params)
+    u = np.array([[2.0, 0.01], [1.5, -0.02], [1.0, 0.0]])
+    batched.predict(u, 1.0)
+    for r, f in enumerate(singles):
+        f.predict(u[r], 1.0)
+    assert [f.cholesky_recoveries for f in singles] == [0, 1, 0]
+    assert batched.cholesky_recoveries == 1
+    assert _worst(singles, batched) < 1e-9
+
+
+def test_process_noise_is_navfilters() -> None:
+    """The public process_noise, per run, as NavFilter.process_noise on the same state and input."""
+    rng = np.random.default_rng(15)
+    params = FilterParams()
+    runs = 4
+    x0 = np.column_stack([rng.normal(0, 5, runs), rng.normal(0, 5, runs), rng.uniform(-3, 3, runs),
+                          rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
+    p0 = params.initial_covariance(2.0, math.radians(2.0))
+    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    u = np.column_stack([rng.uniform(1.0, 3.0, runs), rng.normal(0, 0.1, runs)])
+    scale = np.array([1.0, 2.0, 0.5, 3.0])
+    q = batched.process_noise(u, 0.4, scale)
+    assert q.shape == (runs, 5, 5)
+    for r in range(runs):
+        single = NavFilter(x0[r], p0, params)
+        np.testing.assert_allclose(q[r], single.process_noise(u[r], 0.4, float(scale[r])), rtol=1e-12, atol=1e-18)
+
+
+def test_an_elongated_spread_is_judged_by_its_largest_sigma_in_both_filters() -> None:
+    """Position sigmas of 40 m along x and 10 m along y, rotated by 30 deg: the largest is 40 m, so
+    a beacon 100 to 200 m away is fused as an offset below 3 * 40 = 120 m and in polar form beyond,
+    in both filters alike (models.polar_usable). With a random-to-constant ratio of 0.5, not 1,
+    eq. 9's (1 + rho^2) is not 2 either."""
+    params = FilterParams(usbl=replace(FilterParams().usbl, random_to_constant=0.5))
+    runs = 9
+    rot = np.array([[math.cos(0.5), -math.sin(0.5)], [math.sin(0.5), math.cos(0.5)]])
+    p0 = params.initial_covariance(1.0, math.radians(2.0))
+    p0[:2, :2] = rot @ np.diag([40.0**2, 10.0**2]) @ rot.T
+    assert math.sqrt(models.largest_position_variance(p0[:2, :2])) == pytest.approx(40.0)
+    dz = 30.0
+    ranges = np.linspace(100.0, 200.0, runs)
+    beacons = np.column_stack([ranges * math.cos(0.3), ranges * math.sin(0.3)])
+    x0 = np.zeros((runs, 5))
+    singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
+    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    # the truth 5 m from the estimate: every fix accepted
+    truth = np.array([3.0, -4.0])
+    horiz = np.hypot(beacons[:, 0] - truth[0], beacons[:, 1] - truth[1])
+    slant = np.hypot(horiz, dz)
+    az = np.arctan2(beacons[:, 1] - truth[1], beacons[:, 0] - truth[0])
+    polar = models.polar_usable(horiz, ranges, p0[:2, :2], params.polar_min_sigmas)
+    assert polar.any() and not polar.all()
+    accepted, d2 = batched.update_usbl(slant, az, beacons, np.full(runs, dz), np.ones(runs, bool))
+    assert accepted.all()
+    for r, f in enumerate(singles):
+        result = f.update_usbl(float(slant[r]), float(az[r]), beacons[r], dz)
+        assert result.accepted
+        assert result.mahalanobis2 == pytest.approx(float(d2[r]), rel=1e-9)
+    assert _worst(singles, batched) < 1e-9
+
+
+def test_a_fix_at_exactly_the_elevation_limit_keeps_its_bearing_in_both_filters() -> None:
+    """models.bearing_usable keeps the bearing up to and including max_bearing_elevation (60 deg):
+    a slant of 34.64101615137755 m with the beacon 30 m below is at exactly 60 deg in floating point,
+    and both filters fuse it with its bearing (two dimensions), not as a range."""
+    params = FilterParams()
+    dz, slant = 30.0, 34.64101615137755
+    assert float(np.arctan2(dz, models.horizontal_range(slant, dz))) == params.max_bearing_elevation_rad
+    assert models.bearing_usable(slant, dz, params.max_bearing_elevation_rad)
+    p0 = params.initial_covariance(1.0, math.radians(2.0))
+    beacon = np.array([models.horizontal_range(slant, dz) + 0.5, 0.3])
+    single = NavFilter(np.zeros(5), p0, params)
+    batched = BatchedNavFilter(np.zeros((1, 5)), p0[None], params)
+    result = single.update_usbl(slant, 0.0, beacon, dz)
+    accepted, d2 = batched.update_usbl(np.array([slant]), np.zeros(1), beacon[None], np.full(1, dz), np.ones(1, bool))
+    assert result.accepted and accepted[0]
+    assert len(result.innovation) == 2
+    assert result.mahalanobis2 == pytest.approx(float(d2[0]), rel=1e-9)
+    assert _worst([single], batched) < 1e-9
+
+
+@pytest.mark.parametrize("origin", [(0.0, 0.0), (-600.0, 450.0)])
+def test_the_form_is_chosen_on_the_nearer_of_the_measured_and_predicted_ranges(origin: tuple[float, float]) -> None:
+    """Position sigma 10 m: a beacon 25 m from the estimate is inside three sigmas, the fix's own
+    37 m is outside. The nearer decides (models.polar_usable): the fix is fused as a body-frame
+    offset in both filters, wherever the scene lies in the local frame."""
+    params = FilterParams()
+    p0 = params.initial_covariance(10.0, math.radians(2.0))
+    x0 = np.array([origin[0], origin[1], 0.0, 0.0, 0.0])
+    beacon = np.array([origin[0] + 25.0, origin[1]])
+    dz = 30.0
+    horiz = 37.0  # the truth 12 m behind the estimate
+    slant = math.hypot(horiz, dz)
+    assert not models.polar_usable(horiz, 25.0, p0[:2, :2], params.polar_min_sigmas)
+    assert models.polar_usable(horiz, horiz, p0[:2, :2], params.polar_min_sigmas)  # on the measured alone: polar
+    single = NavFilter(x0, p0, params)
+    batched = BatchedNavFilter(x0[None], p0[None], params)
+    result = single.update_usbl(slant, 0.0, beacon, dz)
+    accepted, d2 = batched.update_usbl(np.array([slant]), np.zeros(1), beacon[None], np.full(1, dz), np.ones(1, bool))
+    assert result.accepted and accepted[0]
+    assert result.mahalanobis2 == pytest.approx(float(d2[0]), rel=1e-9)
+    assert _worst([single], batched) < 1e-9
+    assert batched.x[0, 0] - origin[0] == pytest.approx(-12.0, abs=3.0)  # moved most of the way to the truth
