@@ -46,7 +46,7 @@ def main() -> None:
     parser.add_argument("--cells-per-axis", type=int, default=2, choices=range(1, 5))
     args = parser.parse_args()
     n = args.cells_per_axis
-    spec = parse_sweep_spec({"version": 1, "scenarios": ["quick"], "runs": args.runs, "methods": ["proposed"],
+    spec = parse_sweep_spec({"version": 2, "scenarios": ["quick"], "runs": args.runs, "methods": ["proposed"],
                              "grid": {"d_max_m": list(D_MAX_M[:n]), "eta": list(ETA[:n])}}, "benchmark")
     sweep_s: dict[int, list[float]] = {1: [], 2: []}
     start_s: dict[int, list[float]] = {1: [], 2: []}

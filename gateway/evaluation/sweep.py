@@ -65,7 +65,7 @@ def run_cell(cell: Cell, runs: int, methods: tuple[str, ...], epsilon: float,
     began = time.perf_counter()
     plan = make_plan(scenario, seed=cell.seed)
     plan_s = time.perf_counter() - began
-    delta = monte_carlo.DELTA if cell.coverage_target is None else 1.0 - cell.coverage_target
+    delta = monte_carlo.DELTA if cell.required_coverage is None else 1.0 - cell.required_coverage
     rows = []
     for method in methods:
         began = time.perf_counter()

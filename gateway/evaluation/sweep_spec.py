@@ -3,7 +3,7 @@
 A cell is one plan (a scenario with some fields replaced) evaluated by the
 ``auvgw evaluate`` Monte Carlo for each method. The file::
 
-    version = 1
+    version = 2
     scenarios = ["paper"]          # shipped names or TOML paths (relative to this file)
     runs = 500                     # Monte Carlo runs per cell and method
     seeds = [0, 1]                 # plan and Monte Carlo seed (default [0])
@@ -16,7 +16,11 @@ A cell is one plan (a scenario with some fields replaced) evaluated by the
     eta = [0.8, 0.9]               # usbl.eta
     lane_overlap = [0.1, 0.2]      # sonar.lane_overlap
     max_error_m = [150.0]          # planner.max_error_m
-    coverage_target = [0.9, 0.95]  # eq. 10's 1 - delta: the share of the target a run must see
+    coverage_target = [0.95, 0.98] # planner.coverage_target: the beacons' coverage goal (0: Algorithm 1)
+    required_coverage = [0.9]      # eq. 10's 1 - delta: the share of the target a run must see
+
+Version 1 called eq. 10's ``1 - delta`` ``coverage_target``, before the
+planner had one of its own; a version 1 file is refused with that said.
 
 It is read once, by the project's settings reader (errors name the field);
 the grid's values are checked again by the scenario reader in each cell,
@@ -35,7 +39,7 @@ from typing import Any
 from gateway.evaluation.monte_carlo import METHODS
 from protocols.settings import Reader, SettingsError, read_toml
 
-SPEC_VERSION = 1
+SPEC_VERSION = 2
 MAX_CELLS = 10_000  # a sweep larger than this is a typo in a grid, not a plan
 
 # grid key -> the scenario field it stands for (None: an evaluation option)
@@ -44,7 +48,8 @@ GRID_FIELDS: dict[str, str | None] = {
     "eta": "usbl.eta",
     "lane_overlap": "sonar.lane_overlap",
     "max_error_m": "planner.max_error_m",
-    "coverage_target": None,
+    "coverage_target": "planner.coverage_target",
+    "required_coverage": None,
 }
 # (lowest, highest, lowest excluded) per grid key, as the scenario reader bounds the fields
 GRID_LIMITS: dict[str, tuple[float, float, bool]] = {
@@ -53,6 +58,7 @@ GRID_LIMITS: dict[str, tuple[float, float, bool]] = {
     "lane_overlap": (0.0, 0.9, False),
     "max_error_m": (0.0, 20_000.0, True),
     "coverage_target": (0.0, 1.0, False),
+    "required_coverage": (0.0, 1.0, False),
 }
 
 
@@ -71,6 +77,7 @@ class Cell:
     lane_overlap: float | None = None
     max_error_m: float | None = None
     coverage_target: float | None = None
+    required_coverage: float | None = None
 
     @property
     def cell_id(self) -> str:
@@ -121,6 +128,10 @@ def read_sweep_spec(path: Path) -> SweepSpec:
 def parse_sweep_spec(data: dict[str, Any], source: str, base_dir: Path | None = None) -> SweepSpec:
     root = Reader(data, source, "", SweepSpecError)
     version = root.integer("version")
+    if version == 1:
+        raise root.fail("version", f"is 1, this sweep reads version {SPEC_VERSION}: version 1's grid "
+                        "coverage_target (eq. 10's 1 - delta) is now required_coverage, and coverage_target "
+                        "is planner.coverage_target")
     if version != SPEC_VERSION:
         raise root.fail("version", f"is {version}, this sweep reads version {SPEC_VERSION}")
     scenarios = root.texts("scenarios")

@@ -24,7 +24,7 @@ from gateway.evaluation.sweep_spec import SweepSpecError, parse_sweep_spec, read
 pytestmark = pytest.mark.integration
 
 SPEC = """
-version = 1
+version = 2
 scenarios = ["quick"]
 runs = 100
 methods = ["proposed"]
@@ -123,7 +123,7 @@ def test_sweep_on_a_local_cluster_streams_cells_keeps_failures_apart_and_survive
 
 def test_sweep_spec_errors_name_the_field_and_the_command_exits_2(tmp_path: Path,
                                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    base = {"version": 1, "scenarios": ["quick"], "runs": 10}
+    base = {"version": 2, "scenarios": ["quick"], "runs": 10}
     cases = [
         ({**base, "grid": {"eta": [0.8, 1.5]}}, "field 'grid.eta[1]' is 1.5, must be in (0, 1]"),
         ({**base, "grid": {"d_max": [100.0]}}, "unknown field(s) 'grid.d_max'"),
@@ -132,12 +132,19 @@ def test_sweep_spec_errors_name_the_field_and_the_command_exits_2(tmp_path: Path
         ({**base, "seeds": [1, 1]}, "field 'seeds' repeats a value"),
         ({**base, "grid": {"eta": []}}, "field 'grid.eta' must be a non-empty list"),
         ({key: v for key, v in base.items() if key != "scenarios"}, "field 'scenarios' is missing"),
+        ({**base, "version": 1}, "coverage_target (eq. 10's 1 - delta) is now required_coverage"),
+        ({**base, "grid": {"required_coverage": [1.2]}}, "field 'grid.required_coverage[0]' is 1.2"),
     ]
     for data, message in cases:
         with pytest.raises(SweepSpecError) as info:
             parse_sweep_spec(data, "s.toml")
         assert message in str(info.value), (message, str(info.value))
-    (tmp_path / "bad.toml").write_text('version = 1\nscenarios = ["quick"]\nruns = 10\n[grid]\neta = [2.0]\n')
+    # the planner's coverage target is a scenario field, checked as the scenario reader checks it
+    spec = parse_sweep_spec({**base, "grid": {"coverage_target": [0.0, 0.95], "required_coverage": [0.9]}}, "s.toml")
+    cells = spec.cells()
+    assert [(c.coverage_target, c.required_coverage) for c in cells] == [(0.0, 0.9), (0.95, 0.9)]
+    assert spec.swept == ["coverage_target"]
+    (tmp_path / "bad.toml").write_text('version = 2\nscenarios = ["quick"]\nruns = 10\n[grid]\neta = [2.0]\n')
     assert main(["sweep", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "grid.eta[0]" in err[0]
