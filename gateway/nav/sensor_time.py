@@ -516,6 +516,7 @@ class SensorTimeline:
         "_last_count",
         "_lost",
         "_name",
+        "_refused",
         "_rejected",
         "_resyncs",
         "_run",
@@ -531,6 +532,8 @@ class SensorTimeline:
         self._rejected = 0
         self._lost = 0
         self._resyncs = 0
+        # counts after the last accepted one whose frames came but were refused (late, future): not lost
+        self._refused: set[int] = set()
 
     @property
     def config(self) -> TimelineConfig:
@@ -551,7 +554,8 @@ class SensorTimeline:
 
     @property
     def lost(self) -> int:
-        """Samples missing between accepted frames, summed (restarts excluded)."""
+        """Samples missing between accepted frames, summed (restarts excluded); a frame that came
+        but was refused (late, from the future) is counted as rejected, not as lost."""
         return self._lost
 
     @property
@@ -575,8 +579,11 @@ class SensorTimeline:
         count = self._unwrap(raw_count, arrival)
         verdict = self._judge(count, arrival)
         if isinstance(verdict, Rejected):
+            if self._last_count is not None and count > self._last_count:
+                self._refused.add(count)
             return self._reject(verdict, raw_count, count, arrival)
-        lost = 0 if self._last_count is None else count - self._last_count - 1
+        last = self._last_count
+        lost = 0 if last is None else count - last - 1 - sum(1 for k in self._refused if last < k < count)
         return self._accept(count, arrival, lost, resynced=False)
 
     # ------------------------------------------------------------------ internals
@@ -640,6 +647,7 @@ class SensorTimeline:
             offset = 0.0
         self._last_count = count
         self._run.clear()
+        self._refused.clear()
         self._accepted += 1
         self._lost += lost
         return Accepted(t + offset - c.latency_s, count, lost, resynced)

@@ -818,3 +818,19 @@ def test_the_lower_hull_is_every_point_below_all_chords_of_the_others() -> None:
                 if all(p[1] < a[1] + (b[1] - a[1]) * (p[0] - a[0]) / (b[0] - a[0])
                        for a in points[:i] for b in points[i + 1:])]
         assert _lower_hull(points) == want
+
+
+def test_a_refused_frame_is_rejected_not_lost() -> None:
+    """A frame that came but was refused (late, or from the future) is counted once, as rejected;
+    lost counts only the samples that never came."""
+    config = TimelineConfig(rate_hz=10.0, modulus=M16, sync="mission", max_skew_s=0.1, max_delay_s=30.0)
+    sensor = Sensor(config)
+    tl = SensorTimeline(config)
+    feed(tl, sensor, range(1000, 1010))
+    late = tl.observe(sensor.raw(1010), sensor.validity(1010) + 30.5)  # 30.5 s in transit
+    assert isinstance(late, Rejected) and late.kind == "late"
+    early = tl.observe(sensor.raw(1011), sensor.validity(1011) - 0.5)  # half a second before it was taken
+    assert isinstance(early, Rejected) and early.kind == "future"
+    r = tl.observe(sensor.raw(1013), sensor.arrival(1013))  # 1012 never comes
+    assert isinstance(r, Accepted) and r.lost == 1
+    assert (tl.accepted, tl.rejected, tl.lost) == (11, 2, 1)
