@@ -18,7 +18,8 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from shapely.geometry import LineString, Point, Polygon
+import shapely
+from shapely.geometry import Point, Polygon
 
 from gateway.planning.transit import EDGE_TOLERANCE_M, Point2
 
@@ -90,9 +91,28 @@ def _curvature(d1: np.ndarray, d2: np.ndarray) -> np.ndarray:
         return np.where(speed > 1e-12, cross / speed**3, np.inf)
 
 
+def _bernstein(t: np.ndarray) -> np.ndarray:
+    """Matrix (len(t), 4) that takes a cubic's control points to its points at ``t``."""
+    s, u = 1.0 - t, t
+    return np.stack([s**3, 3.0 * s**2 * u, 3.0 * s * u**2, u**3], axis=-1)
+
+
+@functools.lru_cache(maxsize=1024)
+def _even_bernstein(n: int) -> np.ndarray:
+    """``_bernstein`` at n + 1 even steps from 0 to 1 (lengths, clearance checks and waypoints sample so)."""
+    basis = _bernstein(np.linspace(0.0, 1.0, n + 1))
+    basis.flags.writeable = False  # shared by every caller
+    return basis
+
+
 def segment_point(seg: Segment, t: np.ndarray) -> np.ndarray:
     """Points (n, 2) at parameters ``t`` in [0, 1]."""
-    return _derivatives(_control(seg), np.asarray(t, dtype=float))[0]
+    return np.asarray(_bernstein(np.asarray(t, dtype=float)) @ _control(seg))
+
+
+def even_points(seg: Segment, n: int) -> np.ndarray:
+    """``segment_point`` at ``np.linspace(0, 1, n + 1)``."""
+    return np.asarray(_even_bernstein(n) @ _control(seg))
 
 
 def segment_heading(seg: Segment, t: np.ndarray) -> np.ndarray:
@@ -107,18 +127,23 @@ def segment_curvature(seg: Segment, t: np.ndarray) -> np.ndarray:
     return _curvature(d1, d2)
 
 
+def _cubic_lengths(ctrl: np.ndarray) -> np.ndarray:
+    """``segment_length`` of cubics ``ctrl`` (C, 4, 2), all at once."""
+    step = np.diff(_even_bernstein(256) @ ctrl, axis=1)
+    return np.asarray(np.hypot(step[..., 0], step[..., 1]).sum(axis=1))
+
+
 def segment_length(seg: Segment) -> float:
     if isinstance(seg, Line):
         return math.dist(seg.p0, seg.p1)
-    p = segment_point(seg, np.linspace(0.0, 1.0, 257))
-    return float(np.hypot(*np.diff(p, axis=0).T).sum())
+    step = np.diff(even_points(seg, 256), axis=0)
+    return float(np.hypot(step[:, 0], step[:, 1]).sum())
 
 
 # --------------------------------------------------------------------------
 # corner shapes (all in units of the turn radius; curvature scales as 1/size)
 
 _HANDLES = np.linspace(0.02, 1.0, 25)
-_T_COARSE = np.linspace(0.0, 1.0, 129)
 _T_FINE = np.linspace(0.0, 1.0, 4097)
 
 
@@ -135,9 +160,52 @@ def _corner_control(delta: np.ndarray, k: np.ndarray) -> np.ndarray:
                      np.broadcast_to(u_out, shape)], axis=-2)
 
 
-def _max_curvature(ctrl: np.ndarray, t: np.ndarray) -> np.ndarray:
-    _, d1, d2 = _derivatives(ctrl, t)
-    return np.asarray(np.abs(_curvature(d1, d2)).max(axis=-1))
+def _bernstein_derivatives(t: np.ndarray) -> np.ndarray:
+    """Matrices (2, len(t), 4) that take a cubic's control points to its first and second derivatives at ``t``."""
+    s, u = 1.0 - t, t
+    d1 = 3.0 * np.stack([-s**2, s**2 - 2.0 * s * u, 2.0 * s * u - u**2, u**2], axis=-1)
+    d2 = 6.0 * np.stack([s, u - 2.0 * s, s - 2.0 * u, u], axis=-1)
+    return np.stack([d1, d2])
+
+
+# corner peaks are sought on every FINE_PER_SPARSE-th of the fine samples, then on the fine ones about them
+FINE_PER_SPARSE = 32
+_BASIS_FINE = _bernstein_derivatives(_T_FINE)
+_BASIS_SPARSE = _BASIS_FINE[:, ::FINE_PER_SPARSE]
+_NEAR = np.arange(-FINE_PER_SPARSE, FINE_PER_SPARSE + 1)
+
+
+def _abs_curvature(basis: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
+    """|curvature| (..., T) from derivative matrices ``basis`` (2, ..., T, 4) and control points (..., 4, 2)."""
+    d1, d2 = basis @ ctrl
+    cross = np.abs(d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0])
+    speed = np.hypot(d1[..., 0], d1[..., 1])
+    return np.asarray(np.divide(cross, speed**3, out=np.full_like(cross, np.inf), where=speed > 1e-12))
+
+
+def _fine_peaks(ctrl: np.ndarray) -> np.ndarray:
+    """Peak |curvature| over ``_T_FINE`` of cubics ``ctrl`` (D, 4, 2), from a fraction of the samples.
+
+    A corner's curvature is smooth, with one peak or two (one each side of
+    the middle): the largest of the fine samples lies within a sparse step
+    of a local maximum of the sparse ones. (Derivatives by basis matrices,
+    not as ``_derivatives`` computes them: the same to a few ulps.)
+    """
+    sparse = _abs_curvature(_BASIS_SPARSE[:, None], ctrl)
+    rises = sparse[:, 1:] >= sparse[:, :-1]
+    top = np.ones_like(sparse, dtype=bool)  # no lower neighbour
+    top[:, 1:] &= rises
+    top[:, :-1] &= ~rises | (sparse[:, :-1] == sparse[:, 1:])
+    rows, cols = np.nonzero(top)
+    near = np.minimum(np.maximum(cols[:, None] * FINE_PER_SPARSE + _NEAR, 0), len(_T_FINE) - 1)
+    peak = np.asarray(sparse.max(axis=1))
+    np.maximum.at(peak, rows, _abs_curvature(_BASIS_FINE[:, near], ctrl[rows]).max(axis=1))
+    return peak
+
+
+def _coarse_peaks(ctrl: np.ndarray) -> np.ndarray:
+    """Peak |curvature| over the sparse samples (129) of cubics ``ctrl`` (D, K, 4, 2): (D, K)."""
+    return np.asarray(_abs_curvature(_BASIS_SPARSE[:, None, None], ctrl).max(axis=-1))
 
 
 @functools.cache
@@ -150,30 +218,49 @@ def _handle_table() -> np.ndarray:
     out = np.zeros(180)
     for first in range(1, 180, 30):
         delta = np.radians(np.arange(first, min(first + 30, 180), dtype=np.float64))
-        coarse = _max_curvature(_corner_control(delta, np.broadcast_to(_HANDLES, (len(delta), len(_HANDLES)))),
-                                _T_COARSE)
+        coarse = _coarse_peaks(_corner_control(delta, np.broadcast_to(_HANDLES, (len(delta), len(_HANDLES)))))
         best = _HANDLES[np.argmin(coarse, axis=1)]
         fine = np.clip(best[:, None] + np.linspace(-0.04, 0.04, 41), 0.005, 1.0)
-        curv = _max_curvature(_corner_control(delta, fine), _T_COARSE)
+        curv = _coarse_peaks(_corner_control(delta, fine))
         out[first:first + len(delta)] = fine[np.arange(len(delta)), np.argmin(curv, axis=1)]
     return out
 
 
-@functools.lru_cache(maxsize=4096)
+# _corner's results by |deflection|; emptied now and then so that a long run does not grow it for ever
+_CORNERS: dict[float, tuple[float, float]] = {}
+MAX_CORNERS_KEPT = 1 << 16
+
+
+def _corners(deltas: Sequence[float]) -> list[tuple[float, float]]:
+    """``_corner`` of each of ``deltas``, those not known yet computed together."""
+    todo = sorted({a for a in map(abs, deltas) if a and a not in _CORNERS})
+    if todo:
+        if len(_CORNERS) > MAX_CORNERS_KEPT:
+            _CORNERS.clear()
+        small = [d for d in todo if d < 1e-12]
+        _CORNERS.update((d, (0.0, 0.0)) for d in small)
+        todo = todo[len(small):]
+    if todo:
+        # the table starts at 1 deg (its entry 0 is never computed): a corner that turns by less than
+        # half a degree takes 1 deg's handle ratio, which is near that of every small deflection
+        k = _handle_table()[[min(max(round(math.degrees(d)), 1), 179) for d in todo]]
+        delta, h = np.array(todo), 1.0 - k
+        ctrl = np.zeros((len(todo), 4, 2))  # _corner_control's, without its broadcasting
+        ctrl[:, 0, 0], ctrl[:, 1, 0] = -1.0, -h
+        ctrl[:, 3, 0], ctrl[:, 3, 1] = np.cos(delta), np.sin(delta)
+        ctrl[:, 2] = h[:, None] * ctrl[:, 3]
+        kappa = _fine_peaks(ctrl)
+        _CORNERS.update(zip(todo, zip((kappa * CURVATURE_SAFETY).tolist(), k.tolist(), strict=True), strict=True))
+    return [_CORNERS[abs(d)] if d else (0.0, 0.0) for d in deltas]
+
+
 def _corner(delta: float) -> tuple[float, float]:
     """(cut length, handle ratio) of a corner of deflection ``|delta|`` for a unit turn radius.
 
     The corner cut ``c`` along each edge has peak curvature ``kappa_1 / c``,
     where ``kappa_1`` is that of the unit cut: ``c = kappa_1`` meets the bound.
     """
-    delta = abs(delta)
-    if delta < 1e-12:
-        return 0.0, 0.0
-    # the table starts at 1 deg (its entry 0 is never computed): a corner that turns by less than
-    # half a degree takes 1 deg's handle ratio, which is near that of every small deflection
-    k = float(_handle_table()[min(max(round(math.degrees(delta)), 1), 179)])
-    kappa = float(_max_curvature(_corner_control(np.array([delta]), np.array([[k]])), _T_FINE)[0, 0])
-    return kappa * CURVATURE_SAFETY, k
+    return _corners([delta])[0]
 
 
 def corner_cut(delta: float, turn_radius: float) -> float:
@@ -184,14 +271,14 @@ def corner_cut(delta: float, turn_radius: float) -> float:
 @functools.cache
 def _cut_table() -> np.ndarray:
     """Unit corner cut at every whole degree 0..179, for choosing stop shapes quickly."""
-    delta = np.radians(np.arange(1, 180, dtype=np.float64))
-    handles = _handle_table()[1:, None]
-    cuts = _max_curvature(_corner_control(delta, handles), _T_FINE)[:, 0] * CURVATURE_SAFETY
-    return np.concatenate([[0.0], cuts])
+    return np.array([0.0, *(cut for cut, _ in _corners(np.radians(np.arange(1, 180, dtype=np.float64)).tolist()))])
+
+
+_DEGREES = np.arange(180.0)
 
 
 def _cut_approx(delta: np.ndarray) -> np.ndarray:
-    return np.asarray(np.interp(np.degrees(delta), np.arange(180.0), _cut_table()))
+    return np.asarray(np.interp(np.degrees(delta), _DEGREES, _cut_table()))
 
 
 def _stop_half(phi: float, turn_away: float) -> tuple[float, float, float, float]:
@@ -202,22 +289,38 @@ def _stop_half(phi: float, turn_away: float) -> tuple[float, float, float, float
     so its sides follow the law of sines; it is scaled up until W's cut
     leaves the straight run and the cuts at P and W fit on PW.
     """
-    c_p, c_w = _corner(turn_away)[0], _corner(phi + turn_away)[0]
+    (c_p, _), (c_w, _) = _corners([turn_away, phi + turn_away])
     scale = max((c_w + STOP_RUN_IN) / math.sin(turn_away), (c_p + c_w) / math.sin(phi))
     return scale * math.sin(phi + turn_away), scale * math.sin(turn_away), c_p, c_w
 
 
-def _turn_away(phi: float) -> float:
-    """The turn-away angle at P that keeps a stop half small (its claim on the leg plus its run).
+TURN_AWAY_STEPS = 400
+_STEPS = np.arange(float(TURN_AWAY_STEPS))
+
+
+def _turn_aways(phis: Sequence[float]) -> list[float]:
+    """The turn-away angle at P that keeps a stop half small (its claim on the leg plus its run), per ``phi``.
 
     For small turns the best angle goes as the square root of ``phi``, hence
-    the geometric grid.
+    the geometric grid: ``np.geomspace(1e-4, pi - phi - 2 deg, 400)``, each
+    step of it as numpy takes it, for all the turns at once.
     """
-    away = np.geomspace(1e-4, math.pi - phi - math.radians(2.0), 400)
+    phi = np.array(phis, dtype=float)[:, None]
+    top = math.pi - phi - math.radians(2.0)
+    low, high = np.log10(1e-4), np.log10(top)
+    exponent = _STEPS * ((high - low) / (TURN_AWAY_STEPS - 1)) + low
+    exponent[:, -1:] = high
+    away = np.power(10.0, exponent)
+    away[:, :1], away[:, -1:] = 1e-4, top
     c_p, c_w = _cut_approx(away), _cut_approx(phi + away)
-    scale = np.maximum((c_w + STOP_RUN_IN) / np.sin(away), (c_p + c_w) / math.sin(phi))
-    size = scale * np.sin(phi + away) + c_p + scale * np.sin(away)
-    return float(away[int(np.argmin(size))])
+    sin_away = np.sin(away)
+    scale = np.maximum((c_w + STOP_RUN_IN) / sin_away, (c_p + c_w) / np.array([[math.sin(p)] for p in phis]))
+    size = scale * np.sin(phi + away) + c_p + scale * sin_away
+    return [float(a) for a in away[np.arange(len(phis)), np.argmin(size, axis=1)]]
+
+
+def _turn_away(phi: float) -> float:
+    return _turn_aways([phi])[0]
 
 
 def stop_reach(turn_radius: float) -> tuple[float, float]:
@@ -255,7 +358,7 @@ def _rot90(v: np.ndarray) -> np.ndarray:
     return np.array([-v[1], v[0]])
 
 
-def _angle(u: np.ndarray, v: np.ndarray) -> float:
+def _angle(u: np.ndarray | Point2, v: np.ndarray | Point2) -> float:
     """Signed angle from u to v."""
     return math.atan2(float(u[0] * v[1] - u[1] * v[0]), float(u[0] * v[0] + u[1] * v[1]))
 
@@ -265,19 +368,27 @@ def as_point(v: np.ndarray) -> Point2:
 
 
 def clearance(p: Point2, obstacles: tuple[Polygon, ...]) -> float:
-    return min((o.distance(Point(p)) for o in obstacles), default=math.inf)
+    point = Point(p)
+    return min((o.distance(point) for o in obstacles), default=math.inf)
 
 
 # --------------------------------------------------------------------------
 # smoothing a polyline whose corners carry their cut lengths
 
 
-def _corner_cubic(prev: np.ndarray, v: np.ndarray, nxt: np.ndarray, turn_radius: float) -> tuple[Cubic, float]:
-    u_in, u_out = _unit(v - prev), _unit(nxt - v)
-    unit_cut, k = _corner(_angle(u_in, u_out))
+def _direction(a: Point2, b: Point2) -> Point2:
+    """Unit vector from a to b (NaN where they coincide, as numpy's would be)."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    length = math.hypot(dx, dy)
+    return (dx / length, dy / length) if length else (math.nan, math.nan)
+
+
+def _corner_cubic(v: Point2, u_in: Point2, u_out: Point2, unit_cut: float, k: float,
+                  turn_radius: float) -> tuple[Cubic, float]:
     d = unit_cut * turn_radius
-    return Cubic(as_point(v - d * u_in), as_point(v - (1.0 - k) * d * u_in), as_point(v + (1.0 - k) * d * u_out),
-                 as_point(v + d * u_out)), d
+    h = (1.0 - k) * d
+    return Cubic((v[0] - d * u_in[0], v[1] - d * u_in[1]), (v[0] - h * u_in[0], v[1] - h * u_in[1]),
+                 (v[0] + h * u_out[0], v[1] + h * u_out[1]), (v[0] + d * u_out[0], v[1] + d * u_out[1])), d
 
 
 def smooth(vertices: Sequence[Point2], turn_radius: float,
@@ -289,31 +400,42 @@ def smooth(vertices: Sequence[Point2], turn_radius: float,
     exactly). A vertex where the polyline goes straight on (stops on their
     run) or that ends a bridge or a line into a bridge is reached exactly;
     cut corners have no segment ending exactly at them.
+
+    In plain floats: the route smooths thousands of short polylines, and
+    numpy's cost per call on 2-vectors far exceeds their arithmetic.
     """
     bridges = {} if bridges is None else bridges
     pinned = {i for i in bridges} | {i + 1 for i in bridges}
-    v = [np.asarray(p, dtype=float) for p in vertices]
-    cuts = [0.0] * len(v)
+    n = len(vertices)
+    edges = [_direction(a, b) for a, b in itertools.pairwise(vertices)]
+    cuts = [0.0] * n
     corners: dict[int, Cubic] = {}
-    for i in range(1, len(v) - 1):
-        if turn_radius > 0.0 and i not in pinned and abs(_angle(v[i] - v[i - 1], v[i + 1] - v[i])) > 1e-9:
-            corner, cut = _corner_cubic(v[i - 1], v[i], v[i + 1], turn_radius)
-            if cut >= MIN_CURVE_M:
-                corners[i], cuts[i] = corner, cut
+    turns: list[int] = []
+    for i in range(1, n - 1):
+        if turn_radius > 0.0 and i not in pinned:
+            (x0, y0), (x1, y1), (x2, y2) = vertices[i - 1], vertices[i], vertices[i + 1]
+            ax, ay, bx, by = x1 - x0, y1 - y0, x2 - x1, y2 - y1
+            if abs(math.atan2(ax * by - ay * bx, ax * bx + ay * by)) > 1e-9:
+                turns.append(i)
+    shapes = _corners([_angle(edges[i - 1], edges[i]) for i in turns])
+    for i, (unit_cut, k) in zip(turns, shapes, strict=True):
+        corner, cut = _corner_cubic(vertices[i], edges[i - 1], edges[i], unit_cut, k, turn_radius)
+        if cut >= MIN_CURVE_M:
+            corners[i], cuts[i] = corner, cut
     segments: list[Segment] = []
-    ends = [-1] * len(v)
-    for i in range(len(v) - 1):
+    ends = [-1] * n
+    for i in range(n - 1):
         if i in corners:
             segments.append(corners[i])
         if i in bridges:
             segments.extend(bridges[i])
             ends[i + 1] = len(segments) - 1
             continue
-        u = _unit(v[i + 1] - v[i])
-        a, b = v[i] + cuts[i] * u, v[i + 1] - cuts[i + 1] * u
-        if float((b - a) @ u) > 1e-9:
-            segments.append(Line(as_point(a) if cuts[i] else vertices[i],
-                                 as_point(b) if cuts[i + 1] else vertices[i + 1]))
+        (ux, uy), (x0, y0), (x1, y1) = edges[i], vertices[i], vertices[i + 1]
+        a = (x0 + cuts[i] * ux, y0 + cuts[i] * uy)
+        b = (x1 - cuts[i + 1] * ux, y1 - cuts[i + 1] * uy)
+        if (b[0] - a[0]) * ux + (b[1] - a[1]) * uy > 1e-9:
+            segments.append(Line(a if cuts[i] else vertices[i], b if cuts[i + 1] else vertices[i + 1]))
         elif cuts[i + 1] == 0.0 and segments and isinstance(segments[-1], Cubic):
             # the corner before runs right up to this vertex: end it there exactly
             c = segments[-1]
@@ -326,20 +448,38 @@ def smooth(vertices: Sequence[Point2], turn_radius: float,
 def _keeps_clear(segments: Sequence[Segment], obstacles: tuple[Polygon, ...], floor: float,
                  turn_radius: float) -> bool:
     """Whether every point of ``segments`` is at least ``floor`` from every obstacle (curves sampled)."""
-    if not obstacles:
+    if not obstacles or not segments:
         return True
     sag = CHECK_SPACING_M**2 / (8.0 * turn_radius) if turn_radius > 0.0 else 0.0
-    for seg in segments:
-        if isinstance(seg, Line):
-            geom = LineString([seg.p0, seg.p1])
-            need = floor
-        else:
-            n = max(2, math.ceil(segment_length(seg) / CHECK_SPACING_M))
-            geom = LineString(segment_point(seg, np.linspace(0.0, 1.0, n + 1)))
-            need = floor + sag
-        if any(o.distance(geom) < need for o in obstacles):
-            return False
-    return True
+    cubics = [seg for seg in segments if isinstance(seg, Cubic)]
+    samples: Iterator[np.ndarray] = iter(())
+    if cubics:
+        ctrl = np.array([(cubic.p0, cubic.p1, cubic.p2, cubic.p3) for cubic in cubics])
+        counts = np.maximum(2, np.ceil(_cubic_lengths(ctrl) / CHECK_SPACING_M)).astype(int).tolist()
+        samples = iter([_even_bernstein(m) @ points for m, points in zip(counts, ctrl, strict=True)])
+    paths = [np.array([seg.p0, seg.p1]) if isinstance(seg, Line) else next(samples) for seg in segments]
+    need = np.array([floor if isinstance(seg, Line) else floor + sag for seg in segments])
+    starts = np.cumsum([0] + [len(p) for p in paths[:-1]])
+    every = np.concatenate(paths)
+    lo, hi = np.minimum.reduceat(every, starts), np.maximum.reduceat(every, starts)
+    boxes = _boxes(obstacles)
+    # a box's distance never exceeds its contents': only pairs whose boxes come nearer than
+    # ``need`` (and a micrometre, against rounding) are measured exactly
+    gap = np.maximum(np.maximum(boxes[None, :, :2] - hi[:, None, :], lo[:, None, :] - boxes[None, :, 2:]), 0.0)
+    seg_i, obs_i = np.nonzero(np.hypot(gap[..., 0], gap[..., 1]) < need[:, None] + 1e-6)
+    if not len(seg_i):
+        return True
+    near = np.unique(seg_i)
+    lines = np.empty(len(segments), dtype=object)
+    lines[near] = shapely.linestrings(np.concatenate([paths[i] for i in near]),
+                                      indices=np.repeat(np.arange(len(near)), [len(paths[i]) for i in near]))
+    return not np.any(shapely.distance(np.asarray(obstacles, dtype=object)[obs_i], lines[seg_i]) < need[seg_i])
+
+
+@functools.lru_cache(maxsize=64)
+def _boxes(obstacles: tuple[Polygon, ...]) -> np.ndarray:
+    """The obstacles' bounding boxes (n, 4: x0, y0, x1, y1), per obstacle set (a route checks thousands of curves)."""
+    return np.asarray(shapely.bounds(np.asarray(obstacles, dtype=object)), dtype=float).reshape(-1, 4)
 
 
 # --------------------------------------------------------------------------
@@ -456,12 +596,14 @@ def _stop_manoeuvre(s: Point2, u_in: np.ndarray, u_out: np.ndarray, psi: np.ndar
     before: list[Point2] = []
     after: list[Point2] = []
     claim_in = claim_out = 0.0
+    turns = [phi for phi in (phi_in, phi_out) if phi > 1e-9]
+    away = iter(_turn_aways(turns) if turns else [])
     if phi_in > 1e-9:
-        e, r, c_p, _ = _stop_half(phi_in, _turn_away(phi_in))
+        e, r, c_p, _ = _stop_half(phi_in, next(away))
         before = [as_point(sv - e * turn_radius * u_in), as_point(sv - r * turn_radius * psi)]
         claim_in = (e + c_p) * turn_radius
     if phi_out > 1e-9:
-        e, r, c_p, _ = _stop_half(phi_out, _turn_away(phi_out))
+        e, r, c_p, _ = _stop_half(phi_out, next(away))
         after = [as_point(sv + r * turn_radius * psi), as_point(sv + e * turn_radius * u_out)]
         claim_out = (e + c_p) * turn_radius
     return _Manoeuvre((*before, s, *after), claim_in, claim_out)
@@ -476,8 +618,9 @@ def _headings(s: Point2, u_in: np.ndarray, u_out: np.ndarray, obstacles: tuple[P
     else:
         out.extend([_rot90(u_in), -_rot90(u_in)])
     if obstacles:
-        nearest = min(obstacles, key=lambda o: o.distance(Point(s))).exterior
-        q = nearest.interpolate(nearest.project(Point(s)))  # the stop is outside, so on the boundary
+        stop = Point(s)
+        nearest = min(obstacles, key=lambda o: o.distance(stop)).exterior
+        q = nearest.interpolate(nearest.project(stop))  # the stop is outside, so on the boundary
         normal = np.array([s[0] - q.x, s[1] - q.y])
         if np.hypot(*normal) > 1e-9:
             tangent = _rot90(_unit(normal))

@@ -59,6 +59,7 @@ the curves themselves are a little longer.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Sequence
@@ -76,9 +77,9 @@ from gateway.planning.usv_curves import (
     as_point,
     clearance,
     clearance_tolerance,
+    even_points,
     leg_margin,
     segment_length,
-    segment_point,
     smooth,
     smooth_legs,
     stop_reach,
@@ -105,17 +106,31 @@ class UsvRoute:
     deadline_order_delay_s: float  # the same for the deadline-ordered route with the same decoys
 
 
+@functools.lru_cache(maxsize=32)
+def _transits(obstacles: tuple[Polygon, ...], margin: float) -> Transits:
+    """The visibility graph, built once per obstacles and margin: a plan routes the USV several times
+    among the same obstacles, and each route uses a few margins (legs, stops' own clearances, decoys)."""
+    return Transits(obstacles, margin)
+
+
 # --------------------------------------------------------------------------
 # order
 
 
-def _estimate(seq: list[int], dist: np.ndarray, deadlines: np.ndarray, speed: float) -> tuple[float, float]:
-    """(start delay, length) of visiting stops ``seq`` (ids into dist, 0 is home) and returning home."""
-    path = [0, *seq, 0]
-    legs = dist[path[:-1], path[1:]]
-    arrival = np.cumsum(legs)[:-1] / speed
-    lateness = arrival - deadlines[np.asarray(seq, dtype=int) - 1] if seq else np.zeros(1)
-    return max(0.0, float(lateness.max())), float(legs.sum())
+def _estimate(seq: list[int], dist: list[list[float]], deadlines: list[float], speed: float) -> tuple[float, float]:
+    """(start delay, length) of visiting stops ``seq`` (ids into dist, 0 is home) and returning home.
+
+    Plain floats, not arrays: the random walk estimates thousands of orders
+    of a few dozen legs, where numpy's per-call overhead would dominate.
+    """
+    here, travelled, delay = 0, 0.0, 0.0
+    for stop in seq:
+        travelled += dist[here][stop]
+        late = travelled / speed - deadlines[stop - 1]
+        if late > delay:
+            delay = late
+        here = stop
+    return delay, travelled + dist[here][0]
 
 
 def _deadline_order(n_drops: int, n_stops: int, deadlines: np.ndarray, dist: np.ndarray) -> list[int]:
@@ -133,18 +148,19 @@ def _deadline_order(n_drops: int, n_stops: int, deadlines: np.ndarray, dist: np.
 def _random_order(base: list[int], dist: np.ndarray, deadlines: np.ndarray, speed: float,
                   rng: np.random.Generator, slack_s: float) -> list[int]:
     """A random walk of relocations from ``base`` that stays within the delay and length slacks."""
-    base_delay, base_length = _estimate(base, dist, deadlines, speed)
+    rows, due = dist.tolist(), deadlines.tolist()
+    base_delay, base_length = _estimate(base, rows, due, speed)
     max_delay, max_length = base_delay + slack_s, base_length * (1.0 + LENGTH_SLACK)
     seq = list(base)
     if len(seq) < 2:
         return seq
     for _ in range(MOVES_PER_STOP * len(seq)):
-        i, j = (int(x) for x in rng.integers(len(seq), size=2))
+        i, j = rng.integers(len(seq), size=2).tolist()
         if i == j:
             continue
         cand = list(seq)
         cand.insert(j, cand.pop(i))
-        delay, length = _estimate(cand, dist, deadlines, speed)
+        delay, length = _estimate(cand, rows, due, speed)
         if delay <= max_delay + 1e-9 and length <= max_length + 1e-9:
             seq = cand
     return seq
@@ -158,7 +174,7 @@ def _place_decoys(count: int, start: Point2, drops: list[Point2], obstacles: tup
                   margin: float, clearance_needed: float, spacing: float,
                   rng: np.random.Generator) -> list[Point2]:
     """Up to ``count`` random stops in the grown bounding box of start and drops, clear and reachable."""
-    transits = Transits(obstacles, margin)
+    transits = _transits(obstacles, margin)
     pts = np.asarray([start, *drops], dtype=float)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     grow = max(0.1 * float(np.hypot(*(hi - lo))), spacing)
@@ -194,8 +210,8 @@ class _Built:
 
 
 def _build(start: Point2, stops: list[Point2], seq: list[int], obstacles: tuple[Polygon, ...], margin: float,
-           speed: float, turn_radius: float, clearance: list[float], legs: dict[tuple[int, int], list[Point2]],
-           graphs: dict[float, Transits]) -> _Built:
+           speed: float, turn_radius: float, clearance: list[float],
+           legs: dict[tuple[int, int], list[Point2]]) -> _Built:
     """Legs, smoothing and waypoints for the stop ids ``seq`` (1-based; 0 is home)."""
     position = [start, *stops]
     wide = leg_margin(margin, turn_radius)
@@ -206,9 +222,7 @@ def _build(start: Point2, stops: list[Point2], seq: list[int], obstacles: tuple[
     for a, b in itertools.pairwise([0, *seq, 0]):
         m = min(wide, clearance[a], clearance[b])
         if (a, b) not in legs:
-            if m not in graphs:
-                graphs[m] = Transits(obstacles, m)
-            legs[(a, b)] = (graphs[m].path(position[a], position[b])
+            legs[(a, b)] = (_transits(obstacles, m).path(position[a], position[b])
                             if math.dist(position[a], position[b]) > 1e-9 else [position[a], position[b]])
         for p in legs[(a, b)][1:]:
             if math.dist(p, vertices[-1]) > 1e-9:
@@ -227,7 +241,7 @@ def _build(start: Point2, stops: list[Point2], seq: list[int], obstacles: tuple[
     for seg in segments:
         if isinstance(seg, Cubic):
             n = max(2, math.ceil(segment_length(seg) / spacing))
-            points.extend(as_point(p) for p in segment_point(seg, np.linspace(0.0, 1.0, n + 1)[1:-1]))
+            points.extend(as_point(p) for p in even_points(seg, n)[1:-1])
             points.append(seg.p3)
         else:
             points.append(seg.p1)
@@ -271,15 +285,14 @@ def plan_usv_route(start: Point2, drops: list[Point2], deadlines_s: list[float],
                                  leg_margin(margin, turn_radius) + reach, 2.0 * claim + turn_radius, rng)
     stops = [*drops, *decoy_points]
     deadlines = np.array([*deadlines_s, *([math.inf] * len(decoy_points))])
-    dist = Transits(obstacles, max(floor, 0.0)).distances([start, *stops])
+    dist = _transits(obstacles, max(floor, 0.0)).distances([start, *stops])
     if not np.isfinite(dist[0]).all():
         raise TransitError(f"no obstacle-free USV transit from {start} to every drop point")
     clearances = [clearance(p, obstacles) for p in [start, *stops]]
     legs: dict[tuple[int, int], list[Point2]] = {}
-    graphs: dict[float, Transits] = {}  # visibility graphs by leg margin, built once
 
     def build(seq: list[int]) -> _Built:
-        return _build(start, stops, seq, obstacles, margin, speed, turn_radius, clearances, legs, graphs)
+        return _build(start, stops, seq, obstacles, margin, speed, turn_radius, clearances, legs)
 
     base = _deadline_order(len(drops), len(stops), deadlines, dist)
     shuffled = _random_order(base, dist, deadlines, speed, rng, slack_s)
