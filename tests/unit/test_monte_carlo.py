@@ -140,9 +140,10 @@ def test_the_proposed_methods_fixes_happen_at_the_planned_calibrations() -> None
         truth = result.truth[result.fixes.run[mine], result.fixes.step[mine], :2].astype(np.float64)
         slant = np.hypot(np.hypot(truth[:, 0] - beacon.x, truth[:, 1] - beacon.y), beacon.depth - plan.auv_depth_m)
         assert slant.max() <= plan.d_max_m + 1e-3
-        first = [result.fixes.progress_s[mine & (result.fixes.run == r)].min() for r in range(result.runs)
-                 if (mine & (result.fixes.run == r)).any()]
-        assert abs(np.median(first) - beacon.planned_time_s) <= window
+        # the planned fix happens (the beacon may be heard earlier too, from a neighbouring lane)
+        nearest = [np.abs(result.fixes.progress_s[mine & (result.fixes.run == r)] - beacon.planned_time_s).min()
+                   for r in range(result.runs) if (mine & (result.fixes.run == r)).any()]
+        assert np.median(nearest) <= window
 
 
 def test_ukf_only_hears_no_beacon() -> None:
