@@ -58,7 +58,7 @@ TESTS: dict[str, list[str]] = {
     "gateway/nav/filter.py": _NAV_FUSION,
     "gateway/nav/fusion.py": _NAV_FUSION,
     "gateway/nav/models.py": ["tests/unit/test_geodesy_models.py", "tests/unit/test_usbl_geometry.py",
-                              *_NAV_FUSION],
+                              "tests/unit/test_fusion_models.py", *_NAV_FUSION],
     "gateway/nav/batched.py": ["tests/unit/test_batched_filter.py"],
     "gateway/nav/error_segments.py": ["tests/unit/test_error_segments.py"],
     "gateway/nav/prediction.py": ["tests/unit/test_prediction.py"],
