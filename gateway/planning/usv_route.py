@@ -47,7 +47,9 @@ in four steps.
    the first that fits the edges and keeps ``margin`` from every obstacle
    (checked on the sampled curve) is used. Stops closer together than a
    few turn radii that are also squeezed against an obstacle may find
-   none: ``UsvRouteError`` says where.
+   none, and so may a stop on one obstacle's margin where another
+   obstacle's margin comes within a turning circle of it (where the two
+   margins meet no USV can turn): ``UsvRouteError`` says where.
 
 ``points`` samples the smoothed route for MAVLink waypoints: the ends of
 every straight and about every ``WAYPOINT_SPACING`` turn radii along the
