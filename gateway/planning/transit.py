@@ -19,6 +19,10 @@ EDGE_TOLERANCE_M = 0.01
 # Segments per quarter turn of the polygons that stand for round buffers.
 KEEP_OUT_QUAD_SEGS = 16
 RING_QUAD_SEGS = 2
+# The finer ring tried where the coarse one finds no path: the coarse ring's corners stand up to
+# 1.45 margins off the obstacle, so in a channel narrower than that between two keep-outs they
+# fall inside the other one and nothing in the channel sees a node.
+FINE_RING_QUAD_SEGS = 8
 VISIBILITY_QUAD_SEGS = 64
 
 
@@ -42,12 +46,12 @@ def circumscribed_keep_out(obstacle: Polygon, margin: float) -> Polygon:
                            quad_segs=KEEP_OUT_QUAD_SEGS)
 
 
-def transit_ring(obstacle: Polygon, margin: float) -> Polygon:
+def transit_ring(obstacle: Polygon, margin: float, quad_segs: int = RING_QUAD_SEGS) -> Polygon:
     """A coarse polygon round the obstacle whose edges keep ``margin`` from it.
 
     Its vertices are the visibility graph's nodes, its edges the contour passes.
     """
-    return obstacle.buffer(margin * _chord_factor(RING_QUAD_SEGS) + EDGE_TOLERANCE_M, quad_segs=RING_QUAD_SEGS)
+    return obstacle.buffer(margin * _chord_factor(quad_segs) + EDGE_TOLERANCE_M, quad_segs=quad_segs)
 
 
 class TransitError(ValueError):
@@ -67,11 +71,15 @@ class Transits:
     ``margin`` buffer (its edges are tangent to the rounded buffer, so a path
     along them never cuts into it); edges join mutually visible nodes. A path
     adds its two ends to the graph; points on the buffer's edge (where
-    clipped lanes end) are valid ends.
+    clipped lanes end) are valid ends. Nodes inside another obstacle's keep-out
+    are left out. Where the graph finds no path, a graph on finer rings
+    (``FINE_RING_QUAD_SEGS``, built on first need) is asked before giving up.
     """
 
-    def __init__(self, obstacles: tuple[Polygon, ...], margin: float) -> None:
+    def __init__(self, obstacles: tuple[Polygon, ...], margin: float, ring_quad_segs: int = RING_QUAD_SEGS) -> None:
         self.obstacles, self.margin = obstacles, margin
+        self._ring_quad_segs = ring_quad_segs
+        self._finer_graph: Transits | None = None
         # Visibility is tested against a fine polygon inscribed in the buffer
         # shrunk by a centimetre, so that a path may run along the buffer's edge
         # (its chords dip less than 0.02 % of the margin) but never into it.
@@ -84,8 +92,13 @@ class Transits:
         for k in self._inside:
             shapely.prepare(k)
         self._bounds = [k.bounds for k in self._inside]
-        self.nodes: list[Point2] = [(float(x), float(y)) for o in obstacles
-                                    for x, y in transit_ring(o, margin).exterior.coords[:-1]]
+        ring_nodes = [(float(x), float(y)) for o in obstacles
+                      for x, y in transit_ring(o, margin, ring_quad_segs).exterior.coords[:-1]]
+        points = shapely.points(np.asarray(ring_nodes).reshape(-1, 2))
+        usable = np.ones(len(ring_nodes), dtype=bool)
+        for k in self._inside:
+            usable &= ~shapely.intersects(points, k)
+        self.nodes: list[Point2] = [p for p, ok in zip(ring_nodes, usable.tolist(), strict=True) if ok]
         self._node_dist: npt.NDArray[np.float64] | None = None
         self._node_pred: npt.NDArray[np.int32] | None = None
         self.graph = nx.Graph()
@@ -118,6 +131,14 @@ class Transits:
                 lines = shapely.linestrings(np.stack([a[near], b[near]], axis=1))
                 clear[near] &= ~shapely.intersects(lines, k)
         return clear
+
+    def _finer(self) -> Transits | None:
+        """The graph on finer rings (None if this is it)."""
+        if self._ring_quad_segs >= FINE_RING_QUAD_SEGS or not self.obstacles:
+            return None
+        if self._finer_graph is None:
+            self._finer_graph = Transits(self.obstacles, self.margin, FINE_RING_QUAD_SEGS)
+        return self._finer_graph
 
     def _node_distances(self) -> npt.NDArray[np.float64]:
         """All-pairs shortest path lengths between the graph's nodes (computed once)."""
@@ -164,7 +185,11 @@ class Transits:
         node_dist = self._node_distances()
         via = np.min(to_node[:, :, None] + node_dist[None], axis=1)  # point -> any node, along the graph
         graph = np.min(via[:, None, :] + to_node[None, :, :], axis=2)  # ... then from a node to the point
-        return np.asarray(np.minimum(direct, graph), dtype=np.float64)
+        out = np.minimum(direct, graph)
+        finer = self._finer() if not np.isfinite(out).all() else None
+        if finer is not None:
+            out = np.minimum(out, finer.distances(points))
+        return np.asarray(out, dtype=np.float64)
 
     def path(self, start: Point2, goal: Point2) -> list[Point2]:
         for label, p in (("start", start), ("goal", goal)):
@@ -173,7 +198,7 @@ class Transits:
         if self.visible(start, goal):
             return [start, goal]
         if not self.nodes:
-            raise TransitError(f"no obstacle-free transit from {start} to {goal}")
+            return self._finer_path(start, goal)
         nodes = np.asarray(self.nodes)
         ends = np.array([start, goal], dtype=np.float64)
         seen = self.visible_many(np.repeat(ends, len(nodes), axis=0), np.tile(nodes, (2, 1))).reshape(2, -1)
@@ -182,8 +207,14 @@ class Transits:
         total = reach[0][:, None] + dist + reach[1][None, :]
         a, b = np.unravel_index(int(np.argmin(total)), total.shape)
         if not np.isfinite(total[a, b]):
-            raise TransitError(f"no obstacle-free transit from {start} to {goal}")
+            return self._finer_path(start, goal)
         chain = [int(b)]
         while chain[-1] != a:
             chain.append(int(pred[a, chain[-1]]))
         return [start, *(self.nodes[i] for i in reversed(chain)), goal]
+
+    def _finer_path(self, start: Point2, goal: Point2) -> list[Point2]:
+        finer = self._finer()
+        if finer is None:
+            raise TransitError(f"no obstacle-free transit from {start} to {goal}")
+        return finer.path(start, goal)

@@ -21,7 +21,7 @@ from gateway.planning.missions import auv_mission, usv_mission
 from gateway.planning.plan import Plan
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
-from gateway.planning.transit import TransitError, shortest_path
+from gateway.planning.transit import TransitError, Transits, shortest_path
 from protocols.mavlink_codec import mavlink
 
 
@@ -262,6 +262,23 @@ def test_transit_through_a_gap_wider_than_the_margin() -> None:
     start, goal = (-500.0, 0.0), (500.0, 0.0)
     path = shortest_path(start, goal, obstacles, 10.0)
     assert path == [start, goal]  # the 60 m gap leaves 40 m with a 10 m margin
+
+
+def test_transit_into_a_channel_narrower_than_the_coarse_ring() -> None:
+    """A lane end in a 6.8 m channel between two keep-outs (a generated case of the concave property
+    test): the coarse ring's corners there lie inside the other keep-out, so nothing in the channel
+    saw a node and the route failed; the finer ring finds the way, and the distance matrix agrees."""
+    obstacles = (box(4923.378, 4980.99, 5076.622, 5020.99), box(5183.407, 4906.282, 5391.564, 5095.698))
+    start, goal = (5076.621580677771, 5081.134488693504), (5126.767425922411, 5009.144672118782)
+    path = shortest_path(start, goal, obstacles, 50.0)
+    _check_transit(path, start, goal, obstacles, 50.0)
+    transits = Transits(obstacles, 50.0)
+    assert transits.distances([start, goal])[0, 1] == pytest.approx(_length(path), rel=1e-9)
+    # a goal walled in (four walls 20 m apart at the corners, closed by the margin) stays refused
+    walls = (box(-300.0, 200.0, 290.0, 240.0), box(310.0, -300.0, 350.0, 290.0),
+             box(-290.0, -340.0, 300.0, -300.0), box(-340.0, -290.0, -300.0, 200.0))
+    with pytest.raises(TransitError, match="no obstacle-free transit"):
+        shortest_path((600.0, 600.0), (0.0, 0.0), walls, 50.0)
 
 
 def test_transit_refuses_a_start_inside_the_margin() -> None:
