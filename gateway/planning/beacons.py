@@ -193,7 +193,8 @@ class _BeaconStreams:
 def _irregular(path: NominalPath, radius: FloatArray, k: int, last_fix: int, reach: float,
                rng: np.random.Generator, allowed: Callable[[float, float], bool] | None,
                max_advance: float) -> tuple[int, float, float, float]:
-    """A random drop point no later than step ``k``, within the range margin, outside keep-outs."""
+    """A random drop point no later than step ``k``, within the range margin, outside keep-outs;
+    failing that, the latest allowed point on the track back to ``earliest`` (else the track at ``k``)."""
     earliest = max(last_fix + 1, k - math.floor(max_advance * (k - last_fix)))
     for _ in range(OFFSET_ATTEMPTS):
         j = int(rng.integers(earliest, k + 1))
@@ -205,4 +206,7 @@ def _irregular(path: NominalPath, radius: FloatArray, k: int, last_fix: int, rea
         y = float(path.xy[j, 1]) + offset * math.cos(heading)
         if allowed is None or allowed(x, y):
             return j, x, y, offset
+    for j in range(k, earliest - 1, -1):
+        if allowed is None or allowed(float(path.xy[j, 0]), float(path.xy[j, 1])):
+            return j, float(path.xy[j, 0]), float(path.xy[j, 1]), 0.0
     return k, float(path.xy[k, 0]), float(path.xy[k, 1]), 0.0

@@ -20,6 +20,7 @@ from gateway.planning.lanes import Coverage, keep_out, plan_lanes
 from gateway.planning.plan import Plan, PlannedBeacon, UsvWaypoint, Waypoint
 from gateway.planning.scenario import Scenario, usbl_reach_problem
 from gateway.planning.transit import Transits
+from gateway.planning.usv_curves import UsvRouteError
 from gateway.planning.usv_route import UsvRoute, plan_usv_route
 
 # Decimation of the stored predicted-error curve (the plan stays small).
@@ -209,10 +210,16 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
         raise PlanningError(f"scenario {scenario.name}: {problem}")
     path = sample_path(points, scenario.auv_speed_mps, scenario.filter_step_s)
     dz = scenario.beacon_depth_m - scenario.auv_depth_m
-    blocked = prep(keep_out(scenario.obstacles, scenario.obstacle_margin_m)) if scenario.obstacles else None
+    margin = scenario.obstacle_margin_m
+    keep_outs = {False: prep(keep_out(scenario.obstacles, margin)),
+                 # room for the USV to turn at the drop: a turning circle beyond the margin
+                 True: prep(keep_out(scenario.obstacles, margin + scenario.usv_turn_radius_m))
+                 } if scenario.obstacles else None
 
-    def allowed(x: float, y: float) -> bool:
-        return blocked is None or not blocked.contains(Point(x, y))
+    def allowed_for(roomy: bool) -> Callable[[float, float], bool]:
+        def allowed(x: float, y: float) -> bool:
+            return keep_outs is None or not keep_outs[roomy].contains(Point(x, y))
+        return allowed
 
     geometry = coverage_geometry(route, coverage.lanes, path, scenario.target, scenario.swath_each_side_m,
                                  coverage.spacing, coverage.direction, scenario.auv_speed_mps,
@@ -226,15 +233,20 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
         """When each beacon must be on the seabed, in the AUV's clock (the USV's is shifted by the delay)."""
         return [c.time_s - scenario.deadline_margin_s for c in calib]
 
-    walks: dict[float, ErrorWalk | None] = {}
+    walks: dict[tuple[float, bool], ErrorWalk | None] = {}
 
-    def walk_at(threshold: float) -> ErrorWalk | None:
-        if threshold not in walks:
-            walks[threshold] = place_calibration_points(
+    def walk_at(threshold: float, roomy: bool = False) -> ErrorWalk | None:
+        if (threshold, roomy) not in walks:
+            walks[(threshold, roomy)] = place_calibration_points(
                 path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
-                rng=np.random.default_rng([seed, 0]) if irregular else None, allowed=allowed, max_error=threshold,
-                max_points=MAX_BEACONS, prediction=scenario.prediction) if use_beacons else None
-        return walks[threshold]
+                rng=np.random.default_rng([seed, 0]) if irregular else None, allowed=allowed_for(roomy),
+                max_error=threshold, max_points=MAX_BEACONS, prediction=scenario.prediction) if use_beacons else None
+        return walks[(threshold, roomy)]
+
+    def usv_route_for(calib: tuple[CalibrationPoint, ...]) -> UsvRoute:
+        return plan_usv_route(scenario.usv_start, [(c.x, c.y) for c in calib], auv_deadlines(calib),
+                              scenario.obstacles, margin, scenario.usv_speed_mps, scenario.usv_turn_radius_m,
+                              np.random.default_rng([seed, 1]), decoys)
 
     def trial(threshold: float, routed: bool = True) -> _Trial:
         """The walk at ``threshold``, its USV route (``routed``), its predicted coverage."""
@@ -242,9 +254,14 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
         calib = walk.points if walk is not None else ()
         usv, delay, on_seabed = None, 0, np.zeros(len(calib))
         if routed:
-            usv = plan_usv_route(scenario.usv_start, [(c.x, c.y) for c in calib], auv_deadlines(calib),
-                                 scenario.obstacles, scenario.obstacle_margin_m, scenario.usv_speed_mps,
-                                 scenario.usv_turn_radius_m, np.random.default_rng([seed, 1]), decoys)
+            try:
+                usv = usv_route_for(calib)
+            except UsvRouteError:
+                # a drop squeezed against an obstacle (a narrow channel): the walk again, every drop
+                # with a turning circle's room beyond the margin; if the route still fails, it says where
+                walk = walk_at(threshold, roomy=True)
+                calib = walk.points if walk is not None else ()
+                usv = usv_route_for(calib)
             delay = math.ceil(usv.delay_s)
             on_seabed = np.array([(usv.arrival_s[k] - delay) / scenario.filter_step_s for k in range(len(calib))])
         field = BeaconField(np.array([(c.x, c.y) for c in calib]).reshape(-1, 2), dz, on_seabed, d_max)

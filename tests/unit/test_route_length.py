@@ -174,3 +174,59 @@ def test_generated_concave_areas_are_covered_completely_clear_of_every_margin_an
     route = LineString([(w.x, w.y) for w in plan.auv_route])
     for o in sc.obstacles:
         assert route.distance(o) >= margin - 0.1, o.wkt  # shapely's round buffers sag by less than that
+
+
+_CHANNEL_TARGET = ("POLYGON ((5656.250956133502 5000, 5334.120910386689 5003.341320481959, 5174.581211361994 "
+                   "5284.902347866022, 4608.385077490156 5167.854449197247, 4666.424993587959 5019.382009116699, "
+                   "4407.82774640255 4978.2510871762715, 5091.099544745079 4491.177317237834, 5656.250956133502 5000))")
+_CHANNEL_OBSTACLES = (
+    "POLYGON ((5391.563880142286 4906.282461987375, 5391.563880142286 5095.697538012624, 5183.407137950504 "
+    "5095.697538012624, 5183.407137950504 4906.282461987375, 5391.563880142286 4906.282461987375))",
+    "POLYGON ((5068.321774906215 5041.027503658754, 5040.037503658753 5069.311774906215, 4931.678225093785 "
+    "4960.952496341247, 4959.962496341247 4932.668225093785, 5068.321774906215 5041.027503658754))",
+    "POLYGON ((5020 4522.633284093581, 5020 4562.633284093581, 4980 4562.633284093581, 4980 4522.633284093581, "
+    "5020 4522.633284093581))")
+
+
+def _channel_scenario() -> Scenario:
+    """A generated case of the property test above (seed 8259): keep-outs 50 m wide leave narrow channels."""
+    from shapely import wkt
+
+    return _scenario(wkt.loads(_CHANNEL_TARGET), tuple(wkt.loads(w) for w in _CHANNEL_OBSTACLES), 50.0)
+
+
+def test_drops_a_usv_cannot_turn_at_are_moved_where_it_can(monkeypatch: pytest.MonkeyPatch) -> None:
+    """When the USV route finds no room to turn at a drop (squeezed against an obstacle), the walk is
+    run again with every drop a turning circle beyond the margin. The route is held to that rule here
+    (it refuses any tighter drop), so the plan exists only if the planner moved its drops."""
+    from gateway.planning import planner
+    from gateway.planning.usv_curves import UsvRouteError, clearance
+
+    sc = _channel_scenario()
+    room = sc.obstacle_margin_m + sc.usv_turn_radius_m
+    real = planner.plan_usv_route
+    refused = []
+
+    def strict_route(start: Any, drops: list[tuple[float, float]], *args: Any) -> Any:
+        tight = [d for d in drops if clearance(d, sc.obstacles) < room]
+        if tight:
+            refused.append(tight)
+            raise UsvRouteError(f"no room to smooth the USV's stop at {tight[0]}")
+        return real(start, drops, *args)
+
+    monkeypatch.setattr(planner, "plan_usv_route", strict_route)
+    plan = make_plan(sc, seed=8259, d_max=500.0)
+    assert refused  # the first walk did put drops there
+    assert plan.beacons and all(clearance((b.x, b.y), sc.obstacles) >= room for b in plan.beacons)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 14, not fixed: lanes clipped round a keep-out's corner near the target's slanted edge leave "
+    "930 m2 dark at (5457, 4842) (0.39 % of the free water, the bound is 0.2 %); found by the property "
+    "test above, the same with the code of the start of this session"))
+def test_generated_channel_case_leaves_no_water_dark() -> None:
+    sc = _channel_scenario()
+    plan = make_plan(sc, seed=8259, d_max=500.0)
+    free = free_area(sc.target, sc.obstacles, sc.obstacle_margin_m)
+    dark = free.difference(_swept(plan, sc.swath_each_side_m))
+    assert dark.area <= DARK_SHARE * free.area
