@@ -188,6 +188,9 @@ def test_a_far_fix_from_a_wide_prior_is_split_progressively_in_both_filters() ->
     accepted, _ = batched.update_usbl(slant, az, np.broadcast_to(beacon, (runs, 2)), np.full(runs, dz),
                                       np.ones(runs, bool), noise_scale=np.linspace(1.0, 3.0, runs))
     assert accepted.all()
+    # K S K^T written as K Pxz^T is symmetric only to round-off: the update symmetrises it, as
+    # NavFilter does, so every run's covariance is symmetric to the bit
+    np.testing.assert_array_equal(batched.p, np.swapaxes(batched.p, 1, 2))
     for k, f in enumerate(singles):
         assert f.update_usbl(float(slant[k]), float(az[k]), beacon, dz, float(np.linspace(1.0, 3.0, runs)[k])).accepted
     assert _worst(singles, batched) < 1e-9
