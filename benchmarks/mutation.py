@@ -61,6 +61,7 @@ TESTS: dict[str, list[str]] = {
                               "tests/unit/test_fusion_models.py", *_NAV_FUSION],
     "gateway/nav/batched.py": ["tests/unit/test_batched_filter.py"],
     "gateway/nav/error_segments.py": ["tests/unit/test_error_segments.py"],
+    "gateway/nav/pass_prediction.py": ["tests/unit/test_coverage_model.py"],
     "gateway/nav/prediction.py": ["tests/unit/test_prediction.py"],
     "gateway/nav/plausibility.py": ["tests/unit/test_plausibility.py"],
     "gateway/nav/sensor_time.py": ["tests/unit/test_sensor_time.py"],
@@ -108,14 +109,6 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/batched.py", 227, 20, "Constant: 1 -> 2"):
         "w = self.wc[1] -> self.wc[2]: the covariance weights of the 2n non-central sigma points are all "
         "np.full's 0.5 / (n + lambda) (only wc[0] is set apart), so wc[2] is wc[1] to the bit",
-    ("gateway/nav/error_segments.py", 156, 47, "Constant: 1e-12 -> 2e-12"):
-        "numpy's eig of a real matrix (LAPACK geev) gives real eigenvalues an imaginary part of exactly 0; "
-        "only a complex pair with |imag| between 1e-12 and 2e-12 of |lambda| would take the real path, and "
-        "that path drops an imaginary part that small: the same results to round-off",
-    ("gateway/nav/error_segments.py", 253, 58, "BinOp: // -> /"):
-        "-(-count // block) is ceil(count / block); np.arange of the float -(-count / block) has ceil(x) "
-        "elements too, 0.0, 1.0, ..., and np.power casts integer exponents to the base's float or complex "
-        "type anyway: the same table",
     ("gateway/evaluation/metrics.py", 176, 58, "Constant: 0 -> 1"):
         "calibration_success with no runs: np.zeros(1) instead of np.zeros(0) as the fixes gives a near matrix "
         "of one row, but np.add.at adds it at no index (run_of_fix is empty): the (0, m) result is the same",
@@ -129,8 +122,6 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/fusion.py", 680, 31, "Compare: > -> >="):
         "equivalent in practice: the run's chi-square spread equal to its quantile chi2.ppf(p, 2 (n - 1)) to "
         "the last bit",
-    ("gateway/nav/error_segments.py", 150, 11, "Compare: > -> >="):
-        "equivalent in practice: an eigenbasis condition number equal to MAX_EIGENBASIS_CONDITION to the last bit",
     ("protocols/mission.py", 432, 22, "Constant: 0 -> 1"):
         "MissionSender.__init__'s _count is never read before download() sets it to 0 again (and "
         "MISSION_COUNT to the vehicle's count): only the download handlers read it",

@@ -123,11 +123,11 @@ class SegmentPredictor:
             raise ValueError(f"start {start} is not a step of the path (0 to {self.n})")
         steps = max(min(steps, self.n - start), 0)
         m = self._steps
-        p, bias, radius = _run(m.heading, m.distance, m.noise, self._r_compass, self._use_compass,
+        p, last, bias, radius = _run(m.heading, m.distance, m.noise, self._r_compass, self._use_compass,
                                self._sigma_omega2, np.ascontiguousarray(state.p, dtype=np.float64),
                                float(state.bias[0]), float(state.bias[1]), state.steps_since_fix, start, steps,
                                keep_covariance)
-        return Segment(start, bias, radius, state, p[-1], p if keep_covariance else None, self)
+        return Segment(start, bias, radius, state, last, p if keep_covariance else None, self)
 
 
 _X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, models.SCALE, models.STATE_DIM
@@ -136,10 +136,10 @@ _X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, 
 @numba.njit(cache=True)
 def _run(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float, use_compass: bool,
          sigma_omega2: float, p0: FloatArray, bias_x: float, bias_y: float, since_fix: int, start: int,
-         steps: int, keep: bool) -> tuple[FloatArray, FloatArray, FloatArray]:  # pragma: no cover (compiled)
-    """``ErrorPropagator.step`` ``steps`` times from step ``start``: bias and radius after each, and the
-    covariance after each (``keep``) or after the last."""
-    p_out = np.empty((steps + 1 if keep else 1, _N, _N))
+         steps: int, keep: bool) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:  # pragma: no cover
+    """``ErrorPropagator.step`` ``steps`` times from step ``start``: the covariance after each (``keep``,
+    else none), the covariance after the last, and the bias and radius after each."""
+    p_out = np.empty((steps + 1 if keep else 0, _N, _N))
     bias = np.empty((steps + 1, 2))
     radius = np.empty(steps + 1)
     p = p0.copy()
@@ -147,7 +147,8 @@ def _run(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass
     q = np.empty((_N, _N))
     fp = np.empty((_N, _N))
     ph = np.empty(_N)
-    p_out[0] = p
+    if keep:
+        p_out[0] = p
     bias[0, 0], bias[0, 1] = bias_x, bias_y
     radius[0] = _radius(p, bias_x, bias_y)
     for i in range(steps):
@@ -166,9 +167,7 @@ def _run(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass
             p_out[i + 1] = p
         bias[i + 1, 0], bias[i + 1, 1] = bias_x, bias_y
         radius[i + 1] = _radius(p, bias_x, bias_y)
-    if not keep:
-        p_out[0] = p
-    return p_out, bias, radius
+    return p_out, p, bias, radius
 
 
 @numba.njit(cache=True)

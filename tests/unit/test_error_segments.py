@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -51,6 +52,22 @@ def test_compiled_run_equals_the_recursion_along_a_lawnmower(name: str) -> None:
     assert seg.radius == pytest.approx(radius, rel=1e-8)
     assert seg.state(n).p == pytest.approx(p_end, rel=1e-7, abs=1e-12)
     assert radius[-1] > 5.0 * radius[0]  # the error does grow: the comparison is not of constants
+    # the eq. 4 bias itself, each axis (the radius sees only its length)
+    reference = predict_error(path, params, p0)  # keeps every step's covariance, for the middle of the run
+    prop = ErrorPropagator(params, p0, path)
+    biases = [prop.bias]
+    for k in range(n):
+        prop.step(k)
+        biases.append(prop.bias)
+    assert seg.bias == pytest.approx(np.array(biases), rel=1e-8, abs=1e-12)
+    assert np.abs(seg.bias[-1]).min() > 0.0  # both axes carry a bias: a sign on either would show
+    # the state in the middle of a run (run again from its start) and at its end
+    assert seg.state(n // 3).p == pytest.approx(reference.covariance[n // 3], rel=1e-9, abs=1e-12)
+    assert seg.state(n).steps_since_fix == n
+    with pytest.raises(IndexError):
+        seg.state(n + 1)
+    with pytest.raises(dataclasses.FrozenInstanceError):  # a state handed out is not changed behind its back
+        seg.first.steps_since_fix = 3  # type: ignore[misc]
 
 
 def test_compiled_run_from_a_fix_with_cross_correlations() -> None:
