@@ -155,6 +155,19 @@ class FixOutcome:
     var_east: float  # the position variance towards the beacon (across the track)
 
 
+def _straight_tick(k: int, heading: float = 0.0, imu: bool = True, lock: bool = True) -> list[SensorFrame]:
+    """Tick ``k``'s frames on a straight run at SPEED: gyro and compass (``imu``), and the DVL every
+    other tick (``lock``: bottom lock and a valid velocity, else neither and no speed)."""
+    frames: list[SensorFrame] = []
+    if imu:
+        frames += [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
+                   ImuAttitude(heading=heading, roll=0.0, pitch=0.0, sample_count=k)]
+    if k % 2 == 0:
+        frames.append(DvlVelocity(vx=SPEED if lock else 0.0, vy=0.0, vz=0.0, bottom_lock=lock, velocity_valid=lock,
+                                  sample_count=k // 2))
+    return frames
+
+
 def _fix_by_fix(fixes: int, west: float = 0.0, sigma_xy0: float = 1.0, dead_reckoning_s: int = 0,
                 multipath: np.random.Generator | None = None, jump_s: float = 0.0,
                 bearing_errors: list[float] | None = None,
@@ -186,11 +199,7 @@ def _fix_by_fix(fixes: int, west: float = 0.0, sigma_xy0: float = 1.0, dead_reck
     accepted = 0
     for k in range((dead_reckoning_s + fixes) * TICKS_PER_S + 1):
         t = k / TICKS_PER_S
-        frames: list[SensorFrame] = [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
-                                     ImuAttitude(heading=heading, roll=0.0, pitch=0.0, sample_count=k)]
-        if k % 2 == 0:
-            frames.append(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
-                                      sample_count=k // 2))
+        frames = _straight_tick(k, heading)
         if k % TICKS_PER_S == 0:
             frames.append(Depth(depth=AUV_DEPTH, sample_count=k // TICKS_PER_S))
         closed = [state for frame in frames for state in fusion.on_frame(frame, t)]
@@ -293,12 +302,7 @@ def test_an_aligned_heading_is_converged_on_the_fifth_accepted_compass_update() 
     flags = []
     for k in range(10 * TICKS_PER_S + 1):
         t = k / TICKS_PER_S
-        frames: list[SensorFrame] = [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
-                                     ImuAttitude(heading=0.0, roll=0.0, pitch=0.0, sample_count=k)]
-        if k % 2 == 0:
-            frames.append(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
-                                      sample_count=k // 2))
-        for frame in frames:
+        for frame in _straight_tick(k):
             for s in fusion.on_frame(frame, t):
                 flags.append((s.time, Degraded.HEADING_RESET in fusion.degraded_reasons(),
                               math.degrees(math.sqrt(s.covariance[2, 2]))))
@@ -316,12 +320,7 @@ def test_a_second_dvl_gap_grows_the_along_track_variance_as_much_as_the_first() 
     for k in range(25 * TICKS_PER_S + 1):
         t = k / TICKS_PER_S
         lock = not (5.0 <= t < 10.0 or 15.0 <= t < 20.0)
-        frames: list[SensorFrame] = [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
-                                     ImuAttitude(heading=0.0, roll=0.0, pitch=0.0, sample_count=k)]
-        if k % 2 == 0:
-            frames.append(DvlVelocity(vx=SPEED if lock else 0.0, vy=0.0, vz=0.0, bottom_lock=lock,
-                                      velocity_valid=lock, sample_count=k // 2))
-        for frame in frames:
+        for frame in _straight_tick(k, lock=lock):
             for s in fusion.on_frame(frame, t):
                 p_xx[round(s.time)] = float(s.covariance[0, 0])
     first, second, good = p_xx[10] - p_xx[5], p_xx[20] - p_xx[15], p_xx[25] - p_xx[20]
@@ -348,12 +347,7 @@ def test_a_large_compass_innovation_restarts_the_count_to_convergence() -> None:
     for k in range(12 * TICKS_PER_S + 1):
         t = k / TICKS_PER_S
         heading = math.radians(10.0) if 3.0 <= t < 4.0 else 0.0  # the step ending at 4 s reads 10 deg
-        frames: list[SensorFrame] = [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
-                                     ImuAttitude(heading=heading, roll=0.0, pitch=0.0, sample_count=k)]
-        if k % 2 == 0:
-            frames.append(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
-                                      sample_count=k // 2))
-        for frame in frames:
+        for frame in _straight_tick(k, heading):
             for _ in fusion.on_frame(frame, t):
                 flags.append(Degraded.HEADING_RESET in fusion.degraded_reasons())
     assert fusion.counters["compass_rejected"] >= 1 and fusion.counters["heading_resets"] == 1
@@ -412,14 +406,7 @@ def test_after_the_gap_bound_fills_the_position_variance_grows_as_the_distance_r
     states = {}
     for k in range(8 * TICKS_PER_S + 1):
         t = k / TICKS_PER_S
-        frames: list[SensorFrame] = []
-        if t >= 5.8:
-            frames += [ImuRate(yaw_rate=0.0, pitch_rate=0.0, roll_rate=0.0, sample_count=k),
-                       ImuAttitude(heading=0.0, roll=0.0, pitch=0.0, sample_count=k)]
-        if k % 2 == 0:
-            frames.append(DvlVelocity(vx=SPEED, vy=0.0, vz=0.0, bottom_lock=True, velocity_valid=True,
-                                      sample_count=k // 2))
-        for frame in frames:
+        for frame in _straight_tick(k, imu=t >= 5.8):
             for s in fusion.on_frame(frame, t):
                 states[round(s.time)] = s
     full = PARAMS.imu_gap_s + math.sqrt(3.0) * math.radians(15.0) / PARAMS.max_yaw_rate_rad_s
