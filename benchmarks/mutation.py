@@ -106,6 +106,10 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/fusion.py", 621, 16, "BinOp: - -> +"):
         "dead branch: k is None only if no step of the compass run is in the history, but the run's last "
         "step is the one just closed, appended to the history before _after_compass runs",
+    ("gateway/nav/error_segments.py", 120, 89, "Constant: False -> True"):
+        "segment(keep_covariance=True) by default: every step's covariance is kept, so state(i) reads it "
+        "instead of running the i steps again from the run's start; the same recursion either way, so the same "
+        "numbers (it costs memory and time, which no unit test measures)",
     ("gateway/nav/batched.py", 227, 20, "Constant: 1 -> 2"):
         "w = self.wc[1] -> self.wc[2]: the covariance weights of the 2n non-central sigma points are all "
         "np.full's 0.5 / (n + lambda) (only wc[0] is set apart), so wc[2] is wc[1] to the bit",
