@@ -62,10 +62,13 @@ TESTS: dict[str, list[str]] = {
     "gateway/nav/batched.py": ["tests/unit/test_batched_filter.py"],
     "gateway/nav/error_segments.py": ["tests/unit/test_error_segments.py"],
     "gateway/nav/pass_prediction.py": ["tests/unit/test_coverage_model.py"],
-    "gateway/nav/prediction.py": ["tests/unit/test_prediction.py"],
+    # ErrorPropagator is the reference the compiled recursion is held to, eq. 4 has its own tests
+    "gateway/nav/prediction.py": ["tests/unit/test_prediction.py", "tests/unit/test_error_segments.py",
+                                  "tests/unit/test_prediction_eq4.py"],
     "gateway/nav/plausibility.py": ["tests/unit/test_plausibility.py"],
     "gateway/nav/sensor_time.py": ["tests/unit/test_sensor_time.py"],
-    "gateway/planning/lanes.py": ["tests/unit/test_lane_spacing.py", "tests/unit/test_planner.py"],
+    "gateway/planning/lanes.py": ["tests/unit/test_lane_spacing.py", "tests/unit/test_planner.py",
+                                  "tests/unit/test_route_length.py"],
     "gateway/evaluation/coverage.py": ["tests/unit/test_evaluation_metrics.py"],
     "gateway/evaluation/metrics.py": ["tests/unit/test_evaluation_metrics.py"],
 }

@@ -158,3 +158,30 @@ def test_predicted_95th_percentile_matches_the_simulated_sensors_within_20_perce
             chol = np.linalg.cholesky(predicted.covariance[k + 1][:2, :2])
             expected = np.percentile(np.hypot(*(unit @ chol.T + predicted.bias[k + 1]).T), 95)
             assert simulated == pytest.approx(expected, rel=0.2), (k, simulated, expected)
+
+
+def test_a_path_is_sampled_at_speed_times_step() -> None:
+    """2 m/s at 0.5 s steps: a pose every metre (the tests elsewhere step at 1 s, where speed * step_s
+    and speed / step_s agree)."""
+    path = sample_path(np.array([(0.0, 0.0), (10.0, 0.0)]), 2.0, 0.5)
+    assert len(path.xy) == 11
+    assert path.xy[:, 0] == pytest.approx(np.arange(11.0))
+    assert path.time == pytest.approx(0.5 * np.arange(11))
+
+
+def test_a_pass_resolves_the_heading_to_two_fixes_a_chord_apart() -> None:
+    """sqrt(2) sigma_fix / chord: fixes of 2 m sigma heard over the 2 sqrt(500^2 - 100^2) m chord."""
+    from gateway.nav.prediction import pass_heading_variance
+
+    chord = 2.0 * math.sqrt(500.0**2 - 100.0**2)
+    assert pass_heading_variance(np.diag([4.0, 1.0]), 500.0, 100.0) == pytest.approx(2.0 * 4.0 / chord**2, rel=1e-12)
+
+
+def test_the_eq4_radius_is_the_length_of_the_eq4_bias_from_the_launch() -> None:
+    from gateway.nav.prediction import eq4_bias, eq4_radius
+
+    path = lawnmower_10km()
+    bias = eq4_bias(path, 0.01)
+    radius = eq4_radius(path, 0.01)
+    assert radius == pytest.approx(np.hypot(bias[:, 0], bias[:, 1]), rel=1e-12)
+    assert radius[0] == 0.0 and len(radius) == len(path.xy) and radius[-1] > 1.0
