@@ -53,6 +53,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import numpy.typing as npt
 from scipy.stats import binom
@@ -65,9 +66,6 @@ from gateway.planning.transit import Point2
 # wide ones find beacons jittered about the lanes.
 PHASE_BINS = 32
 BAND_BINS = (1, 2, 4, 8)
-
-# Bounds the (samples x segments) distance matrix of one pass.
-_CHUNK_ELEMENTS = 2_000_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -284,16 +282,21 @@ def _wrap(phase: FloatArray) -> FloatArray:
     return np.mod(phase + 0.5, 1.0) - 0.5
 
 
+@numba.njit(cache=True)
 def _within(samples: FloatArray, a: FloatArray, v: FloatArray, tolerance: float) -> npt.NDArray[np.bool_]:
     """For each sample, whether some segment a + t v (0 <= t <= 1) is within ``tolerance``."""
-    covered = np.zeros(len(samples), dtype=bool)
-    len2 = (v * v).sum(axis=1)
-    chunk = max(1, _CHUNK_ELEMENTS // len(a))
-    for i in range(0, len(samples), chunk):
-        q = samples[i:i + chunk, None, :] - a[None, :, :]
-        t = np.clip((q * v).sum(axis=2) / len2, 0.0, 1.0)
-        r = q - t[:, :, None] * v
-        covered[i:i + chunk] = ((r * r).sum(axis=2) <= tolerance * tolerance).any(axis=1)
+    covered = np.zeros(len(samples), dtype=np.bool_)
+    tol2 = tolerance * tolerance
+    for i in range(len(samples)):
+        for k in range(len(a)):
+            qx = samples[i, 0] - a[k, 0]
+            qy = samples[i, 1] - a[k, 1]
+            t = min(max((qx * v[k, 0] + qy * v[k, 1]) / (v[k, 0] * v[k, 0] + v[k, 1] * v[k, 1]), 0.0), 1.0)
+            rx = qx - t * v[k, 0]
+            ry = qy - t * v[k, 1]
+            if rx * rx + ry * ry <= tol2:
+                covered[i] = True
+                break
     return covered
 
 

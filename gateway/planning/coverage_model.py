@@ -163,22 +163,44 @@ def coverage_geometry(route: list[tuple[float, float, str]], lanes: list[Lane], 
     n = normal[lane_of]
     step = np.clip(np.round((starts[lane_of] + along) / step_len).astype(np.int64), 0, n_steps)
 
+    # candidate lanes for a sample's ray by bounding boxes, in the sweep's frame where lanes and rays
+    # run along the axes and their boxes are thin (a superset: the exact test below decides)
+    c, s_ = math.cos(direction), math.sin(direction)
+    turn = np.array([[c, -s_], [s_, c]])  # row vectors times this: turned by -direction
+    ar, br = a @ turn, b @ turn
+    lane_tree = shapely.STRtree(shapely.box(np.minimum(ar[:, 0], br[:, 0]), np.minimum(ar[:, 1], br[:, 1]),
+                                            np.maximum(ar[:, 0], br[:, 0]), np.maximum(ar[:, 1], br[:, 1])))
+    reach = LOOK_ACROSS * spacing
+    pad = 1e-6 * max(spacing, 1.0)
+    pr = p @ turn
+
     def neighbour(sign: float) -> tuple[FloatArray, IntArray, FloatArray]:
         """Distance across to the nearest other lane on the ``sign * n`` side, that lane, where on it."""
         d = sign * n  # (S, 2) ray directions
+        tip = pr + reach * (d @ turn)
+        s, j = lane_tree.query(shapely.box(np.minimum(pr[:, 0], tip[:, 0]) - pad, np.minimum(pr[:, 1], tip[:, 1]) - pad,
+                                           np.maximum(pr[:, 0], tip[:, 0]) + pad, np.maximum(pr[:, 1], tip[:, 1]) + pad))
         # p + t d = a_j + lam v_j  ->  [d, -v_j] [t, lam]^T = a_j - p
-        det = d[:, None, 0] * (-v[None, :, 1]) - d[:, None, 1] * (-v[None, :, 0])
-        rx = a[None, :, 0] - p[:, None, 0]
-        ry = a[None, :, 1] - p[:, None, 1]
+        ds, vj = d[s], v[j]
+        det = ds[:, 0] * (-vj[:, 1]) - ds[:, 1] * (-vj[:, 0])
+        rx = a[j, 0] - p[s, 0]
+        ry = a[j, 1] - p[s, 1]
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = (rx * (-v[None, :, 1]) - ry * (-v[None, :, 0])) / det
-            lam = (d[:, None, 0] * ry - d[:, None, 1] * rx) / det
+            t = (rx * (-vj[:, 1]) - ry * (-vj[:, 0])) / det
+            lam = (ds[:, 0] * ry - ds[:, 1] * rx) / det
         ok = (np.abs(det) > 1e-9) & (lam >= 0.0) & (lam <= 1.0) & (t > _MIN_ACROSS * spacing) \
-            & (t <= LOOK_ACROSS * spacing) & (np.arange(len(lanes))[None, :] != lane_of[:, None])
-        t = np.where(ok, t, np.inf)
-        j = np.argmin(t, axis=1)
-        rows = np.arange(len(p))
-        return t[rows, j], j, lam[rows, j] * length[j]
+            & (t <= reach) & (j != lane_of[s])
+        s, j, t, lam = s[ok], j[ok], t[ok], lam[ok]
+        # per sample the nearest, ties to the lower lane index
+        order = np.lexsort((j, t, s))
+        first = order[np.r_[True, s[order][1:] != s[order][:-1]]] if order.size else order
+        gap = np.full(len(p), np.inf)
+        other = np.zeros(len(p), dtype=np.int64)
+        other_along = np.full(len(p), np.nan)
+        gap[s[first]] = t[first]
+        other[s[first]] = j[first]
+        other_along[s[first]] = lam[first] * length[j[first]]
+        return gap, other, other_along
 
     gap, other, other_along = neighbour(1.0)
     has = np.isfinite(gap)

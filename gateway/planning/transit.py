@@ -97,7 +97,7 @@ class Transits:
         points = shapely.points(np.asarray(ring_nodes).reshape(-1, 2))
         usable = np.ones(len(ring_nodes), dtype=bool)
         for k in self._inside:
-            usable &= ~shapely.intersects(points, k)
+            usable &= ~shapely.intersects(k, points)
         self.nodes: list[Point2] = [p for p, ok in zip(ring_nodes, usable.tolist(), strict=True) if ok]
         self._node_dist: npt.NDArray[np.float64] | None = None
         self._node_pred: npt.NDArray[np.int32] | None = None
@@ -129,7 +129,7 @@ class Transits:
             near = np.flatnonzero((lo[:, 0] <= x1) & (hi[:, 0] >= x0) & (lo[:, 1] <= y1) & (hi[:, 1] >= y0))
             if near.size:  # only segments whose box meets the keep-out's are tested exactly
                 lines = shapely.linestrings(np.stack([a[near], b[near]], axis=1))
-                clear[near] &= ~shapely.intersects(lines, k)
+                clear[near] &= ~shapely.intersects(k, lines)  # the prepared one first: GEOS uses it
         return clear
 
     def _finer(self) -> Transits | None:
