@@ -834,3 +834,51 @@ def test_a_refused_frame_is_rejected_not_lost() -> None:
     r = tl.observe(sensor.raw(1013), sensor.arrival(1013))  # 1012 never comes
     assert isinstance(r, Accepted) and r.lost == 1
     assert (tl.accepted, tl.rejected, tl.lost) == (11, 2, 1)
+
+
+def test_at_a_hull_vertex_the_supporting_slope_is_the_middle_of_its_two_edges() -> None:
+    """Slopes -1, -0.5 and 0 (exact in binary): inside an edge its slope, at each inner vertex the mean
+    of the edges either side (the last inner vertex too), beyond the ends the end edges'."""
+    from gateway.nav.sensor_time import _supporting_slope
+
+    hull = [(0.0, 0.0), (1.0, -1.0), (3.0, -2.0), (4.0, -2.0)]
+    assert _supporting_slope(hull, 2.0) == -0.5
+    assert _supporting_slope(hull, 1.0) == -0.75
+    assert _supporting_slope(hull, 3.0) == -0.25
+    assert _supporting_slope(hull, -1.0) == -1.0
+    assert _supporting_slope(hull, 5.0) == 0.0
+    assert _supporting_slope(hull[:3], 1.0) == -0.75  # three points: the one inner vertex
+
+
+def test_the_next_count_may_lead_by_one_sample_period_and_no_more() -> None:
+    """Estimate mode at 10 Hz, skew 0.1 s: the next count (last + 1) may lead its arrival by the skew
+    plus one sample period (0.1 s), a later count by the skew alone, and the next count half a second
+    ahead is from the future. The estimated offset is high by at most the jitter (5 ms)."""
+    sensor = Sensor(IMU, offset=500.0)
+    tl = SensorTimeline(IMU)
+    feed(tl, sensor, range(200))
+    after = tl.observe(sensor.raw(201), sensor.validity(201) + IMU.latency_s - 0.15)  # not the next count
+    assert isinstance(after, Rejected) and after.kind == "future"
+    ahead = tl.observe(sensor.raw(200), sensor.validity(200) + IMU.latency_s - 0.5)
+    assert isinstance(ahead, Rejected) and ahead.kind == "future"
+    r = tl.observe(sensor.raw(200), sensor.validity(200) + IMU.latency_s - 0.15)
+    assert isinstance(r, Accepted) and r.count == 200 and r.lost == 0
+
+
+@pytest.mark.parametrize(("spread", "resynced"), [(0.25, True), (0.25 + 2.0**-6, False)])
+def test_a_restart_whose_frames_spread_by_exactly_the_tolerance_is_consistent(spread: float,
+                                                                               resynced: bool) -> None:
+    """At 8 Hz every count time is exact in binary: a restarted sensor's 4 frames (counts 17..20) whose
+    arrival minus count time spreads by exactly resync_tolerance_s (0.25 s) resynchronise on the 4th;
+    a 64th of a second more and the 4th starts a new run instead."""
+    config = TimelineConfig(rate_hz=8.0, modulus=M16, resync_frames=4, resync_tolerance_s=0.25)
+    tl = SensorTimeline(config)
+    feed(tl, Sensor(config, offset=100.0), range(400))
+    arrivals = [200.0, 200.125, 200.25, 200.375 + spread]  # on time from 200 s, the last one late
+    results = [tl.observe(17 + j, a) for j, a in enumerate(arrivals)]
+    assert all(isinstance(r, Rejected) and r.kind == "order" for r in results[:3])
+    last = results[3]
+    assert isinstance(last, Accepted if resynced else Rejected), last
+    assert tl.resyncs == (1 if resynced else 0)
+    if isinstance(last, Accepted):
+        assert last.resynced and last.count == 20
