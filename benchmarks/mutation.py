@@ -61,7 +61,7 @@ TESTS: dict[str, list[str]] = {
                               "tests/unit/test_fusion_models.py", *_NAV_FUSION],
     "gateway/nav/batched.py": ["tests/unit/test_batched_filter.py"],
     "gateway/nav/error_segments.py": ["tests/unit/test_error_segments.py"],
-    "gateway/nav/pass_prediction.py": ["tests/unit/test_coverage_model.py"],
+    "gateway/nav/pass_prediction.py": ["tests/unit/test_pass_prediction.py", "tests/unit/test_coverage_model.py"],
     # ErrorPropagator is the reference the compiled recursion is held to, eq. 4 has its own tests
     "gateway/nav/prediction.py": ["tests/unit/test_prediction.py", "tests/unit/test_error_segments.py",
                                   "tests/unit/test_prediction_eq4.py"],
@@ -87,7 +87,7 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
        "Reader.integer, whose bounds are always closed, and ignores the flag"
        for line, column, name in ((106, 41, "heading_reset_after"), (107, 90, "converged_after"),
                                   (110, 43, "position_reset_after"), (111, 33, "nis_window"))},
-    ("gateway/nav/sensor_time.py", 674, 19, "Constant: True -> False"):
+    ("gateway/nav/sensor_time.py", 682, 19, "Constant: True -> False"):
         "_consistent with an empty run: False sends _reject to its 'start a new run' branch, which sets the "
         "run to [_Candidate(raw, raw or count, arrival)], the very candidate the 'consistent' branch would "
         "append to the empty run (and one frame never reaches resync_frames >= 2)",
@@ -113,6 +113,16 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "segment(keep_covariance=True) by default: every step's covariance is kept, so state(i) reads it "
         "instead of running the i steps again from the run's start; the same recursion either way, so the same "
         "numbers (it costs memory and time, which no unit test measures)",
+    ("gateway/nav/pass_prediction.py", 138, 7, "BoolOp: or -> and"):
+        "_heard_fixes with beacons but none heard: the early return is a shortcut, the general path with no "
+        "pose builds the same empty arrays (steps and dims int64 (0,), h (0, 2, 5), r (0, 2, 2) from "
+        "usbl_noise of empty arrays); 'or beacons is None' only narrows the type (poses is empty then too)",
+    ("gateway/nav/pass_prediction.py", 70, 18, "Constant: True -> False"):
+        "_Fixes is private and never assigned to after construction (nor hashed: it holds arrays), "
+        "so frozen=False changes nothing",
+    ("gateway/nav/pass_prediction.py", 175, 28, "Constant: 2 -> 3"):
+        "carried = np.zeros((_N, 3 * pairs)) for 2 * pairs: only columns 2 slot and 2 slot + 1 of a pair "
+        "slot < pairs are written or read, the extra pairs columns stay unused zeros",
     ("gateway/nav/batched.py", 227, 20, "Constant: 1 -> 2"):
         "w = self.wc[1] -> self.wc[2]: the covariance weights of the 2n non-central sigma points are all "
         "np.full's 0.5 / (n + lambda) (only wc[0] is set apart), so wc[2] is wc[1] to the bit",

@@ -1,0 +1,197 @@
+"""PassPredictor with beacons (issue 16): which beacon is heard where, and the fixes it gives, against a
+stepped numpy loop written here (the filter's measurement model differentiated numerically, eq. 9's noise,
+the Kalman update and the cross-covariance carried step by step)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gateway.nav import models, pass_prediction
+from gateway.nav.filter import FilterParams
+from gateway.nav.fusion import PASS_GAP_S
+from gateway.nav.pass_prediction import BeaconField, PassPredictor, heard_beacons
+from gateway.nav.prediction import ErrorPropagator, NominalPath, sample_path
+
+DZ, D_MAX = 30.0, 50.0  # horizontal reach 40 m: 40^2 + 30^2 = 50^2 exactly in floats
+P0 = np.diag([4.0, 9.0, math.radians(2.0) ** 2, math.radians(1.5) ** 2, 0.003**2])
+
+
+def _heard_by_hand(path: NominalPath, xy: np.ndarray, from_step: np.ndarray) -> np.ndarray:
+    """The rule written out: the nearest beacon in slant range within D_MAX, once on the seabed."""
+    heard = np.full(len(path.xy) - 1, -1)
+    for pose in range(1, len(path.xy)):
+        slant2 = [(path.xy[pose, 0] - bx) ** 2 + (path.xy[pose, 1] - by) ** 2 + DZ**2 for bx, by in xy]
+        near = [b for b in range(len(xy)) if slant2[b] <= D_MAX**2 and pose >= from_step[b]]
+        if near:
+            heard[pose - 1] = min(near, key=lambda b: slant2[b])
+    return heard
+
+
+def test_heard_beacons_by_hand_at_the_edge_of_range_and_from_the_drop() -> None:
+    """A line north at 1 m a step past A (100, 0) and C (160, 10): A is heard at exactly 50 m slant
+    (x = 60 and 140), C from x = 122 to 198, and where both are in range the nearer one."""
+    path = sample_path(np.array([(0.0, 0.0), (200.0, 0.0)]), 1.0, 1.0)  # pose k at x = k
+    xy = np.array([(100.0, 0.0), (160.0, 10.0)])
+    heard = heard_beacons(path, BeaconField(xy, DZ, np.zeros(2), D_MAX))
+    expected = np.full(200, -1)
+    expected[60 - 1:130] = 0  # (x - 100)^2 + 900 <= 2500; nearer than C while 120 x < 15700
+    expected[131 - 1:198] = 1  # (x - 160)^2 + 100 + 900 <= 2500 for 122 <= x <= 198
+    assert np.array_equal(heard, expected)
+    assert np.array_equal(heard, _heard_by_hand(path, xy, np.zeros(2)))
+    # the field's order does not matter
+    swapped = heard_beacons(path, BeaconField(xy[::-1].copy(), DZ, np.zeros(2), D_MAX))
+    assert np.array_equal(swapped, np.where(expected >= 0, 1 - expected, -1))
+    # C dropped at step 135: heard from pose 135 on, A until then (it is in range up to x = 140)
+    dropped = heard_beacons(path, BeaconField(xy, DZ, np.array([0.0, 135.0]), D_MAX))
+    expected[60 - 1:135 - 1] = 0
+    expected[135 - 1:198] = 1
+    assert np.array_equal(dropped, expected)
+    # a beacon on the seabed only after the path ends is never heard
+    never = heard_beacons(path, BeaconField(xy, DZ, np.full(2, 201.0), D_MAX))
+    assert np.all(never == -1)
+
+
+def _numerical_h(s: np.ndarray, beacon: np.ndarray) -> np.ndarray:
+    """d usbl_h / d state at ``s``, by central differences of the filter's own measurement model."""
+    h = np.zeros((2, models.STATE_DIM))
+    for j in range(models.STATE_DIM):
+        e = np.zeros(models.STATE_DIM)
+        e[j] = 1e-6
+        diff = models.usbl_h(s + e, beacon, DZ) - models.usbl_h(s - e, beacon, DZ)
+        diff[1] = models.wrap_angle(diff[1])
+        h[:, j] = diff / 2e-6
+    return h
+
+
+def _reference(path: NominalPath, params: FilterParams, field: BeaconField, steps: list[int],
+               pairs: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int, int, int]]]:
+    """The covariance at ``steps``, the cross-covariance of ``pairs`` and the fixes (pose, beacon, k, rows):
+    predict with the reference's F and Q, the compass's scalar update, then at a pose that hears a beacon
+    the update of ``[slant, azimuth]`` (the slant alone when steep) with eq. 9's R inflated for the k-th
+    fix of its pass. ``Cov(e_now, e_early)`` is carried by every step's ``(I - K h) F`` and every fix's
+    ``I - K H``."""
+    prop = ErrorPropagator(params, P0, path)
+    hc = np.zeros(models.STATE_DIM)
+    hc[models.THETA] = hc[models.BIAS] = 1.0
+    heard = _heard_by_hand(path, field.xy, field.from_step)
+    p = P0.copy()
+    at: dict[int, np.ndarray] = {0: p.copy()}
+    carried: dict[int, np.ndarray] = {}
+    cross = np.zeros((len(pairs), 2, 2))
+    last: dict[int, int] = {}
+    count: dict[int, int] = {}
+    fixes: list[tuple[int, int, int, int]] = []
+
+    def pairs_at(k: int) -> None:
+        for i, (early, _) in enumerate(pairs):
+            if early == k:
+                carried[i] = p[:, :2].copy()
+        for i, (_, late) in enumerate(pairs):
+            if late == k:
+                cross[i] = carried.pop(i)[:2]
+
+    pairs_at(0)
+    for k in range(len(path.u)):
+        f, q = prop._f[k], prop._q[k]
+        prior = f @ p @ f.T + q
+        gain = prior @ hc / (hc @ prior @ hc + params.sigma_compass**2)
+        a = (np.eye(models.STATE_DIM) - np.outer(gain, hc)) @ f
+        p = prior - np.outer(gain, hc @ prior)
+        for i in carried:
+            carried[i] = a @ carried[i]
+        pose, b = k + 1, int(heard[k])
+        if b >= 0:
+            count[b] = 1 if pose - last.get(b, -10**9) > PASS_GAP_S / params.step_s else count[b] + 1
+            last[b] = pose
+            s = np.array([*path.xy[pose], path.theta[pose], 0.0, 0.0])
+            z = models.usbl_h(s, field.xy[b], DZ)
+            slant, azimuth = z[0], z[1]
+            r = models.usbl_noise(np.asarray(slant), np.asarray(azimuth), DZ, params.usbl)
+            r = r * models.pass_inflation(count[b], params.usbl.random_to_constant)
+            h = _numerical_h(s, field.xy[b])
+            rows = 2 if models.bearing_usable(slant, DZ, params.max_bearing_elevation_rad) else 1
+            h, r = h[:rows], r[:rows, :rows]
+            kalman = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
+            update = np.eye(models.STATE_DIM) - kalman @ h
+            p = update @ p
+            p = 0.5 * (p + p.T)
+            for i in carried:
+                carried[i] = update @ carried[i]
+            fixes.append((pose, b, count[b], rows))
+        at[pose] = p.copy()
+        pairs_at(pose)
+    return np.array([at[k][:2, :2] for k in steps]), cross, fixes
+
+
+def _lanes() -> tuple[NominalPath, FilterParams, BeaconField]:
+    """Two lanes 20 m apart, out along 30 deg then back, 1 m a step at 2 s steps (PASS_GAP_S is 60 steps).
+
+    Along the lanes' frame (rotated by 30 deg so that no heading is a multiple of 90 deg, where an
+    azimuth of the wrong sign would give the same noise): B (250, 10) is heard on both lanes with 44
+    steps of silence around the turn (one pass); A (160, 10) with 224 steps between (a new pass: more
+    than 60 steps, though fewer than 240). Both pass within 10 m, steeper than 60 deg: those fixes are
+    ranges alone."""
+    c, s = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+    rotate = np.array([[c, -s], [s, c]])
+    lanes = np.array([(0.0, 0.0), (300.0, 0.0), (300.0, 20.0), (0.0, 20.0)])
+    path = sample_path(lanes @ rotate.T, 0.5, 2.0)
+    params = FilterParams(step_s=2.0)
+    field = BeaconField(np.array([(160.0, 10.0), (250.0, 10.0)]) @ rotate.T, DZ, np.zeros(2), D_MAX)
+    return path, params, field
+
+
+def test_fixes_along_two_lanes_match_a_stepped_reference() -> None:
+    """The covariance at every step and the cross-covariance of passes across fixes, against
+    ``_reference``: a fix taken at its pose with its own beacon's geometry and noise, the k-th of
+    its pass inflated, a pass restarted after PASS_GAP_S of silence."""
+    path, params, field = _lanes()
+    n = len(path.u)
+    steps = list(range(n + 1))
+    # unsorted, sharing steps, within a pass, across a pass, from the start to the end, a step with itself
+    pairs = [(300, 450), (0, n), (170, 170), (150, 190), (100, 400), (190, 350), (350, 600), (170, 480)]
+    ref_position, ref_cross, fixes = _reference(path, params, field, steps, pairs)
+    # the case is what the docstring says: both kinds of fix, a pass continued and one restarted
+    assert {rows for *_, rows in fixes} == {1, 2}
+    first_of_pass = [(pose, b) for pose, b, k, _ in fixes if k == 1]
+    assert [b for _, b in first_of_pass] == [0, 1, 0]
+    assert max(k for _, b, k, _ in fixes if b == 1) > 100  # B's 44 silent steps did not restart it
+
+    out = PassPredictor(path, params, P0, steps[::-1], pairs).covariances(field)
+    scale = np.max(np.abs(ref_position))
+    assert np.allclose(out.position[::-1], ref_position, rtol=1e-6, atol=1e-9 * scale)
+    assert np.allclose(out.cross, ref_cross, rtol=1e-6, atol=1e-9 * scale)
+    # and the fixes matter: the same predictor without beacons drifts far more
+    free = PassPredictor(path, params, P0, [n], []).covariances()
+    assert free.position[0][1, 1] > 4.0 * out.position[0][1, 1]
+
+
+def test_a_fix_leaves_the_covariance_symmetric_to_the_bit() -> None:
+    """``_fuse`` symmetrises every pair of its update: at a pose with a fix (read before the next
+    predict) the position block is exactly symmetric, so no consumer sees two different x-y terms."""
+    path, params, field = _lanes()
+    fix_poses = np.flatnonzero(heard_beacons(path, field) >= 0) + 1
+    out = PassPredictor(path, params, P0, fix_poses, []).covariances(field)
+    assert np.all(out.position[:, 0, 1] == out.position[:, 1, 0])
+
+
+def test_the_compiled_kernels_agree_with_themselves_run_as_python(monkeypatch: pytest.MonkeyPatch) -> None:
+    """numba does not check indices: a loop that reads one element past an array's end reads whatever
+    memory follows (and may take it for a fix or a pair's step). Run as Python, where numpy checks every
+    index, the kernels must give what the compiled ones give."""
+    path, params, field = _lanes()
+    n = len(path.u)
+    steps = [0, 170, 300, n]
+    pairs = [(150, 190), (0, 300), (170, 170)]  # the last ends before the path does: its loop reads on
+    compiled = PassPredictor(path, params, P0, steps, pairs).covariances(field)
+    compiled_free = PassPredictor(path, params, P0, steps, pairs).covariances()
+    for name in ("_recursion", "_fuse", "_fix_of_pass", "_nearest_heard"):
+        monkeypatch.setattr(pass_prediction, name, getattr(pass_prediction, name).py_func)
+    python = PassPredictor(path, params, P0, steps, pairs).covariances(field)
+    python_free = PassPredictor(path, params, P0, steps, pairs).covariances()
+    assert np.allclose(python.position, compiled.position, rtol=1e-12, atol=0.0)
+    assert np.allclose(python.cross, compiled.cross, rtol=1e-12, atol=0.0)
+    assert np.allclose(python_free.position, compiled_free.position, rtol=1e-12, atol=0.0)
+    assert np.allclose(python_free.cross, compiled_free.cross, rtol=1e-12, atol=0.0)
