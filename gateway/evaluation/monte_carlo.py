@@ -82,6 +82,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -399,7 +400,7 @@ def simulate(plan: Plan, method: str, runs: int, seed: int = 0, *, time_cap: flo
     return MonteCarloResult(
         method=method, d_max_m=plan.d_max_m, seed=seed, step_s=dt, truth=truth, estimate=estimate,
         sonar_on=sonar, finish_step=finish, beacons=beacons, fixes=receiver.fixes(), grid=grid, counts=counts,
-        cholesky_recoveries=int(filt.cholesky_recoveries) + receiver.cholesky_recoveries,
+        cholesky_recoveries=int(filt.cholesky_recoveries),
         wall_s=time.perf_counter() - started, in_range_max=receiver.in_range_max,
         in_range_total=receiver.in_range_total)
 
@@ -455,6 +456,7 @@ class _Receiver:
         self.dt = params.step_s
         self.depth_sigma = depth_sigma
         self.dz = beacons.depth - plan.auv_depth_m
+        self.bx, self.by = np.ascontiguousarray(beacons.xy[:, 0]), np.ascontiguousarray(beacons.xy[:, 1])
         # eq. 9's constant part: one draw per run and beacon, as sim_vehicle's receiver keys it by beacon
         self.constant = np.random.default_rng(np.random.SeedSequence([seed, _USBL_CONSTANT])).standard_normal(
             (runs, beacons.count, 3))
@@ -462,8 +464,6 @@ class _Receiver:
         self.pass_count = np.zeros((runs, beacons.count))
         self.last_heard = np.full((runs, beacons.count), -math.inf)
         self._parts: list[_FixPart] = []
-        self._subsets: dict[int, BatchedNavFilter] = {}
-        self.cholesky_recoveries = 0  # in the subsets' filters
         self.in_range_max = 0  # most beacons in range of one run at one pose
         self.in_range_total = 0  # beacons in range summed over runs and poses (heard or not)
 
@@ -478,25 +478,18 @@ class _Receiver:
         on_seabed = b.deployed_s <= pose * self.dt
         if not on_seabed.any():
             return
-        # only beacons within range of the box around every run's position can be heard
-        gap_x = np.maximum(np.maximum(x.min() - b.xy[:, 0], b.xy[:, 0] - x.max()), 0.0)
-        gap_y = np.maximum(np.maximum(y.min() - b.xy[:, 1], b.xy[:, 1] - y.max()), 0.0)
-        deployed = np.flatnonzero(on_seabed & (gap_x * gap_x + gap_y * gap_y + self.dz**2 <= self.d_max2))
-        if not deployed.size:
-            return
-        dx = b.xy[deployed, 0] - x[:, None]
-        dy = b.xy[deployed, 1] - y[:, None]
-        slant2 = dx * dx + dy * dy + self.dz[deployed] ** 2
-        in_range = (slant2 <= self.d_max2) & active[:, None]
-        per_run = in_range.sum(axis=1)
+        runs = len(x)
+        per_run, choice = np.empty(runs, dtype=np.int64), np.empty(runs, dtype=np.int64)
+        dx, dy, slant2 = np.empty(runs), np.empty(runs), np.empty(runs)
+        _first_arrivals(np.ascontiguousarray(x), np.ascontiguousarray(y), np.ascontiguousarray(active), self.bx,
+                        self.by, self.dz, on_seabed, self.d_max2, per_run, choice, dx, dy, slant2)
         self.in_range_max = max(self.in_range_max, int(per_run.max()))
         self.in_range_total += int(per_run.sum())
         who = np.flatnonzero(per_run)
         if not who.size:
             return
-        c = np.argmin(np.where(in_range[who], slant2[who], np.inf), axis=1)  # the first arrival
-        self._fuse(filt, pose, who, deployed[c], dx[who, c], dy[who, c], np.sqrt(slant2[who, c]),
-                   heading[who], progress_s[who])
+        self._fuse(filt, pose, who, choice[who], dx[who], dy[who], np.sqrt(slant2[who]), heading[who],
+                   progress_s[who])
 
     def _fuse(self, filt: RunsFilter, pose: int, who: IntArray, j: IntArray, dx: FloatArray, dy: FloatArray,
               slant: FloatArray, heading: FloatArray, progress_s: FloatArray) -> None:
@@ -519,10 +512,16 @@ class _Receiver:
         dz_read = self.dz[j] - self.depth_sigma * noise[:, 3]  # the depth gauge's error
         scale = models.pass_inflation(count, u.random_to_constant)
         beacon_xy = self.beacons.xy[j]
-        # A pass's first fix may take up to eight progressive steps, and an update
+        # Compiled, every run's update is its own: one call for all.
+        accepted = None
+        if isinstance(filt, BatchedNavFilter):
+            accepted = filt.try_update_usbl_runs(who, slant_read, azimuth, beacon_xy, dz_read, scale)
+        # A pass's first fix may take up to eight progressive steps, and an update in numpy
         # repeats them for every run it carries: first fixes go in an update of their own.
         fresh_count = int(np.count_nonzero(fresh))
-        if fresh_count in (0, len(who)):  # one group: no copies
+        if accepted is not None:
+            pass
+        elif fresh_count in (0, len(who)):  # one group: no copies
             accepted = self._update(filt, who, slant_read, azimuth, beacon_xy, dz_read, scale)
         else:
             accepted = np.zeros(len(who), dtype=bool)
@@ -538,34 +537,22 @@ class _Receiver:
 
         A batched filter costs per run it carries, fix or not (and a pass's
         first fix repeats the update up to eight times), while a beacon is
-        usually heard by a share of the runs: those are fused in a filter of
-        their own, one kept per subset size, and copied back.
+        usually heard by a share of the runs: ``BatchedNavFilter`` updates
+        those alone (``update_usbl_runs``).
         """
+        if isinstance(filt, BatchedNavFilter):
+            return filt.update_usbl_runs(who, slant, azimuth, beacon_xy, dz, noise_scale)
         runs = len(filt.x)
         if len(who) == runs:  # every run: ``who`` is 0..runs-1 (np.flatnonzero's order)
             accepted, _ = filt.update_usbl(slant, azimuth, beacon_xy, dz, np.ones(runs, dtype=bool), noise_scale)
             return np.asarray(accepted)
-        if not isinstance(filt, BatchedNavFilter):
-            mask = np.zeros(runs, dtype=bool)
-            mask[who] = True
-            full = [np.ones(runs), np.zeros(runs), np.zeros((runs, 2)), np.ones(runs), np.ones(runs)]
-            for array, mine in zip(full, (slant, azimuth, beacon_xy, dz, noise_scale), strict=True):
-                array[who] = mine
-            accepted, _ = filt.update_usbl(full[0], full[1], full[2], full[3], mask, full[4])
-            return np.asarray(accepted[who])
-        x, p = filt.x, filt.p
-        sub = self._subsets.get(len(who))
-        if sub is None:
-            sub = self._subsets[len(who)] = BatchedNavFilter(x[who], p[who], filt.params)
-        else:
-            sub.x, sub.p = x[who], p[who]
-        before = sub.cholesky_recoveries
-        accepted, _ = sub.update_usbl(slant, azimuth, beacon_xy, dz, np.ones(len(who), dtype=bool), noise_scale)
-        self.cholesky_recoveries += sub.cholesky_recoveries - before
-        x_all, p_all = x.copy(), p.copy()
-        x_all[who], p_all[who] = sub.x, sub.p
-        filt.x, filt.p = x_all, p_all
-        return np.asarray(accepted)
+        mask = np.zeros(runs, dtype=bool)
+        mask[who] = True
+        full = [np.ones(runs), np.zeros(runs), np.zeros((runs, 2)), np.ones(runs), np.ones(runs)]
+        for array, mine in zip(full, (slant, azimuth, beacon_xy, dz, noise_scale), strict=True):
+            array[who] = mine
+        accepted, _ = filt.update_usbl(full[0], full[1], full[2], full[3], mask, full[4])
+        return np.asarray(accepted[who])
 
     def fixes(self) -> Fixes:
         parts = self._parts
@@ -576,6 +563,30 @@ class _Receiver:
 
         return Fixes(np.repeat(np.array([part[0] for part in parts], dtype=np.int64), sizes),
                      joined(1, np.int64), joined(2, np.int64), joined(3, np.bool_), joined(4, np.float64))
+
+
+@numba.njit(cache=True)
+def _first_arrivals(x: FloatArray, y: FloatArray, active: BoolArray, bx: FloatArray, by: FloatArray, dz: FloatArray,
+                    on_seabed: BoolArray, d_max2: float, count: IntArray, choice: IntArray, dx: FloatArray,
+                    dy: FloatArray, slant2: FloatArray) -> None:  # pragma: no cover
+    """Per run: the beacons on the seabed in slant range of its true pose (``count``), and the nearest
+    (``choice``, its offsets and squared slant), the first on a tie (``argmin``'s).
+
+    Compiled: the runs x beacons of a 40-beacon mission, masked, sorted and counted in numpy,
+    cost more than the filter's update of the fixes they give."""
+    for r in range(x.shape[0]):
+        n, best, pick, best_dx, best_dy = 0, math.inf, -1, 0.0, 0.0
+        if active[r]:
+            for b in range(bx.shape[0]):
+                if not on_seabed[b]:
+                    continue
+                ddx, ddy = bx[b] - x[r], by[b] - y[r]
+                s2 = ddx * ddx + ddy * ddy + dz[b] * dz[b]
+                if s2 <= d_max2:
+                    n += 1
+                    if s2 < best:
+                        best, pick, best_dx, best_dy = s2, b, ddx, ddy
+        count[r], choice[r], dx[r], dy[r], slant2[r] = n, pick, best_dx, best_dy, best
 
 
 # -- metrics per (method, d_max) ------------------------------------------------------------------

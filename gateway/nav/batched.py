@@ -17,6 +17,11 @@ predictions. The motion maps the bias and scale linearly: their covariances
 with each other follow from ``P`` in closed form (the symmetric points, with
 weights summing to one, reproduce ``P`` exactly), and with the rest from the
 differences of the paired points.
+
+The same maths runs compiled (``batched_kernels``, one loop over runs; numpy
+dispatch cost more than the arithmetic) unless ``compiled=False``: the numpy
+form stays as the reference the kernels are held to, and as the path that
+repairs a covariance that is not positive definite.
 """
 
 from __future__ import annotations
@@ -24,7 +29,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+import numpy.typing as npt
 
+from gateway.nav import batched_kernels as kernels
 from gateway.nav import models
 from gateway.nav.filter import FilterParams, nearest_positive_definite
 from gateway.nav.models import BIAS, SCALE, STATE_DIM, THETA, FloatArray, X, Y
@@ -38,8 +45,9 @@ _DISTINCT = 1 + 2 * _MOVING
 
 
 class BatchedNavFilter:
-    def __init__(self, x0: FloatArray, p0: FloatArray, params: FilterParams) -> None:
+    def __init__(self, x0: FloatArray, p0: FloatArray, params: FilterParams, compiled: bool = True) -> None:
         self.params = params
+        self.compiled = compiled
         self.x = x0
         self.p = p0
         n = STATE_DIM
@@ -59,6 +67,9 @@ class BatchedNavFilter:
         self._gate = {d: float(chi2.ppf(params.gate_probability, d)) for d in (1, 2)}
         self.cholesky_recoveries = 0
         self._lower = np.zeros((n, n, self.runs))  # the factor's buffer; its upper triangle stays zero
+        u = params.usbl
+        self._usbl_constants = np.array([u.sound_speed, u.rel_sound_speed_error, u.timing_error_s,
+                                         u.rel_phase_error, u.random_to_constant, u.angle_floor_rad])
 
     @property
     def x(self) -> FloatArray:
@@ -159,6 +170,22 @@ class BatchedNavFilter:
         if dt <= 0.0:
             return
         u = np.asarray(u, dtype=np.float64)
+        if self.compiled:
+            prm = self.params
+            decay = prm.decay(dt)
+            inputs = np.broadcast_to(u, (self.runs, 2))
+            scale = np.ascontiguousarray(np.broadcast_to(np.asarray(input_scale, dtype=np.float64), (self.runs,)))
+            x_new, p_new = np.empty_like(self._x), np.empty_like(self._p)
+            if kernels.predict(self._x, self._p, np.ascontiguousarray(inputs[:, 0]),
+                               np.ascontiguousarray(inputs[:, 1]), scale, self.wm, self.wc, self._root_scale,
+                               decay, dt / prm.step_s, prm.sigma_d, prm.sigma_omega,
+                               prm.sigma_compass_bias**2 * (1.0 - decay**2), x_new, p_new):
+                self._x, self._p = x_new, p_new
+                return
+        self._predict(u, dt, input_scale)
+
+    def _predict(self, u: FloatArray, dt: float, input_scale: FloatArray | float) -> None:
+        """The numpy form of ``predict`` (``dt`` positive)."""
         x, p = self._x, self._p
         decay = self.params.decay(dt)
         turned = x[THETA] + u[..., 1]
@@ -248,6 +275,15 @@ class BatchedNavFilter:
         the cost: no factorisation, no sigma points.
         """
         mask = np.ones(self.runs, bool) if mask is None else mask
+        if self.compiled:  # into copies: ``x`` and ``p`` handed out views of the store
+            x_new, p_new = self._x.copy(), self._p.copy()
+            accepted, d2 = np.empty(self.runs, dtype=bool), np.empty(self.runs)
+            kernels.update_compass(x_new, p_new, np.ascontiguousarray(np.broadcast_to(heading, (self.runs,)),
+                                                                       dtype=np.float64),
+                                   np.ascontiguousarray(np.broadcast_to(mask, (self.runs,))),
+                                   self.params.sigma_compass**2, self._gate[1], accepted, d2)
+            self._x, self._p = x_new, p_new
+            return accepted, d2
         x, p = self._x, self._p
         ph = p[:, THETA] + p[:, BIAS]  # P h^T, h = [0, 0, 1, 1, 0]
         s = ph[THETA] + ph[BIAS] + self.params.sigma_compass**2
@@ -319,6 +355,66 @@ class BatchedNavFilter:
 
     def update_usbl(self, slant: FloatArray, azimuth: FloatArray, beacon_xy: FloatArray, dz: FloatArray,
                     mask: BoolArray, noise_scale: FloatArray | float = 1.0) -> tuple[BoolArray, FloatArray]:
+        if self.compiled:
+            done = self._update_usbl_compiled(np.arange(self.runs), mask, slant, azimuth, beacon_xy, dz, noise_scale)
+            if done is not None:
+                return done
+        return self._update_usbl(slant, azimuth, beacon_xy, dz, mask, noise_scale)
+
+    def update_usbl_runs(self, who: npt.NDArray[np.int64], slant: FloatArray, azimuth: FloatArray,
+                         beacon_xy: FloatArray, dz: FloatArray, noise_scale: FloatArray) -> BoolArray:
+        """``update_usbl`` of runs ``who`` alone (the other arguments are theirs); returns their acceptance.
+
+        The same as ``update_usbl`` on a filter of those runs (a covariance repair,
+        which spans the filter's runs, spans ``who``), at no cost for the others.
+        """
+        accepted = self.try_update_usbl_runs(who, slant, azimuth, beacon_xy, dz, noise_scale)
+        if accepted is not None:
+            return accepted
+        every = np.ones(len(who), dtype=bool)
+        sub = BatchedNavFilter(self.x[who], self.p[who], self.params, compiled=False)
+        accepted, _ = sub.update_usbl(slant, azimuth, beacon_xy, dz, every, noise_scale)
+        self.cholesky_recoveries += sub.cholesky_recoveries
+        x_all, p_all = self._x.copy(), self._p.copy()
+        x_all[:, who], p_all[..., who] = sub._x, sub._p
+        self._x, self._p = x_all, p_all
+        return accepted
+
+    def try_update_usbl_runs(self, who: npt.NDArray[np.int64], slant: FloatArray, azimuth: FloatArray,
+                             beacon_xy: FloatArray, dz: FloatArray, noise_scale: FloatArray) -> BoolArray | None:
+        """``update_usbl_runs`` compiled, or None (the state untouched) if a covariance needs repair or
+        the filter is not compiled: the repair spans its batch, which the caller chooses."""
+        if not self.compiled:
+            return None
+        done = self._update_usbl_compiled(np.asarray(who, dtype=np.int64), np.ones(len(who), dtype=bool), slant,
+                                          azimuth, beacon_xy, dz, noise_scale)
+        return None if done is None else done[0]
+
+    def _update_usbl_compiled(self, who: npt.NDArray[np.int64], mask: BoolArray, slant: FloatArray,
+                              azimuth: FloatArray, beacon_xy: FloatArray, dz: FloatArray,
+                              noise_scale: FloatArray | float) -> tuple[BoolArray, FloatArray] | None:
+        """The kernel's update of runs ``who``, or None (the state untouched) if a covariance needs repair."""
+        n = len(who)
+
+        def each(a: FloatArray | float, *shape: int) -> FloatArray:
+            a = np.asarray(a, dtype=np.float64)
+            return np.ascontiguousarray(a if a.shape == (n, *shape) else np.broadcast_to(a, (n, *shape)))
+
+        x_new, p_new = self._x.copy(), self._p.copy()
+        accepted, d2 = np.zeros(n, dtype=bool), np.zeros(n)
+        prm = self.params
+        if not kernels.update_usbl(x_new, p_new, who, np.ascontiguousarray(np.broadcast_to(mask, (n,)), dtype=bool),
+                                   each(slant), each(azimuth), each(beacon_xy, 2), each(dz), each(noise_scale),
+                                   self._usbl_constants, prm.max_bearing_elevation_rad, prm.polar_min_sigmas,
+                                   self._gate[1], self._gate[2], self._wm_fix, self._wc_fix, self._root_scale,
+                                   accepted, d2):
+            return None
+        self._x, self._p = x_new, p_new
+        return accepted, d2
+
+    def _update_usbl(self, slant: FloatArray, azimuth: FloatArray, beacon_xy: FloatArray, dz: FloatArray,
+                     mask: BoolArray, noise_scale: FloatArray | float) -> tuple[BoolArray, FloatArray]:
+        """The numpy form of ``update_usbl``."""
         slant, azimuth = np.asarray(slant, dtype=np.float64), np.asarray(azimuth, dtype=np.float64)
         z = np.stack(np.broadcast_arrays(slant, azimuth), axis=-1)
         bxy = np.asarray(beacon_xy, dtype=np.float64)
