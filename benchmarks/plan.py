@@ -16,8 +16,8 @@ Cases (each planned `repeats` times, the median time reported):
   beacons, tens of seconds).
 
 Per case: planning time, AUV route length and the lanes' share of it, the
-share of the free water (target less keep-outs) the swept legs cover with
-the sonar's swath (shapely), metres of route inside an obstacle, beacons,
+share of the free water (target less keep-outs) the swept chains cover with
+the sonar's swath turning at their joints (shapely), metres of route inside an obstacle, beacons,
 USV route length, concealment. The no-fix error curve is also timed the
 reference way, a filter step at a time in numpy (`ErrorPropagator`), on the
 same path: `error_walk_speedup` is that time over the compiled recursion's
@@ -67,7 +67,9 @@ def figures(plan: Plan, scenario: Scenario, seconds: float) -> dict[str, Any]:
     usv = [(w.x, w.y) for w in plan.usv_route]
     legs = [((a.x, a.y), (b.x, b.y)) for a, b in plan.swept_legs()]
     free = free_area(scenario.target, scenario.obstacles, scenario.obstacle_margin_m)
-    swept = unary_union([LineString(leg).buffer(scenario.swath_each_side_m, cap_style="flat") for leg in legs])
+    # the sonar on through a chain's turns: its swath turns with it (round joins)
+    swept = unary_union([LineString(chain).buffer(scenario.swath_each_side_m, cap_style="flat", join_style="round")
+                         for chain in plan.swept_chains()])
     route = LineString([(w.x, w.y) for w in plan.auv_route])
     return {
         "plan_time_s": round(seconds, 3),

@@ -158,6 +158,21 @@ class Plan:
         """The legs of the AUV route with the sonar sweeping (lanes and contour passes)."""
         return [(a, b) for a, b in itertools.pairwise(self.auv_route) if is_swept(a.kind, b.kind)]
 
+    def swept_chains(self) -> list[list[tuple[float, float]]]:
+        """The swept legs joined where one ends as the next begins: each chain (a lane, or a contour
+        pass round a keep-out) is flown with the sonar on through its turns, so its swath turns with it
+        (the ping lines fan round the outside of a corner, as the coverage painting counts them)."""
+        chains: list[list[tuple[float, float]]] = []
+        last = -2  # the leg that ended the last chain
+        for i, (a, b) in enumerate(itertools.pairwise(self.auv_route)):
+            if not is_swept(a.kind, b.kind):
+                continue
+            if i != last + 1:
+                chains.append([(a.x, a.y)])
+            chains[-1].append((b.x, b.y))
+            last = i
+        return chains
+
     @property
     def duration_s(self) -> float:
         return self.auv_start_delay_s + self.path_length_m / self.auv_speed_mps
