@@ -215,7 +215,7 @@ def update_compass(x: FloatArray, p: FloatArray, heading: FloatArray, mask: Bool
                 p[i, j, r] = p[i, j, r] - ph[i] * ph[j] * rs
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _measure(x: FloatArray, p: FloatArray, low: FloatArray, root_scale: float, form: int, bx: float, by: float,
              dz: float, theta_ref: float, ref0: float, ref1: float, wm_fix: FloatArray, wc_fix: FloatArray,
              h: FloatArray, zp: FloatArray, dzs: FloatArray, cov: FloatArray,
@@ -274,7 +274,7 @@ def _measure(x: FloatArray, p: FloatArray, low: FloatArray, root_scale: float, f
     return True
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _inverse(s: FloatArray, m: int, inv: FloatArray) -> None:  # pragma: no cover
     """``batched._inverse`` of one 1x1 or 2x2 matrix."""
     if m == 1:
@@ -287,7 +287,7 @@ def _inverse(s: FloatArray, m: int, inv: FloatArray) -> None:  # pragma: no cove
     inv[1, 0] = s[1, 0] * -rdet
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _innovation(z: FloatArray, zp: FloatArray, form: int, v: FloatArray) -> None:  # pragma: no cover
     v[0] = z[0] - zp[0]
     v[1] = z[1] - zp[1]
@@ -295,7 +295,7 @@ def _innovation(z: FloatArray, zp: FloatArray, form: int, v: FloatArray) -> None
         v[1] = _wrap(v[1])
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _quadratic(inv: FloatArray, v: FloatArray, m: int) -> float:  # pragma: no cover
     if m == 1:
         return float(v[0] * inv[0, 0] * v[0])

@@ -11,9 +11,14 @@ import pytest
 from gateway.nav import models
 from gateway.nav.batched import BatchedNavFilter
 from gateway.nav.filter import FilterParams, NavFilter
+from gateway.nav.models import FloatArray
+
+# every test of the filter runs on the compiled kernels and on the numpy form they are held to
+BOTH_FORMS = pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
 
 
-def test_batched_filter_equals_filterpy_step_by_step() -> None:
+@BOTH_FORMS
+def test_batched_filter_equals_filterpy_step_by_step(compiled: bool) -> None:
     rng = np.random.default_rng(11)
     params = FilterParams()
     runs = 6
@@ -21,7 +26,7 @@ def test_batched_filter_equals_filterpy_step_by_step() -> None:
                           rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
     p0 = np.diag([4.0, 4.0, math.radians(10) ** 2, params.sigma_compass_bias**2, params.sigma_scale**2])
     singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
-    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params, compiled=compiled)
     beacon = np.array([150.0, 40.0])
     dz = 30.0
     worst = 0.0
@@ -60,12 +65,13 @@ def test_batched_filter_equals_filterpy_step_by_step() -> None:
     assert batched.cholesky_recoveries == 0 and not any(f.cholesky_recoveries for f in singles)
 
 
-def test_gate_rejects_a_50_m_outlier_in_every_run() -> None:
+@BOTH_FORMS
+def test_gate_rejects_a_50_m_outlier_in_every_run(compiled: bool) -> None:
     params = FilterParams()
     runs = 4
     x0 = np.zeros((runs, 5))
     p0 = np.broadcast_to(np.diag([4.0, 4.0, 1e-4, 1e-4, 1e-6]), (runs, 5, 5))
-    f = BatchedNavFilter(x0, p0, params)
+    f = BatchedNavFilter(x0, p0, params, compiled=compiled)
     slant = np.full(runs, math.hypot(100.0 + 50.0, 30.0))
     accepted, d2 = f.update_usbl(slant, np.zeros(runs), np.tile([100.0, 0.0], (runs, 1)),
                                  np.full(runs, 30.0), np.ones(runs, bool))
@@ -75,7 +81,9 @@ def test_gate_rejects_a_50_m_outlier_in_every_run() -> None:
 
 
 @pytest.mark.parametrize("origin", [(0.0, 0.0), (-600.0, 450.0)])
-def test_batched_filter_equals_filterpy_on_fixes_from_a_wide_prior(origin: tuple[float, float]) -> None:
+@BOTH_FORMS
+def test_batched_filter_equals_filterpy_on_fixes_from_a_wide_prior(origin: tuple[float, float],
+                                                                   compiled: bool) -> None:
     """The body-frame offset form (a beacon inside the position spread) is the same in both filters,
     wherever the scene lies in the local frame (the form is chosen on ranges, not on coordinates)."""
     rng = np.random.default_rng(12)
@@ -87,7 +95,7 @@ def test_batched_filter_equals_filterpy_on_fixes_from_a_wide_prior(origin: tuple
                           rng.uniform(-3, 3, runs), rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
     p0 = np.diag([40.0**2, 30.0**2, math.radians(3) ** 2, params.sigma_compass_bias**2, params.sigma_scale**2])
     singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
-    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params, compiled=compiled)
     offset_fixes = 0
     worst = 0.0
     for k in range(12):
@@ -131,7 +139,8 @@ def _worst(singles: list[NavFilter], batched: BatchedNavFilter) -> float:
     return worst
 
 
-def test_steep_fixes_are_ranges_in_both_filters() -> None:
+@BOTH_FORMS
+def test_steep_fixes_are_ranges_in_both_filters(compiled: bool) -> None:
     """A beacon 100 m below and at most 40 m across is steeper than max_bearing_elevation (60 deg):
     both filters fuse the slant alone (models.bearing_usable), with the same result."""
     rng = np.random.default_rng(13)
@@ -143,7 +152,7 @@ def test_steep_fixes_are_ranges_in_both_filters() -> None:
                           np.zeros(runs), np.zeros(runs)])
     p0 = params.initial_covariance(3.0, math.radians(3.0))
     singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
-    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params, compiled=compiled)
     for _ in range(8):
         u = np.column_stack([rng.uniform(0.5, 1.0, runs), rng.normal(0, 0.05, runs)])
         batched.predict(u, 1.0)
@@ -163,7 +172,8 @@ def test_steep_fixes_are_ranges_in_both_filters() -> None:
     assert _worst(singles, batched) < 1e-9
 
 
-def test_a_far_fix_from_a_wide_prior_is_split_progressively_in_both_filters() -> None:
+@BOTH_FORMS
+def test_a_far_fix_from_a_wide_prior_is_split_progressively_in_both_filters(compiled: bool) -> None:
     """Position sigma 30 m against a beacon 400 m away: polar form (far outside the spread), and a
     spread in measurement space far above eq. 9's noise (30 m against 5 to 7 m in slant), so the
     update is split into several progressive steps (models.update_splits), in both filters alike."""
@@ -176,7 +186,7 @@ def test_a_far_fix_from_a_wide_prior_is_split_progressively_in_both_filters() ->
                           np.zeros(runs), np.zeros(runs)])
     p0 = params.initial_covariance(30.0, math.radians(2.0))
     singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
-    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params, compiled=compiled)
     truth = x0[:, :2] + rng.normal(0, 10.0, (runs, 2))
     horiz = np.hypot(beacon[0] - truth[:, 0], beacon[1] - truth[:, 1])
     slant = np.hypot(horiz, dz)
@@ -199,7 +209,8 @@ def test_a_far_fix_from_a_wide_prior_is_split_progressively_in_both_filters() ->
     assert np.abs(batched.x[:, 0] - truth[:, 0]).max() < 1.5
 
 
-def test_a_covariance_that_lost_definiteness_is_repaired_as_filterpys_is() -> None:
+@BOTH_FORMS
+def test_a_covariance_that_lost_definiteness_is_repaired_as_filterpys_is(compiled: bool) -> None:
     """One run's covariance is not positive definite (a correlation of 1.2 between x and y): its
     sigma points come from the nearest positive definite matrix, counted once, as in NavFilter; the
     other runs are untouched by the repair."""
@@ -211,7 +222,7 @@ def test_a_covariance_that_lost_definiteness_is_repaired_as_filterpys_is() -> No
     p0[1, 0, 1] = p0[1, 1, 0] = 1.2 * 4.0
     assert np.linalg.eigvalsh(p0[1]).min() < 0.0
     singles = [NavFilter(x0[r], p0[r], params) for r in range(runs)]
-    batched = BatchedNavFilter(x0, p0, params)
+    batched = BatchedNavFilter(x0, p0, params, compiled=compiled)
     u = np.array([[2.0, 0.01], [1.5, -0.02], [1.0, 0.0]])
     batched.predict(u, 1.0)
     for r, f in enumerate(singles):
@@ -239,7 +250,8 @@ def test_process_noise_is_navfilters() -> None:
         np.testing.assert_allclose(q[r], single.process_noise(u[r], 0.4, float(scale[r])), rtol=1e-12, atol=1e-18)
 
 
-def test_an_elongated_spread_is_judged_by_its_largest_sigma_in_both_filters() -> None:
+@BOTH_FORMS
+def test_an_elongated_spread_is_judged_by_its_largest_sigma_in_both_filters(compiled: bool) -> None:
     """Position sigmas of 40 m along x and 10 m along y, rotated by 30 deg: the largest is 40 m, so
     a beacon 100 to 200 m away is fused as an offset below 3 * 40 = 120 m and in polar form beyond,
     in both filters alike (models.polar_usable). With a random-to-constant ratio of 0.5, not 1,
@@ -255,7 +267,7 @@ def test_an_elongated_spread_is_judged_by_its_largest_sigma_in_both_filters() ->
     beacons = np.column_stack([ranges * math.cos(0.3), ranges * math.sin(0.3)])
     x0 = np.zeros((runs, 5))
     singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
-    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params, compiled=compiled)
     # the truth 5 m from the estimate: every fix accepted
     truth = np.array([3.0, -4.0])
     horiz = np.hypot(beacons[:, 0] - truth[0], beacons[:, 1] - truth[1])
@@ -272,7 +284,8 @@ def test_an_elongated_spread_is_judged_by_its_largest_sigma_in_both_filters() ->
     assert _worst(singles, batched) < 1e-9
 
 
-def test_a_fix_at_exactly_the_elevation_limit_keeps_its_bearing_in_both_filters() -> None:
+@BOTH_FORMS
+def test_a_fix_at_exactly_the_elevation_limit_keeps_its_bearing_in_both_filters(compiled: bool) -> None:
     """models.bearing_usable keeps the bearing up to and including max_bearing_elevation (60 deg):
     a slant of 34.64101615137755 m with the beacon 30 m below is at exactly 60 deg in floating point,
     and both filters fuse it with its bearing (two dimensions), not as a range."""
@@ -283,7 +296,7 @@ def test_a_fix_at_exactly_the_elevation_limit_keeps_its_bearing_in_both_filters(
     p0 = params.initial_covariance(1.0, math.radians(2.0))
     beacon = np.array([models.horizontal_range(slant, dz) + 0.5, 0.3])
     single = NavFilter(np.zeros(5), p0, params)
-    batched = BatchedNavFilter(np.zeros((1, 5)), p0[None], params)
+    batched = BatchedNavFilter(np.zeros((1, 5)), p0[None], params, compiled=compiled)
     result = single.update_usbl(slant, 0.0, beacon, dz)
     accepted, d2 = batched.update_usbl(np.array([slant]), np.zeros(1), beacon[None], np.full(1, dz), np.ones(1, bool))
     assert result.accepted and accepted[0]
@@ -293,7 +306,9 @@ def test_a_fix_at_exactly_the_elevation_limit_keeps_its_bearing_in_both_filters(
 
 
 @pytest.mark.parametrize("origin", [(0.0, 0.0), (-600.0, 450.0)])
-def test_the_form_is_chosen_on_the_nearer_of_the_measured_and_predicted_ranges(origin: tuple[float, float]) -> None:
+@BOTH_FORMS
+def test_the_form_is_chosen_on_the_nearer_of_the_measured_and_predicted_ranges(origin: tuple[float, float],
+                                                                              compiled: bool) -> None:
     """Position sigma 10 m: a beacon 25 m from the estimate is inside three sigmas, the fix's own
     37 m is outside. The nearer decides (models.polar_usable): the fix is fused as a body-frame
     offset in both filters, wherever the scene lies in the local frame."""
@@ -307,10 +322,113 @@ def test_the_form_is_chosen_on_the_nearer_of_the_measured_and_predicted_ranges(o
     assert not models.polar_usable(horiz, 25.0, p0[:2, :2], params.polar_min_sigmas)
     assert models.polar_usable(horiz, horiz, p0[:2, :2], params.polar_min_sigmas)  # on the measured alone: polar
     single = NavFilter(x0, p0, params)
-    batched = BatchedNavFilter(x0[None], p0[None], params)
+    batched = BatchedNavFilter(x0[None], p0[None], params, compiled=compiled)
     result = single.update_usbl(slant, 0.0, beacon, dz)
     accepted, d2 = batched.update_usbl(np.array([slant]), np.zeros(1), beacon[None], np.full(1, dz), np.ones(1, bool))
     assert result.accepted and accepted[0]
     assert result.mahalanobis2 == pytest.approx(float(d2[0]), rel=1e-9)
     assert _worst([single], batched) < 1e-9
     assert batched.x[0, 0] - origin[0] == pytest.approx(-12.0, abs=3.0)  # moved most of the way to the truth
+
+
+def _fixes(rng: np.random.Generator, x: FloatArray, beacon: FloatArray, dz: float) -> tuple[FloatArray, FloatArray]:
+    """Slants and azimuths of ``beacon`` from states ``x`` (R, 5), a metre and a hundredth off."""
+    horiz = np.hypot(beacon[0] - x[:, 0], beacon[1] - x[:, 1]) + rng.normal(0, 1.0, len(x))
+    az = np.arctan2(beacon[1] - x[:, 1], beacon[0] - x[:, 0]) - x[:, 2] + rng.normal(0, 0.01, len(x))
+    return np.hypot(horiz, dz), az
+
+
+def test_the_kernels_equal_the_numpy_form_on_every_form_of_fix() -> None:
+    """Polar, offset and range fixes, progressive and gated, masked, on 12 runs: the compiled filter and
+    the numpy one agree to round-off at every step, acceptances and d2 included (unmasked runs too)."""
+    rng = np.random.default_rng(21)
+    params = FilterParams()
+    runs = 12
+    x0 = np.column_stack([rng.normal(0, 20, runs), rng.normal(0, 20, runs), rng.uniform(-3, 3, runs),
+                          rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
+    p0 = params.initial_covariance(20.0, math.radians(3.0))
+    compiled = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
+    numpy_form = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params, compiled=False)
+    # far (polar, split), near (offset) and below (range) beacons, one per run and step
+    beacons = np.array([[400.0, 30.0], [30.0, 20.0], [10.0, -5.0]])
+    depths = np.array([30.0, 30.0, 120.0])
+    taken: set[int] = set()  # the beacons of accepted fixes
+    for k in range(30):
+        u = np.column_stack([rng.uniform(0.5, 2.0, runs), rng.normal(0, 0.05, runs)])
+        for f in (compiled, numpy_form):
+            f.predict(u, 1.0 if k % 3 else 0.5, np.linspace(0.5, 2.0, runs))
+        pick = rng.integers(0, 3, runs)
+        slant, az = _fixes(rng, compiled.x, beacons[0], 30.0)
+        for b in range(3):
+            s, a = _fixes(rng, compiled.x, beacons[b], depths[b])
+            slant = np.where(pick == b, s, slant)
+            az = np.where(pick == b, a, az)
+        if k % 4 == 0:
+            slant = slant + 60.0  # an outlier in every run: the gate
+        mask = rng.random(runs) < 0.8
+        scale = rng.uniform(1.0, 4.0, runs)
+        outs = [f.update_usbl(slant, az, beacons[pick], depths[pick], mask, scale) for f in (compiled, numpy_form)]
+        np.testing.assert_array_equal(outs[0][0], outs[1][0])
+        np.testing.assert_allclose(outs[0][1], outs[1][1], rtol=1e-9, atol=1e-12)
+        taken.update(pick[mask & outs[0][0]].tolist())
+        heading = compiled.x[:, 2] + rng.normal(0, 0.02, runs)
+        cmask = rng.random(runs) < 0.9
+        outs = [f.update_compass(heading, cmask) for f in (compiled, numpy_form)]
+        np.testing.assert_array_equal(outs[0][0], outs[1][0])
+        np.testing.assert_allclose(outs[0][1], outs[1][1], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(compiled.x, numpy_form.x, rtol=0.0, atol=1e-9)
+        np.testing.assert_allclose(compiled.p, numpy_form.p, rtol=0.0, atol=1e-9)
+    assert taken == {0, 1, 2}  # every form was accepted somewhere
+    assert compiled.cholesky_recoveries == numpy_form.cholesky_recoveries == 0
+
+
+@BOTH_FORMS
+def test_the_update_of_some_runs_is_the_update_of_a_filter_of_those_runs(compiled: bool) -> None:
+    """update_usbl_runs: what update_usbl does on a filter of those runs alone; the others untouched."""
+    rng = np.random.default_rng(22)
+    params = FilterParams()
+    runs = 7
+    x0 = np.column_stack([rng.normal(0, 10, runs), rng.normal(0, 10, runs), rng.uniform(-3, 3, runs),
+                          np.zeros(runs), np.zeros(runs)])
+    p0 = np.broadcast_to(params.initial_covariance(10.0, math.radians(3.0)), (runs, 5, 5))
+    f = BatchedNavFilter(x0, p0, params, compiled=compiled)
+    who = np.array([1, 4, 5])
+    alone = BatchedNavFilter(x0[who], p0[who], params, compiled=False)
+    beacon = np.array([[300.0, 40.0], [50.0, 10.0], [20.0, 0.0]])
+    dz = np.array([30.0, 30.0, 100.0])
+    slant, az = _fixes(rng, x0[who], beacon[0], 30.0)
+    slant[1:] = [math.hypot(math.hypot(50.0 - x0[4, 0], 10.0 - x0[4, 1]), 30.0),
+                 math.hypot(math.hypot(20.0 - x0[5, 0], -x0[5, 1]), 100.0)]
+    accepted = f.update_usbl_runs(who, slant, az, beacon, dz, np.array([1.0, 2.0, 3.0]))
+    expected, _ = alone.update_usbl(slant, az, beacon, dz, np.ones(3, bool), np.array([1.0, 2.0, 3.0]))
+    np.testing.assert_array_equal(accepted, expected)
+    assert accepted.any()
+    np.testing.assert_allclose(f.x[who], alone.x, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(f.p[who], alone.p, rtol=0.0, atol=1e-9)
+    others = np.setdiff1d(np.arange(runs), who)
+    np.testing.assert_array_equal(f.x[others], x0[others])
+    np.testing.assert_array_equal(f.p[others], p0[others])
+
+
+@BOTH_FORMS
+def test_a_repair_in_an_update_of_some_runs_is_counted_once_for_them(compiled: bool) -> None:
+    """One of the runs updated has a covariance that is not positive definite: the update is the
+    numpy form's on those runs (repaired once, and only those runs), whether compiled or not."""
+    params = FilterParams()
+    runs = 5
+    x0 = np.zeros((runs, 5))
+    p0 = np.broadcast_to(params.initial_covariance(3.0, math.radians(3.0)), (runs, 5, 5)).copy()
+    p0[3, 0, 1] = p0[3, 1, 0] = 1.2 * 9.0
+    who = np.array([0, 3, 4])
+    f = BatchedNavFilter(x0, p0, params, compiled=compiled)
+    alone = BatchedNavFilter(x0[who], p0[who], params, compiled=False)
+    beacon = np.tile([200.0, 20.0], (3, 1))
+    slant = np.full(3, math.hypot(math.hypot(200.0, 20.0), 30.0) + 1.0)
+    az = np.full(3, math.atan2(20.0, 200.0))
+    accepted = f.update_usbl_runs(who, slant, az, beacon, np.full(3, 30.0), np.ones(3))
+    expected, _ = alone.update_usbl(slant, az, beacon, np.full(3, 30.0), np.ones(3, bool), np.ones(3))
+    assert f.cholesky_recoveries == alone.cholesky_recoveries >= 1
+    np.testing.assert_array_equal(accepted, expected)
+    np.testing.assert_allclose(f.x[who], alone.x, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(f.p[who], alone.p, rtol=0.0, atol=1e-12)
+    np.testing.assert_array_equal(f.p[[1, 2]], p0[[1, 2]])
