@@ -48,11 +48,15 @@ fraction of a step earlier), the DVL never loses bottom lock (neither does
 models no collision: the same only while beacons are heard one at a time,
 as Algorithm 1's plans at short range are).
 
-Speed: the batched filter costs per run it carries, so the fixes of a step
-are fused in a filter of the runs that hear a beacon only, and a pass's
-first fixes (progressive, up to eight unscented steps) apart from the rest:
-at most two updates a step, whatever the beacons in range (40 beacons in
-range of 500 runs once cost 40 sequential updates a step and stalled).
+Speed: the batched filter is compiled (``gateway.nav.batched_kernels``), so
+the fixes of a step are one update of the runs that hear a beacon, each run
+as long as its own (a pass's first fix takes up to eight progressive
+unscented steps), and the first arrivals are one compiled loop over runs x
+beacons. In numpy (``compiled=False``, or a covariance to repair) a batched
+update costs per run it carries, so the fixes of a step are fused in a filter
+of the runs that hear a beacon only, and a pass's first fixes apart from the
+rest: at most two updates a step, whatever the beacons in range (40 beacons
+in range of 500 runs once cost 40 sequential updates a step and stalled).
 
 Common random numbers
 ---------------------
@@ -512,24 +516,29 @@ class _Receiver:
         dz_read = self.dz[j] - self.depth_sigma * noise[:, 3]  # the depth gauge's error
         scale = models.pass_inflation(count, u.random_to_constant)
         beacon_xy = self.beacons.xy[j]
-        # Compiled, every run's update is its own: one call for all.
         accepted = None
-        if isinstance(filt, BatchedNavFilter):
+        if isinstance(filt, BatchedNavFilter):  # compiled, each run's update is as long as its own: one call
             accepted = filt.try_update_usbl_runs(who, slant_read, azimuth, beacon_xy, dz_read, scale)
-        # A pass's first fix may take up to eight progressive steps, and an update in numpy
-        # repeats them for every run it carries: first fixes go in an update of their own.
-        fresh_count = int(np.count_nonzero(fresh))
-        if accepted is not None:
-            pass
-        elif fresh_count in (0, len(who)):  # one group: no copies
-            accepted = self._update(filt, who, slant_read, azimuth, beacon_xy, dz_read, scale)
-        else:
-            accepted = np.zeros(len(who), dtype=bool)
-            for group in (fresh, ~fresh):
-                accepted[group] = self._update(filt, who[group], slant_read[group], azimuth[group],
-                                               beacon_xy[group], dz_read[group], scale[group])
+        if accepted is None:
+            accepted = self._grouped_update(filt, who, fresh, slant_read, azimuth, beacon_xy, dz_read, scale)
         # kept compact: a 40-beacon mission records a fix per run and step
         self._parts.append((pose, who.astype(np.int32), j.astype(np.int16), accepted, progress_s.astype(np.float32)))
+
+    def _grouped_update(self, filt: RunsFilter, who: IntArray, fresh: BoolArray, slant: FloatArray,
+                        azimuth: FloatArray, beacon_xy: FloatArray, dz: FloatArray,
+                        noise_scale: FloatArray) -> BoolArray:
+        """``_update`` of runs ``who``, a pass's first fixes (``fresh``) apart from the others.
+
+        A pass's first fix may take up to eight progressive steps, and an update in
+        numpy repeats them for every run it carries: first fixes go in an update of their own.
+        """
+        if np.count_nonzero(fresh) in (0, len(who)):  # one group: no copies
+            return self._update(filt, who, slant, azimuth, beacon_xy, dz, noise_scale)
+        accepted = np.zeros(len(who), dtype=bool)
+        for group in (fresh, ~fresh):
+            accepted[group] = self._update(filt, who[group], slant[group], azimuth[group], beacon_xy[group],
+                                           dz[group], noise_scale[group])
+        return accepted
 
     def _update(self, filt: RunsFilter, who: IntArray, slant: FloatArray, azimuth: FloatArray,
                 beacon_xy: FloatArray, dz: FloatArray, noise_scale: FloatArray) -> BoolArray:

@@ -17,6 +17,8 @@ from filter_log import Logged
 
 from gateway.evaluation import monte_carlo as mc
 from gateway.nav.batched import BatchedNavFilter
+from gateway.nav.filter import FilterParams
+from gateway.nav.models import FloatArray
 from gateway.planning.plan import Plan, PlannedBeacon
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
@@ -83,3 +85,21 @@ def test_the_batched_engines_gating_equals_the_filterpy_loop_to_1e_9() -> None:
     diff[..., 2] = np.mod(diff[..., 2] + math.pi, 2 * math.pi) - math.pi
     assert np.abs(diff).max() < 1e-9
     assert np.array_equal(a.truth, b.truth)
+
+
+def test_the_engine_compiled_equals_the_engine_in_numpy() -> None:
+    """The compiled filter (one update of every run that hears a fix) and the numpy one (a filter of
+    those runs, a pass's first fixes apart): the same fixes, acceptances and estimates."""
+    plan = crowded_plan()
+
+    def numpy_form(x0: FloatArray, p0: FloatArray, params: FilterParams) -> mc.RunsFilter:
+        return BatchedNavFilter(x0, p0, params, compiled=False)
+
+    a = mc.simulate(plan, "proposed", 4, seed=3, max_steps=200)
+    b = mc.simulate(plan, "proposed", 4, seed=3, max_steps=200, filter_factory=numpy_form)
+    assert len(a.fixes.run) > 300
+    for name in ("step", "run", "beacon", "accepted"):
+        assert np.array_equal(getattr(a.fixes, name), getattr(b.fixes, name)), name
+    np.testing.assert_allclose(a.estimate, b.estimate, rtol=0.0, atol=1e-3)  # float32 records
+    assert np.array_equal(a.truth, b.truth)
+    assert a.cholesky_recoveries == b.cholesky_recoveries
