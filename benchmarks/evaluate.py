@@ -7,9 +7,11 @@ that many deployed beacons in slant range at a pose (the table prints the
 most and the mean). A run hears one of them a ping cycle (the nearest; see
 ``monte_carlo``'s docstring). `--beacons 0` keeps the scenario's own plan at `--d-max`.
 
-The batched engine (``BatchedNavFilter`` inside ``monte_carlo.simulate``)
-flies `runs` closed-loop missions of the proposed plan `--repeats` times
-(the median is quoted: the machine is shared); in the same run, the
+The batched engine (``BatchedNavFilter`` inside ``monte_carlo.simulate``,
+compiled: ``batched_kernels``) flies `runs` closed-loop missions of the
+proposed plan `--repeats` times (the median is quoted: the machine is
+shared, so the process's CPU seconds of each repeat are printed beside the
+wall seconds, with the load average before the first); in the same run, the
 same engine flies a sample (`reference-runs` runs, by default one whole
 mission, or the first `reference-steps` steps) with the gateway's own
 filter, filterpy's UKF in ``NavFilter``, one per run in a plain Python loop
@@ -28,6 +30,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import resource
 import statistics
 import time
@@ -70,7 +73,8 @@ def main() -> None:
     args = parser.parse_args()
 
     plan = benchmark_plan(args.beacons, args.d_max, args.seed)
-    walls = []
+    walls, cpus = [], []
+    load = os.getloadavg()[0]
     for repeat in range(args.repeats):
         with tqdm(total=1, desc=f"batched, {args.runs} runs ({repeat + 1}/{args.repeats})", unit="step",
                   leave=False, disable=None) as bar:
@@ -78,9 +82,10 @@ def main() -> None:
                 bar.total = total
                 bar.update(done - bar.n)
 
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             result = mc.simulate(plan, "proposed", args.runs, args.seed, progress=progress)
             walls.append(time.perf_counter() - start)
+            cpus.append(time.process_time() - cpu)
         if repeat < args.repeats - 1:
             del result
     batched_s = statistics.median(walls)
@@ -112,6 +117,7 @@ def main() -> None:
     print(f"{f'batched, {args.runs} runs (median of {len(walls)})':<44}{batched_s:>12.1f}"
           f"{1e6 * batched_s / (args.runs * steps):>18.1f}")
     print(f"{'  each repeat':<44}{'  '.join(f'{w:.1f}' for w in walls):>12}")
+    print(f"{f'  CPU s of each (load {load:.1f} before)':<44}{'  '.join(f'{c:.1f}' for c in cpus):>12}")
     print(f"{'metrics afterwards (coverage stats, RMSE)':<44}{metrics_s:>12.1f}")
     print(f"{f'filterpy, {args.reference_runs} run(s) x {sample_steps} steps':<44}{reference_s:>12.1f}"
           f"{1e6 * per_run_step:>18.1f}")
@@ -126,6 +132,7 @@ def main() -> None:
         "runs": args.runs, "d_max_m": plan.d_max_m, "beacons": len(plan.beacons), "steps": steps,
         "fixes": fixes, "beacons_in_range_max": in_range_max, "beacons_in_range_mean": round(in_range_mean, 2),
         f"batched_{args.runs}_runs_s": round(batched_s, 2), "batched_repeats_s": [round(w, 2) for w in walls],
+        "batched_repeats_cpu_s": [round(c, 2) for c in cpus], "load_before": round(load, 2),
         "metrics_s": round(metrics_s, 2), "reference_runs": args.reference_runs, "reference_steps": sample_steps,
         "filterpy_sample_s": round(reference_s, 2),
         "fixes_per_run_step": round(density, 4), "sample_fixes_per_run_step": round(sample_density, 4),
