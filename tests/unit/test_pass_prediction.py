@@ -4,6 +4,7 @@ the Kalman update and the cross-covariance carried step by step)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -195,3 +196,15 @@ def test_the_compiled_kernels_agree_with_themselves_run_as_python(monkeypatch: p
     assert np.allclose(python.cross, compiled.cross, rtol=1e-12, atol=0.0)
     assert np.allclose(python_free.position, compiled_free.position, rtol=1e-12, atol=0.0)
     assert np.allclose(python_free.cross, compiled_free.cross, rtol=1e-12, atol=0.0)
+
+
+def test_the_public_records_are_immutable() -> None:
+    """A beacon field is tried against many predictors and the covariances are read by the coverage
+    model: neither may be rebound after it was made."""
+    field = BeaconField(np.zeros((1, 2)), DZ, np.zeros(1), D_MAX)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        field.d_max = 2.0 * D_MAX  # type: ignore[misc]
+    path = sample_path(np.array([(0.0, 0.0), (10.0, 0.0)]), 1.0, 1.0)
+    out = PassPredictor(path, FilterParams(), P0, [0], []).covariances()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        out.position = np.zeros((1, 2, 2))  # type: ignore[misc]
