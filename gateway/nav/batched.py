@@ -66,6 +66,9 @@ class BatchedNavFilter:
 
         self._gate = {d: float(chi2.ppf(params.gate_probability, d)) for d in (1, 2)}
         self.cholesky_recoveries = 0
+        # kernel calls handed to the numpy form (a covariance without a factor met): a kernel
+        # that broke a covariance would hide behind the numpy form's right answer but for this count
+        self.kernel_refusals = 0
         self._lower = np.zeros((n, n, self.runs))  # the factor's buffer; its upper triangle stays zero
         u = params.usbl
         self._usbl_constants = np.array([u.sound_speed, u.rel_sound_speed_error, u.timing_error_s,
@@ -182,6 +185,7 @@ class BatchedNavFilter:
                                prm.sigma_compass_bias**2 * (1.0 - decay**2), x_new, p_new):
                 self._x, self._p = x_new, p_new
                 return
+            self.kernel_refusals += 1
         self._predict(u, dt, input_scale)
 
     def _predict(self, u: FloatArray, dt: float, input_scale: FloatArray | float) -> None:
@@ -408,6 +412,7 @@ class BatchedNavFilter:
                                    self._usbl_constants, prm.max_bearing_elevation_rad, prm.polar_min_sigmas,
                                    self._gate[1], self._gate[2], self._wm_fix, self._wc_fix, self._root_scale,
                                    accepted, d2):
+            self.kernel_refusals += 1
             return None
         self._x, self._p = x_new, p_new
         return accepted, d2

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from gateway.nav import batched_kernels as kernels
 from gateway.nav import models
 from gateway.nav.batched import BatchedNavFilter
 from gateway.nav.filter import FilterParams, NavFilter
@@ -63,6 +64,7 @@ def test_batched_filter_equals_filterpy_step_by_step(compiled: bool) -> None:
     assert worst < 1e-9, worst
     # the covariances stayed positive definite: every factor was the written-out one, not LAPACK's repair
     assert batched.cholesky_recoveries == 0 and not any(f.cholesky_recoveries for f in singles)
+    assert batched.kernel_refusals == 0  # the kernels' own answers, not the numpy form's
 
 
 @BOTH_FORMS
@@ -380,6 +382,42 @@ def test_the_kernels_equal_the_numpy_form_on_every_form_of_fix() -> None:
         np.testing.assert_allclose(compiled.p, numpy_form.p, rtol=0.0, atol=1e-9)
     assert taken == {0, 1, 2}  # every form was accepted somewhere
     assert compiled.cholesky_recoveries == numpy_form.cholesky_recoveries == 0
+    assert compiled.kernel_refusals == 0  # the kernels' own answers, not the numpy form's
+
+
+def test_the_kernels_agree_with_themselves_run_as_python(monkeypatch: pytest.MonkeyPatch) -> None:
+    """numba does not check indices: a loop one element too long reads and writes whatever memory
+    follows. Run as Python, where numpy checks every index, the kernels give what the compiled ones do."""
+    rng = np.random.default_rng(23)
+    params = FilterParams()
+    runs = 4
+    x0 = np.column_stack([rng.normal(0, 20, runs), rng.normal(0, 20, runs), rng.uniform(-3, 3, runs),
+                          np.zeros(runs), np.zeros(runs)])
+    p0 = np.broadcast_to(params.initial_covariance(20.0, math.radians(3.0)), (runs, 5, 5))
+    beacons = np.array([[400.0, 30.0], [30.0, 20.0], [10.0, -5.0], [-300.0, 100.0]])  # polar, offset, range
+    depths = np.array([30.0, 30.0, 120.0, 30.0])
+
+    def fly() -> BatchedNavFilter:
+        f = BatchedNavFilter(x0, p0, params)
+        inputs = np.random.default_rng(24)
+        for _ in range(3):
+            f.predict(np.column_stack([np.full(runs, 1.5), inputs.normal(0, 0.05, runs)]), 1.0)
+            slant, az = np.empty(runs), np.empty(runs)
+            for b in range(runs):  # run b hears beacon b
+                s, a = _fixes(inputs, f.x, beacons[b], depths[b])
+                slant[b], az[b] = s[b], a[b]
+            f.update_usbl(slant, az, beacons, depths, np.array([True, True, True, False]))
+            f.update_compass(f.x[:, 2] + inputs.normal(0, 0.02, runs))
+        assert f.kernel_refusals == 0
+        return f
+
+    compiled = fly()
+    for name in ("_wrap", "factor", "predict", "update_compass", "_measure", "_inverse", "_innovation",
+                 "_quadratic", "_update", "update_usbl"):
+        monkeypatch.setattr(kernels, name, getattr(kernels, name).py_func)
+    python = fly()
+    np.testing.assert_allclose(python.x, compiled.x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(python.p, compiled.p, rtol=1e-12, atol=1e-15)
 
 
 @BOTH_FORMS
