@@ -149,6 +149,10 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "_intervals letting a piece exactly min_length (1 m) long through: its only caller drops every "
         "interval not longer than 1 m the next line, and a straight piece along x is never shorter than "
         "its x extent (sqrt(dx^2 + dy^2) >= |dx| in floats too), so that piece is dropped there",
+    ("gateway/planning/lanes.py", 124, 11, "BoolOp: and -> or"):
+        "_intervals letting every LineString through whatever its length (a non-LineString part is a "
+        "point, of length 0): its only caller drops every interval not longer than 1 m the next line, and "
+        "a piece's x extent is never more than its length, so the pieces it adds are all dropped there",
     ("gateway/planning/lanes.py", 208, 41, "Compare: == -> !="):
         "cells_at's zigzag starting with the lane the other way round: the cell is then the original's "
         "'every lane reversed' variant, whose four Cell.variants are the original's four in another order, "

@@ -108,6 +108,15 @@ def test_patches_above_one_square_metre_get_a_lane_and_smaller_ones_are_rounding
     assert _spans([lane for cell in cells for lane in cell.lanes]) == [(50.0, 0.0, 1000.0), (50.0, 1200.0, 1206.0)]
 
 
+def test_pieces_of_a_metre_or_less_along_the_line_get_no_lane() -> None:
+    """A strip part 1 m along the line (2 m2 of it) is not worth a lane of its own (a turn and a transit
+    for a one-metre leg); one 1.25 m along is."""
+    area = MultiPolygon([box(0.0, 0.0, 1000.0, 100.0), box(1200.0, 98.0, 1201.0, 100.0),
+                         box(1300.0, 98.0, 1301.25, 100.0)])
+    _, cells = cells_at(area, None, 0.0, 100.0)
+    assert _spans([lane for cell in cells for lane in cell.lanes]) == [(50.0, 0.0, 1000.0), (50.0, 1300.0, 1301.25)]
+
+
 # --------------------------------------------------------------------------
 # cells
 
