@@ -47,6 +47,12 @@ Interval = tuple[float, float]
 
 # Dark patches smaller than this (m2) are rounding, not water left unswept.
 MIN_DARK_M2 = 1.0
+# Dark patches larger than this (m2) after the lanes and contour passes get lanes of their own.
+# Smaller ones are slivers in the target's acute corners, where a lane's square end does not
+# reach into the corner (the paper's target has two, of 159 and 199 m2 at half the spacing each
+# side): a detour to each would cost more route than their area is worth.
+MIN_PATCH_M2 = 250.0
+PATCH_ROUNDS = 3
 
 
 @dataclass(frozen=True, slots=True)
@@ -278,12 +284,14 @@ def plan_lanes(target: Polygon, obstacles: tuple[Polygon, ...], spacing: float, 
             best = (key[0], key[1], d, step, cells)
     assert best is not None
     cells = best[4]
-    contours = needed_contours(contour_cells(target, obstacles, margin, 0.5 * spacing), cells, area,
-                               0.5 * spacing if swath is None else swath)
-    if len(cells) + len(contours) > MAX_CELLS:  # the order's search grows as the cube of the cells
-        raise PlanningError(f"the free area splits into {len(cells) + len(contours)} cells, more than the "
+    reach = 0.5 * spacing if swath is None else swath
+    contours = needed_contours(contour_cells(target, obstacles, margin, 0.5 * spacing), cells, area, reach)
+    patches = patch_cells(area, blocked, cells + contours, best[2], reach)
+    pieces = cells + contours + patches
+    if len(pieces) > MAX_CELLS:  # the order's search grows as the cube of the cells
+        raise PlanningError(f"the free area splits into {len(pieces)} cells, more than the "
                             f"planner's {MAX_CELLS}: simplify the target's outline or the obstacles")
-    initial = order_cells(cells + contours, start, end)
+    initial = order_cells(pieces, start, end)
     return Coverage(best[2], best[3], shortest_order(initial, obstacles, margin, start, end))
 
 
@@ -313,6 +321,44 @@ def needed_contours(contours: list[Cell], cells: list[Cell], area: BaseGeometry,
             run = []
         if run:
             out.append(Cell(tuple(run), contour=True))
+    return out
+
+
+def patch_cells(area: BaseGeometry, blocked: BaseGeometry | None, cells: list[Cell], direction: float,
+                swath: float) -> list[Cell]:
+    """Short lanes over the water that the lanes and contour passes still leave dark.
+
+    A lane that runs briefly outside the target can be cut there by the keep-out of an obstacle
+    outside it, and the water it served beside that keep-out, inside the target, stays dark (no
+    contour pass reaches it: the keep-out's edge lies outside the target). Each dark patch larger
+    than ``MIN_PATCH_M2`` gets lanes along the sweep direction across its extent, as many as its
+    width across needs, cut back wherever they would enter a keep-out; where that cut leaves water
+    beside the keep-out dark again, another round patches that (``PATCH_ROUNDS`` at most).
+    """
+    deg = math.degrees(direction)
+    rot_blocked = None if blocked is None else affinity.rotate(blocked, -deg, origin=(0.0, 0.0))
+    # a contour chain is flown with the sonar on through its turns: its swath turns with it
+    seen = unary_union([swept(list(cell.lanes), swath) if not cell.contour else
+                        LineString([cell.lanes[0].start, *(lane.end for lane in cell.lanes)]).buffer(
+                            swath, cap_style="flat", join_style="round") for cell in cells])
+    out: list[Cell] = []
+    for _ in range(PATCH_ROUNDS):
+        dark = area.difference(seen)
+        lanes: list[Lane] = []
+        for patch in getattr(dark, "geoms", [dark]):
+            if patch.area <= MIN_PATCH_M2:
+                continue
+            x0, y0, x1, y1 = affinity.rotate(patch, -deg, origin=(0.0, 0.0)).bounds
+            n = max(1, math.ceil((y1 - y0) / (2.0 * swath)))
+            for k in range(n):
+                y = y0 + (k + 0.5) * (y1 - y0) / n
+                line = LineString([(x0, y), (x1, y)])
+                pieces = _intervals(line.difference(rot_blocked)) if rot_blocked is not None else [(x0, x1)]
+                lanes.extend(Lane(_unrotate((lo, y), direction), _unrotate((hi, y), direction)) for lo, hi in pieces)
+        if not lanes:
+            break
+        out.extend(Cell((lane,)) for lane in lanes)
+        seen = seen.union(swept(lanes, swath))
     return out
 
 

@@ -231,3 +231,74 @@ def test_generated_channel_case_leaves_no_water_dark() -> None:
     free = free_area(sc.target, sc.obstacles, sc.obstacle_margin_m)
     dark = free.difference(_swept(plan, sc.swath_each_side_m))
     assert dark.area <= DARK_SHARE * free.area
+
+
+_OUTSIDE_TARGET = ("POLYGON ((5297.6397976534645 5162.6013625346895, 5277.879213651476 5532.305275036292, "
+                   "4590.325287029384 5446.247888153075, 4679.161483360526 5095.282765382688, 4511.920627107148 "
+                   "4780.6297293782545, 5267.60735217709 4667.079546925695, 5210.796373661882 4739.39820948378, "
+                   "5338.859009934103 4878.44930528179, 5348.530254232639 4909.852000107976, 5297.6397976534645 "
+                   "5162.6013625346895))")
+_OUTSIDE_OBSTACLES = (
+    "POLYGON ((5058.6335603814705 4960.944615182521, 5023.548955814742 5075.701185898085, 4908.792385099177 "
+    "5040.616581331357, 4943.876989665906 4925.860010615793, 5058.6335603814705 4960.944615182521))",
+    "POLYGON ((4591.625502822857 4972.542809896431, 4497.715981361885 5066.452331357404, 4458.720884451503 "
+    "5027.457234447022, 4552.630405912475 4933.547712986049, 4591.625502822857 4972.542809896431))",
+    "POLYGON ((4978.4108986203955 5038.291366289906, 4862.117460728311 5154.584804181991, 4833.833189480849 "
+    "5126.300532934529, 4950.126627372934 5010.007095042444, 4978.4108986203955 5038.291366289906))")
+
+
+def test_water_beside_a_keep_out_outside_the_target_is_swept() -> None:
+    """A generated case of the property test (seed 3356): an obstacle just outside the target's edge
+    cuts the outermost lane where it runs outside the target, and its keep-out's edge in the target
+    (32 m) is too short for a contour pass. The water the cut lane served beside it (2775 m2, 0.56 %
+    of the free water) gets a lane of its own."""
+    from shapely import wkt
+
+    sc = _scenario(wkt.loads(_OUTSIDE_TARGET), tuple(wkt.loads(w) for w in _OUTSIDE_OBSTACLES), 20.0)
+    assert not sc.target.intersects(sc.obstacles[1])  # the obstacle lies outside, its keep-out reaches in
+    plan = make_plan(sc, seed=3356, d_max=500.0)
+    free = free_area(sc.target, sc.obstacles, sc.obstacle_margin_m)
+    dark = free.difference(_swept(plan, sc.swath_each_side_m))
+    assert dark.area <= DARK_SHARE * free.area, dark.area
+    assert dark.area < 1.0  # not only under the bound: none
+    route = LineString([(w.x, w.y) for w in plan.auv_route])
+    for o in sc.obstacles:
+        assert route.distance(o) >= sc.obstacle_margin_m - 0.1
+
+
+def test_patch_lanes_cover_what_the_lanes_leave_dark_and_stay_out_of_keep_outs() -> None:
+    """``patch_cells`` by hand: a 400 x 1000 m area swept by lanes along y, 100 m apart (swath 50 m
+    each side). A 60 m keep-out cuts the lane at x = 150 between y = 400 and 500, leaving the water
+    beside it dark (20 m each side over 100 m) when no contour pass runs there: each side gets a
+    patch lane along the sweep, clear of the keep-out, and nothing stays dark."""
+    from gateway.planning.lanes import Cell, Lane, patch_cells, swept
+
+    direction = math.pi / 2.0  # from north (x) toward east (y): the lanes run along y
+    whole = [Cell((Lane((x, 0.0), (x, 1000.0)),)) for x in (50.0, 150.0, 250.0, 350.0)]
+    assert patch_cells(box(0.0, 0.0, 400.0, 1000.0), None, whole, direction, 50.0) == []
+
+    blocked = box(120.0, 400.0, 180.0, 500.0)
+    area = box(0.0, 0.0, 400.0, 1000.0).difference(blocked)
+    cut = [Cell((Lane((x, 0.0), (x, 1000.0)),)) for x in (50.0, 250.0, 350.0)]
+    cut += [Cell((Lane((150.0, 0.0), (150.0, 400.0)),)), Cell((Lane((150.0, 500.0), (150.0, 1000.0)),))]
+    lanes = [lane for cell in cut for lane in cell.lanes]
+    assert area.difference(swept(lanes, 50.0)).area == pytest.approx(4000.0)
+    patches = [lane for cell in patch_cells(area, blocked, cut, direction, 50.0) for lane in cell.lanes]
+    assert sorted((round(a[0], 6), round(a[1], 6), round(b[1], 6)) for a, b in
+                  ((min(p.start, p.end), max(p.start, p.end)) for p in patches)) == [
+        (110.0, 400.0, 500.0), (190.0, 400.0, 500.0)]  # each side's middle, along its length
+    for lane in patches:
+        assert not LineString([lane.start, lane.end]).intersects(blocked.buffer(-1e-6))
+    assert area.difference(swept(lanes + patches, 50.0)).area < 1.0
+
+    # the lane at x = 150 missing from y = 350 to 550 round a small keep-out: the patch's own lane runs
+    # through the keep-out, so it is cut there, and the water beside the cut gets a second round
+    blocked = box(140.0, 400.0, 160.0, 450.0)
+    area = box(0.0, 0.0, 400.0, 1000.0).difference(blocked)
+    cut = [Cell((Lane((x, 0.0), (x, 1000.0)),)) for x in (50.0, 250.0, 350.0)]
+    cut += [Cell((Lane((150.0, 0.0), (150.0, 350.0)),)), Cell((Lane((150.0, 550.0), (150.0, 1000.0)),))]
+    lanes = [lane for cell in cut for lane in cell.lanes]
+    patches = [lane for cell in patch_cells(area, blocked, cut, direction, 50.0) for lane in cell.lanes]
+    for lane in patches:
+        assert not LineString([lane.start, lane.end]).intersects(blocked.buffer(-1e-6))
+    assert area.difference(swept(lanes + patches, 50.0)).area < 1.0
