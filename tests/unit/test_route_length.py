@@ -302,3 +302,19 @@ def test_patch_lanes_cover_what_the_lanes_leave_dark_and_stay_out_of_keep_outs()
     for lane in patches:
         assert not LineString([lane.start, lane.end]).intersects(blocked.buffer(-1e-6))
     assert area.difference(swept(lanes + patches, 50.0)).area < 1.0
+
+
+def test_swept_chains_join_the_legs_flown_with_the_sonar_on(square: tuple[Scenario, Plan]) -> None:
+    """A lane, a contour pass of two legs, a lane right after it: three chains, the transits apart."""
+    import dataclasses
+
+    from gateway.planning.plan import Waypoint
+
+    kinds = [("transit", 0, 0), ("lane_start", 1, 0), ("lane_end", 2, 0), ("transit", 3, 0),
+             ("lane_start", 4, 0), ("lane", 5, 1), ("lane_end", 6, 2), ("lane_start", 6, 3), ("lane_end", 7, 3),
+             ("transit", 8, 3)]
+    route = tuple(Waypoint(float(x), float(y), 0.0, 0.0, kind) for kind, x, y in kinds)
+    plan = dataclasses.replace(square[1], auv_route=route)
+    assert plan.swept_chains() == [[(1.0, 0.0), (2.0, 0.0)], [(4.0, 0.0), (5.0, 1.0), (6.0, 2.0)],
+                                   [(6.0, 3.0), (7.0, 3.0)]]
+    assert sum(len(c) - 1 for c in plan.swept_chains()) == len(plan.swept_legs())
