@@ -86,7 +86,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -478,6 +477,10 @@ class _Receiver:
         The choice is one masked ``argmin`` over runs x beacons in range; the runs
         that hear something share the step's update (the filter takes a beacon per run).
         """
+        # compiled (numba, imported here: the command line's parser imports this module, and the
+        # gateway, which never evaluates, does not load numba)
+        from gateway.nav.batched_kernels import first_arrivals
+
         b = self.beacons
         on_seabed = b.deployed_s <= pose * self.dt
         if not on_seabed.any():
@@ -485,7 +488,7 @@ class _Receiver:
         runs = len(x)
         per_run, choice = np.empty(runs, dtype=np.int64), np.empty(runs, dtype=np.int64)
         dx, dy, slant2 = np.empty(runs), np.empty(runs), np.empty(runs)
-        _first_arrivals(np.ascontiguousarray(x), np.ascontiguousarray(y), np.ascontiguousarray(active), self.bx,
+        first_arrivals(np.ascontiguousarray(x), np.ascontiguousarray(y), np.ascontiguousarray(active), self.bx,
                         self.by, self.dz, on_seabed, self.d_max2, per_run, choice, dx, dy, slant2)
         self.in_range_max = max(self.in_range_max, int(per_run.max()))
         self.in_range_total += int(per_run.sum())
@@ -572,30 +575,6 @@ class _Receiver:
 
         return Fixes(np.repeat(np.array([part[0] for part in parts], dtype=np.int64), sizes),
                      joined(1, np.int64), joined(2, np.int64), joined(3, np.bool_), joined(4, np.float64))
-
-
-@numba.njit(cache=True)
-def _first_arrivals(x: FloatArray, y: FloatArray, active: BoolArray, bx: FloatArray, by: FloatArray, dz: FloatArray,
-                    on_seabed: BoolArray, d_max2: float, count: IntArray, choice: IntArray, dx: FloatArray,
-                    dy: FloatArray, slant2: FloatArray) -> None:  # pragma: no cover
-    """Per run: the beacons on the seabed in slant range of its true pose (``count``), and the nearest
-    (``choice``, its offsets and squared slant), the first on a tie (``argmin``'s).
-
-    Compiled: the runs x beacons of a 40-beacon mission, masked, sorted and counted in numpy,
-    cost more than the filter's update of the fixes they give."""
-    for r in range(x.shape[0]):
-        n, best, pick, best_dx, best_dy = 0, math.inf, -1, 0.0, 0.0
-        if active[r]:
-            for b in range(bx.shape[0]):
-                if not on_seabed[b]:
-                    continue
-                ddx, ddy = bx[b] - x[r], by[b] - y[r]
-                s2 = ddx * ddx + ddy * ddy + dz[b] * dz[b]
-                if s2 <= d_max2:
-                    n += 1
-                    if s2 < best:
-                        best, pick, best_dx, best_dy = s2, b, ddx, ddy
-        count[r], choice[r], dx[r], dy[r], slant2[r] = n, pick, best_dx, best_dy, best
 
 
 # -- metrics per (method, d_max) ------------------------------------------------------------------

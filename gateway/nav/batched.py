@@ -31,7 +31,6 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-from gateway.nav import batched_kernels as kernels
 from gateway.nav import models
 from gateway.nav.filter import FilterParams, nearest_positive_definite
 from gateway.nav.models import BIAS, SCALE, STATE_DIM, THETA, FloatArray, X, Y
@@ -174,6 +173,8 @@ class BatchedNavFilter:
             return
         u = np.asarray(u, dtype=np.float64)
         if self.compiled:
+            from gateway.nav import batched_kernels as kernels  # numba: see batched_kernels' docstring
+
             prm = self.params
             decay = prm.decay(dt)
             inputs = np.broadcast_to(u, (self.runs, 2))
@@ -280,6 +281,8 @@ class BatchedNavFilter:
         """
         mask = np.ones(self.runs, bool) if mask is None else mask
         if self.compiled:  # into copies: ``x`` and ``p`` handed out views of the store
+            from gateway.nav import batched_kernels as kernels
+
             x_new, p_new = self._x.copy(), self._p.copy()
             accepted, d2 = np.empty(self.runs, dtype=bool), np.empty(self.runs)
             kernels.update_compass(x_new, p_new, np.ascontiguousarray(np.broadcast_to(heading, (self.runs,)),
@@ -398,6 +401,8 @@ class BatchedNavFilter:
                               azimuth: FloatArray, beacon_xy: FloatArray, dz: FloatArray,
                               noise_scale: FloatArray | float) -> tuple[BoolArray, FloatArray] | None:
         """The kernel's update of runs ``who``, or None (the state untouched) if a covariance needs repair."""
+        from gateway.nav import batched_kernels as kernels
+
         n = len(who)
 
         def each(a: FloatArray | float, *shape: int) -> FloatArray:

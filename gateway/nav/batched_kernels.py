@@ -17,7 +17,9 @@ exactly the numpy form's. A kernel checks every covariance a run passes
 through, a superset of what the numpy form factorises: a false alarm only
 costs the numpy form's time.
 
-This module imports numba (0.4 s): only the evaluation imports ``batched``.
+This module imports numba (0.4 s), and ``batched`` imports it only where it
+runs a kernel: the command line's parser imports the Monte Carlo (for its
+bounds), and the gateway, which never evaluates, does not load numba.
 """
 
 from __future__ import annotations
@@ -475,3 +477,27 @@ def update_usbl(x: FloatArray, p: FloatArray, runs: IntArray, mask: BoolArray, s
             for b in range(_N):
                 p[a, b, r] = ps[a, b]
     return True
+
+
+@numba.njit(cache=True)
+def first_arrivals(x: FloatArray, y: FloatArray, active: BoolArray, bx: FloatArray, by: FloatArray, dz: FloatArray,
+                   on_seabed: BoolArray, d_max2: float, count: IntArray, choice: IntArray, dx: FloatArray,
+                   dy: FloatArray, slant2: FloatArray) -> None:  # pragma: no cover
+    """Per run: the beacons on the seabed in slant range of its true pose (``count``), and the nearest
+    (``choice``, its offsets and squared slant), the first on a tie (``argmin``'s).
+
+    The Monte Carlo's hearing (``monte_carlo._Receiver.hear``): the runs x beacons of a 40-beacon
+    mission, masked, sorted and counted in numpy, cost more than the filter's update of their fixes."""
+    for r in range(x.shape[0]):
+        n, best, pick, best_dx, best_dy = 0, math.inf, -1, 0.0, 0.0
+        if active[r]:
+            for b in range(bx.shape[0]):
+                if not on_seabed[b]:
+                    continue
+                ddx, ddy = bx[b] - x[r], by[b] - y[r]
+                s2 = ddx * ddx + ddy * ddy + dz[b] * dz[b]
+                if s2 <= d_max2:
+                    n += 1
+                    if s2 < best:
+                        best, pick, best_dx, best_dy = s2, b, ddx, ddy
+        count[r], choice[r], dx[r], dy[r], slant2[r] = n, pick, best_dx, best_dy, best

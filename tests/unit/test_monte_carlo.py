@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import functools
+from pathlib import Path
 
 import numpy as np
 import pytest
 from filter_log import Logged
 
 from gateway.evaluation import monte_carlo as mc
+from gateway.nav import batched
 from gateway.nav.batched import BatchedNavFilter
 from gateway.nav.models import FloatArray
 from gateway.planning.plan import Plan
@@ -187,3 +190,14 @@ def test_the_batched_engine_equals_a_filterpy_loop_on_the_same_measurements() ->
     diff[..., 2] = np.mod(diff[..., 2] + np.pi, 2 * np.pi) - np.pi
     assert np.abs(diff).max() < 1e-6
     assert np.array_equal(a.truth, b.truth)
+
+
+def test_importing_the_engine_does_not_load_numba() -> None:
+    """The command line's parser imports the engine (MAX_RUNS) in every process, the gateway's too: the
+    engine and its filter import the kernels (numba, 0.4 s) only where they run them, not at the top."""
+    for module in (mc, batched):
+        tree = ast.parse(Path(module.__file__ or "").read_text())
+        names = [alias.name for node in tree.body if isinstance(node, ast.Import) for alias in node.names]
+        names += [f"{node.module}.{alias.name}" for node in tree.body if isinstance(node, ast.ImportFrom)
+                  for alias in node.names]
+        assert not [n for n in names if n.startswith("numba") or "batched_kernels" in n], (module.__name__, names)
