@@ -142,30 +142,30 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("protocols/mission.py", 432, 22, "Constant: 0 -> 1"):
         "MissionSender.__init__'s _count is never read before download() sets it to 0 again (and "
         "MISSION_COUNT to the vehicle's count): only the download handlers read it",
-    ("gateway/planning/lanes.py", 140, 46, "Constant: 1.0 -> 2.0"):
+    ("gateway/planning/lanes.py", 146, 46, "Constant: 1.0 -> 2.0"):
         "_line_pieces' strip box starting 2 m instead of 1 m before x_span[0], the rotated area's own min x: "
         "the area has no point there either way, so area & box is the same set and every part the same",
-    ("gateway/planning/lanes.py", 124, 44, "Compare: > -> >="):
+    ("gateway/planning/lanes.py", 130, 44, "Compare: > -> >="):
         "_intervals letting a piece exactly min_length (1 m) long through: its only caller drops every "
         "interval not longer than 1 m the next line, and a straight piece along x is never shorter than "
         "its x extent (sqrt(dx^2 + dy^2) >= |dx| in floats too), so that piece is dropped there",
-    ("gateway/planning/lanes.py", 124, 11, "BoolOp: and -> or"):
+    ("gateway/planning/lanes.py", 130, 11, "BoolOp: and -> or"):
         "_intervals letting every LineString through whatever its length (a non-LineString part is a "
         "point, of length 0): its only caller drops every interval not longer than 1 m the next line, and "
         "a piece's x extent is never more than its length, so the pieces it adds are all dropped there",
-    ("gateway/planning/lanes.py", 208, 41, "Compare: == -> !="):
+    ("gateway/planning/lanes.py", 214, 41, "Compare: == -> !="):
         "cells_at's zigzag starting with the lane the other way round: the cell is then the original's "
         "'every lane reversed' variant, whose four Cell.variants are the original's four in another order, "
         "and order_cells tries them all; the swept water is the same. Only which of two equally short tours "
         "is met first can differ (and GEOS round-off: on 1 of 60 random areas unary_union of the flat "
         "buffers lost 17 % of the water for one orientation and not the other, a GEOS fault, not this code)",
     # Float ties and round-off thresholds: only an input built to hit them to the bit could tell.
-    ("gateway/planning/lanes.py", 277, 39, "Constant: 2 -> 3"):
+    ("gateway/planning/lanes.py", 283, 39, "Constant: 2 -> 3"):
         "equivalent in practice: key < best[:3] differs from key < best[:2] only when two candidate "
         "directions give the same lane count and the same total length to the last bit (the later one then "
         "wins); the directions are different rotations of the area, and the rule (fewest, then shortest) "
         "holds either way",
-    ("gateway/planning/lanes.py", 229, 61, "Constant: 1e-06 -> 2e-06"):
+    ("gateway/planning/lanes.py", 235, 61, "Constant: 1e-06 -> 2e-06"):
         "equivalent in practice: the bound drops repeated vertices (zero-length legs) of a contour chain; "
         "1 or 2 micrometres, both are far above coordinate round-off (1e-12 m) and far below anything a "
         "mission can hold (a waypoint's 1e-7 degree is a centimetre)",

@@ -18,6 +18,7 @@ from shapely.geometry import LineString, MultiPolygon, Polygon, box
 
 from gateway.planning.bounds import PlanningError
 from gateway.planning.lanes import (
+    MIN_PATCH_M2,
     Cell,
     Lane,
     cells_at,
@@ -27,6 +28,7 @@ from gateway.planning.lanes import (
     keep_out,
     needed_contours,
     order_cells,
+    patch_cells,
     plan_lanes,
     swept,
 )
@@ -301,3 +303,48 @@ def test_a_free_area_of_as_many_cells_as_the_bound_is_planned(monkeypatch: pytes
 ])
 def test_turns_are_heading_changes_beyond_five_degrees(route: list[tuple[float, float]], turns: int) -> None:
     assert count_turns(route) == turns
+
+
+# --------------------------------------------------------------------------
+# patch lanes and the pieces' merge
+
+
+def test_a_lane_is_a_value() -> None:
+    """Equal lanes are one lane (a set of them, a dict keyed by them) and cannot be changed in place."""
+    import dataclasses
+
+    a, b = Lane((0.0, 0.0), (10.0, 0.0)), Lane((0.0, 0.0), (10.0, 0.0))
+    assert len({a, b}) == 1
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a.start = (1.0, 1.0)  # type: ignore[misc]
+
+
+def test_a_line_through_overlapping_parts_of_its_strip_gets_one_piece_over_both() -> None:
+    """Two parts of a strip whose extents along the line overlap (0-100 m and 50-150 m) are swept by one
+    piece from the first's start to the second's end, not one that starts where the first ends."""
+    from gateway.planning.lanes import _line_pieces
+
+    area = MultiPolygon([box(0.0, 0.0, 100.0, 10.0), box(50.0, 20.0, 150.0, 30.0)])
+    assert _line_pieces(area, None, 15.0, 15.0, 15.0, (0.0, 150.0)) == [(0.0, 150.0)]
+
+
+def test_a_dark_patch_wider_than_a_swath_gets_as_many_patch_lanes_as_its_width_needs() -> None:
+    """Lanes along x, 100 m apart (swath 50 m each side); the two middle ones stop at x = 200 and resume
+    at 600, leaving 400 x 200 m dark. Two patch lanes, one in each half of its width, along its length."""
+    area = box(0.0, 0.0, 1000.0, 400.0)
+    cells = [Cell((Lane((0.0, y), (1000.0, y)),)) for y in (50.0, 350.0)]
+    cells += [Cell((Lane((x0, y), (x1, y)),)) for y in (150.0, 250.0) for x0, x1 in ((0.0, 200.0), (600.0, 1000.0))]
+    patches = [lane for cell in patch_cells(area, None, cells, 0.0, 50.0) for lane in cell.lanes]
+    assert [tuple(round(v, 6) for v in span) for span in _spans(patches)] == [(150.0, 200.0, 600.0),
+                                                                           (250.0, 200.0, 600.0)]
+
+
+def test_only_dark_patches_above_the_bound_get_a_patch_lane() -> None:
+    """A dark patch of MIN_PATCH_M2 (250 m2) or less is an acute corner's sliver, left; one of 255 m2
+    gets a lane along its middle. The patches are 10 m deep, away from the swept box."""
+    sliver, patch = box(3000.0, 0.0, 3025.0, 10.0), box(2000.0, 0.0, 2025.5, 10.0)
+    assert (sliver.area, patch.area) == (MIN_PATCH_M2, 255.0)
+    area = MultiPolygon([box(0.0, 0.0, 1000.0, 100.0), sliver, patch])
+    cells = [Cell((Lane((0.0, 50.0), (1000.0, 50.0)),))]
+    patches = [lane for cell in patch_cells(area, None, cells, 0.0, 50.0) for lane in cell.lanes]
+    assert [tuple(round(v, 6) for v in span) for span in _spans(patches)] == [(5.0, 2000.0, 2025.5)]
