@@ -60,6 +60,7 @@ TESTS: dict[str, list[str]] = {
     "gateway/nav/models.py": ["tests/unit/test_geodesy_models.py", "tests/unit/test_usbl_geometry.py",
                               "tests/unit/test_fusion_models.py", *_NAV_FUSION],
     "gateway/nav/batched.py": ["tests/unit/test_batched_filter.py"],
+    "gateway/nav/batched_kernels.py": ["tests/unit/test_batched_filter.py"],
     "gateway/nav/error_segments.py": ["tests/unit/test_error_segments.py"],
     "gateway/nav/pass_prediction.py": ["tests/unit/test_pass_prediction.py", "tests/unit/test_coverage_model.py"],
     # ErrorPropagator is the reference the compiled recursion is held to, eq. 4 has its own tests
@@ -123,7 +124,10 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/pass_prediction.py", 175, 28, "Constant: 2 -> 3"):
         "carried = np.zeros((_N, 3 * pairs)) for 2 * pairs: only columns 2 slot and 2 slot + 1 of a pair "
         "slot < pairs are written or read, the extra pairs columns stay unused zeros",
-    ("gateway/nav/batched.py", 227, 20, "Constant: 1 -> 2"):
+    ("gateway/nav/batched_kernels.py", 92, 34, "Constant: 1 -> 2"):
+        "the predict kernel's scratch buffer of the moving sigma points' headings one entry longer: "
+        "its loops run to 2 * _MOVING + 1 and never read the extra entry",
+    ("gateway/nav/batched.py", 259, 20, "Constant: 1 -> 2"):
         "w = self.wc[1] -> self.wc[2]: the covariance weights of the 2n non-central sigma points are all "
         "np.full's 0.5 / (n + lambda) (only wc[0] is set apart), so wc[2] is wc[1] to the bit",
     ("gateway/evaluation/metrics.py", 176, 58, "Constant: 0 -> 1"):
