@@ -21,6 +21,7 @@ WGS84 = Geod(ellps="WGS84")
 
 origins = st.tuples(st.floats(-70.0, 70.0), st.floats(-179.0, 179.0))
 local = st.floats(-20_000.0, 20_000.0)
+ORIGIN_RESOLUTION_M = 2e-3  # PROJ's reading of the origin (1e-8 deg, 1.1 mm), with room
 
 
 @settings(max_examples=200, deadline=None)
@@ -56,8 +57,10 @@ def test_distance_and_bearing_from_origin_match_the_ellipsoid(origin: tuple[floa
     frame = LocalFrame(*origin)
     lat, lon = frame.to_geo(north, east)
     az, _, dist = WGS84.inv(origin[1], origin[0], lon, lat)
-    assert dist == pytest.approx(r, abs=1e-3)
-    assert models.wrap_angle(math.radians(az) - math.atan2(east, north)) == pytest.approx(0.0, abs=1e-6)
+    # PROJ takes the origin to 1e-8 deg (an origin 9.9e-9 deg east of the meridian is read as on it):
+    # 1.1 mm at the equator, along the line of sight or across it (at a metre's range, 1e-3 rad of bearing)
+    assert dist == pytest.approx(r, abs=ORIGIN_RESOLUTION_M)
+    assert r * abs(models.wrap_angle(math.radians(az) - math.atan2(east, north))) <= ORIGIN_RESOLUTION_M
 
 
 def test_origin_maps_to_zero() -> None:
@@ -362,3 +365,12 @@ def test_angle_aware_residual_and_mean_for_measurements() -> None:
     # batched residual over sigma points
     ys = residual(sig, np.array([105.0, math.pi]))
     assert ys == pytest.approx(np.array([[-5.0, 3.0 - math.pi], [5.0, math.pi - 3.0]]))
+
+
+def test_an_origin_a_hair_off_the_meridian_is_within_the_resolution() -> None:
+    """The failing example hypothesis found: an origin 8e-9 deg east, a point a metre north."""
+    frame = LocalFrame(0.0, 8.0457e-09)
+    lat, lon = frame.to_geo(1.0, 0.0)
+    az, _, dist = WGS84.inv(8.0457e-09, 0.0, lon, lat)
+    assert dist == pytest.approx(1.0, abs=ORIGIN_RESOLUTION_M)
+    assert abs(models.wrap_angle(math.radians(az))) <= ORIGIN_RESOLUTION_M
