@@ -178,8 +178,8 @@ def coverage_geometry(route: list[tuple[float, float, str]], lanes: list[Lane], 
         """Distance across to the nearest other lane on the ``sign * n`` side, that lane, where on it."""
         d = sign * n  # (S, 2) ray directions
         tip = pr + reach * (d @ turn)
-        s, j = lane_tree.query(shapely.box(np.minimum(pr[:, 0], tip[:, 0]) - pad, np.minimum(pr[:, 1], tip[:, 1]) - pad,
-                                           np.maximum(pr[:, 0], tip[:, 0]) + pad, np.maximum(pr[:, 1], tip[:, 1]) + pad))
+        lo, hi = np.minimum(pr, tip) - pad, np.maximum(pr, tip) + pad
+        s, j = lane_tree.query(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
         # p + t d = a_j + lam v_j  ->  [d, -v_j] [t, lam]^T = a_j - p
         ds, vj = d[s], v[j]
         det = ds[:, 0] * (-vj[:, 1]) - ds[:, 1] * (-vj[:, 0])
