@@ -124,6 +124,15 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/pass_prediction.py", 175, 28, "Constant: 2 -> 3"):
         "carried = np.zeros((_N, 3 * pairs)) for 2 * pairs: only columns 2 slot and 2 slot + 1 of a pair "
         "slot < pairs are written or read, the extra pairs columns stay unused zeros",
+    ("gateway/nav/batched_kernels.py", 89, 18, "Constant: 11 -> 12"):
+        "the predict kernel's scratch buffer cs one entry longer: its loops run over the 11 sigma points "
+        "and never read the twelfth",
+    ("gateway/nav/batched_kernels.py", 315, 23, "Constant: 4 -> 5"):
+        "_update's view dzs of the work array one column wider (2:5): only its columns 0 and 1 are written "
+        "and read, and the third column overlaps no other view that is",
+    ("gateway/nav/batched_kernels.py", 492, 64, "Constant: 0.0 -> 1.0"):
+        "first_arrivals' east offset of a run that hears nothing starting at 1 instead of 0: the Monte "
+        "Carlo reads dx only for the runs that hear a beacon (per_run > 0), where it is always set",
     ("gateway/nav/batched_kernels.py", 92, 34, "Constant: 1 -> 2"):
         "the predict kernel's scratch buffer of the moving sigma points' headings one entry longer: "
         "its loops run to 2 * _MOVING + 1 and never read the extra entry",
