@@ -18,13 +18,24 @@ from gateway.nav.models import FloatArray
 BOTH_FORMS = pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
 
 
+def _states(rng: np.random.Generator, runs: int, spread_m: float, heading_rad: float = 3.0, biased: bool = True,
+            origin: tuple[float, float] = (0.0, 0.0)) -> FloatArray:
+    """Random states of ``runs`` runs: position about ``origin``, heading within +-``heading_rad``, the
+    gyro and compass biases drawn or zero (drawn in that order, as the tests' seeds expect)."""
+    x = rng.normal(0, spread_m, runs) + origin[0]
+    y = rng.normal(0, spread_m, runs) + origin[1]
+    theta = rng.uniform(-heading_rad, heading_rad, runs)
+    if not biased:
+        return np.column_stack([x, y, theta, np.zeros(runs), np.zeros(runs)])
+    return np.column_stack([x, y, theta, rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
+
+
 @BOTH_FORMS
 def test_batched_filter_equals_filterpy_step_by_step(compiled: bool) -> None:
     rng = np.random.default_rng(11)
     params = FilterParams()
     runs = 6
-    x0 = np.column_stack([rng.normal(0, 5, runs), rng.normal(0, 5, runs), rng.uniform(-3, 3, runs),
-                          rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
+    x0 = _states(rng, runs, 5.0)
     p0 = np.diag([4.0, 4.0, math.radians(10) ** 2, params.sigma_compass_bias**2, params.sigma_scale**2])
     singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
     batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params, compiled=compiled)
@@ -93,8 +104,7 @@ def test_batched_filter_equals_filterpy_on_fixes_from_a_wide_prior(origin: tuple
     runs = 8
     beacon = np.array([40.0, 25.0]) + origin
     dz = 30.0
-    x0 = np.column_stack([rng.normal(0, 30, runs) + origin[0], rng.normal(0, 30, runs) + origin[1],
-                          rng.uniform(-3, 3, runs), rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
+    x0 = _states(rng, runs, 30.0, origin=origin)
     p0 = np.diag([40.0**2, 30.0**2, math.radians(3) ** 2, params.sigma_compass_bias**2, params.sigma_scale**2])
     singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
     batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params, compiled=compiled)
@@ -150,8 +160,7 @@ def test_steep_fixes_are_ranges_in_both_filters(compiled: bool) -> None:
     runs = 6
     beacon = np.array([20.0, -10.0])
     dz = 100.0
-    x0 = np.column_stack([rng.normal(0, 3, runs), rng.normal(0, 3, runs), rng.uniform(-3, 3, runs),
-                          np.zeros(runs), np.zeros(runs)])
+    x0 = _states(rng, runs, 3.0, biased=False)
     p0 = params.initial_covariance(3.0, math.radians(3.0))
     singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
     batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params, compiled=compiled)
@@ -184,8 +193,7 @@ def test_a_far_fix_from_a_wide_prior_is_split_progressively_in_both_filters(comp
     runs = 5
     beacon = np.array([400.0, 30.0])
     dz = 30.0
-    x0 = np.column_stack([rng.normal(0, 30, runs), rng.normal(0, 30, runs), rng.uniform(-0.3, 0.3, runs),
-                          np.zeros(runs), np.zeros(runs)])
+    x0 = _states(rng, runs, 30.0, heading_rad=0.3, biased=False)
     p0 = params.initial_covariance(30.0, math.radians(2.0))
     singles = [NavFilter(x0[r], p0, params) for r in range(runs)]
     batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params, compiled=compiled)
@@ -239,8 +247,7 @@ def test_process_noise_is_navfilters() -> None:
     rng = np.random.default_rng(15)
     params = FilterParams()
     runs = 4
-    x0 = np.column_stack([rng.normal(0, 5, runs), rng.normal(0, 5, runs), rng.uniform(-3, 3, runs),
-                          rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
+    x0 = _states(rng, runs, 5.0)
     p0 = params.initial_covariance(2.0, math.radians(2.0))
     batched = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
     u = np.column_stack([rng.uniform(1.0, 3.0, runs), rng.normal(0, 0.1, runs)])
@@ -346,8 +353,7 @@ def test_the_kernels_equal_the_numpy_form_on_every_form_of_fix() -> None:
     rng = np.random.default_rng(21)
     params = FilterParams()
     runs = 12
-    x0 = np.column_stack([rng.normal(0, 20, runs), rng.normal(0, 20, runs), rng.uniform(-3, 3, runs),
-                          rng.normal(0, 0.02, runs), rng.normal(0, 0.003, runs)])
+    x0 = _states(rng, runs, 20.0)
     p0 = params.initial_covariance(20.0, math.radians(3.0))
     compiled = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params)
     numpy_form = BatchedNavFilter(x0, np.broadcast_to(p0, (runs, 5, 5)), params, compiled=False)
@@ -391,8 +397,7 @@ def test_the_kernels_agree_with_themselves_run_as_python(monkeypatch: pytest.Mon
     rng = np.random.default_rng(23)
     params = FilterParams()
     runs = 4
-    x0 = np.column_stack([rng.normal(0, 20, runs), rng.normal(0, 20, runs), rng.uniform(-3, 3, runs),
-                          np.zeros(runs), np.zeros(runs)])
+    x0 = _states(rng, runs, 20.0, biased=False)
     p0 = np.broadcast_to(params.initial_covariance(20.0, math.radians(3.0)), (runs, 5, 5))
     beacons = np.array([[400.0, 30.0], [30.0, 20.0], [10.0, -5.0], [-300.0, 100.0]])  # polar, offset, range
     depths = np.array([30.0, 30.0, 120.0, 30.0])
@@ -426,8 +431,7 @@ def test_the_update_of_some_runs_is_the_update_of_a_filter_of_those_runs(compile
     rng = np.random.default_rng(22)
     params = FilterParams()
     runs = 7
-    x0 = np.column_stack([rng.normal(0, 10, runs), rng.normal(0, 10, runs), rng.uniform(-3, 3, runs),
-                          np.zeros(runs), np.zeros(runs)])
+    x0 = _states(rng, runs, 10.0, biased=False)
     p0 = np.broadcast_to(params.initial_covariance(10.0, math.radians(3.0)), (runs, 5, 5))
     f = BatchedNavFilter(x0, p0, params, compiled=compiled)
     who = np.array([1, 4, 5])
