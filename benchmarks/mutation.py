@@ -155,6 +155,10 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("protocols/mission.py", 432, 22, "Constant: 0 -> 1"):
         "MissionSender.__init__'s _count is never read before download() sets it to 0 again (and "
         "MISSION_COUNT to the vehicle's count): only the download handlers read it",
+    ("gateway/planning/lanes.py", 208, 63, "Constant: True -> False"):
+        "cells_at's zip(offsets, below, above, strict=True) made strict=False: below and above are the "
+        "offsets' gaps with a half spacing added at one end, so all three always have the same length "
+        "and strict never has anything to refuse",
     ("gateway/planning/lanes.py", 146, 46, "Constant: 1.0 -> 2.0"):
         "_line_pieces' strip box starting 2 m instead of 1 m before x_span[0], the rotated area's own min x: "
         "the area has no point there either way, so area & box is the same set and every part the same",

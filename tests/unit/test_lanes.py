@@ -319,6 +319,17 @@ def test_a_lane_is_a_value() -> None:
         a.start = (1.0, 1.0)  # type: ignore[misc]
 
 
+def test_a_cell_is_a_value() -> None:
+    """Equal cells are one cell and cannot be changed in place (cells are grouped and compared)."""
+    import dataclasses
+
+    lane = Lane((0.0, 0.0), (10.0, 0.0))
+    a, b = Cell((lane,)), Cell((lane,))
+    assert len({a, b}) == 1 and Cell((lane,), contour=True) != a
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a.contour = True  # type: ignore[misc]
+
+
 def test_a_line_through_overlapping_parts_of_its_strip_gets_one_piece_over_both() -> None:
     """Two parts of a strip whose extents along the line overlap (0-100 m and 50-150 m) are swept by one
     piece from the first's start to the second's end, not one that starts where the first ends."""
