@@ -195,20 +195,23 @@ def step_matrix(heading: float, d: float, noise: FloatArray, f: FloatArray, q: F
 
 @numba.njit(cache=True)
 def predict_step(f: FloatArray, q: FloatArray, p: FloatArray, fp: FloatArray) -> None:  # pragma: no cover
-    """``p = f p f^T + q`` in place (``fp`` a 5x5 scratch), written out: through BLAS a 5x5 product
-    costs more in the call than in arithmetic."""
+    """``p = f p f^T + q`` in place (``fp`` a 5x5 scratch) for ``f`` of ``step_matrix``'s form: the
+    identity but for the position rows' heading and scale columns and the bias's decay. Only
+    those terms are summed, in the order a full product sums them (a zero term adds nothing,
+    a unit one is exact), so the result is a full product's to the bit at a fifth of its work."""
+    xt, xs, yt, ys, decay = f[_X, _TH], f[_X, _SCALE], f[_Y, _TH], f[_Y, _SCALE], f[_BIAS, _BIAS]
+    for b in range(_N):
+        fp[_X, b] = (p[_X, b] + xt * p[_TH, b]) + xs * p[_SCALE, b]
+        fp[_Y, b] = (p[_Y, b] + yt * p[_TH, b]) + ys * p[_SCALE, b]
+        fp[_TH, b] = p[_TH, b]
+        fp[_BIAS, b] = decay * p[_BIAS, b]
+        fp[_SCALE, b] = p[_SCALE, b]
     for a in range(_N):
-        for b in range(_N):
-            acc = 0.0
-            for c in range(_N):
-                acc += f[a, c] * p[c, b]
-            fp[a, b] = acc
-    for a in range(_N):
-        for b in range(_N):
-            acc = q[a, b]
-            for c in range(_N):
-                acc += fp[a, c] * f[b, c]
-            p[a, b] = acc
+        p[a, _X] = ((q[a, _X] + fp[a, _X]) + fp[a, _TH] * xt) + fp[a, _SCALE] * xs
+        p[a, _Y] = ((q[a, _Y] + fp[a, _Y]) + fp[a, _TH] * yt) + fp[a, _SCALE] * ys
+        p[a, _TH] = q[a, _TH] + fp[a, _TH]
+        p[a, _BIAS] = q[a, _BIAS] + fp[a, _BIAS] * decay
+        p[a, _SCALE] = q[a, _SCALE] + fp[a, _SCALE]
 
 
 @numba.njit(cache=True)
@@ -218,9 +221,10 @@ def compass_update(p: FloatArray, ph: FloatArray, r_compass: float) -> float:  #
     for a in range(_N):
         ph[a] = p[a, _TH] + p[a, _BIAS]
     s = ph[_TH] + ph[_BIAS] + r_compass
-    for a in range(_N):
-        for b in range(_N):
-            p[a, b] -= ph[a] * (ph[b] / s)
+    for b in range(_N):
+        gain = ph[b] / s
+        for a in range(_N):
+            p[a, b] -= ph[a] * gain
     return float(s)
 
 

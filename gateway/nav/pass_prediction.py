@@ -112,16 +112,21 @@ class PassPredictor:
         self._step_order = np.argsort(steps, kind="stable")
         self._steps = steps[self._step_order]
         self._pair_order = np.argsort(pairs[:, 0], kind="stable")
-        self._early = pairs[self._pair_order, 0].copy()
-        self._late_slot = np.argsort(pairs[self._pair_order, 1], kind="stable")
-        self._late = pairs[self._pair_order, 1][self._late_slot].copy()
+        early, late = pairs[self._pair_order, 0], pairs[self._pair_order, 1]
+        self._event_step = np.unique(np.concatenate([early, late]))
+        self._early_event = np.searchsorted(self._event_step, early).astype(np.int64)
+        self._late_event = np.searchsorted(self._event_step, late).astype(np.int64)
+        # pairs in flight after each event: started at or before it, ending after it
+        started = np.cumsum(np.bincount(self._early_event, minlength=len(self._event_step)))
+        ended = np.cumsum(np.bincount(self._late_event, minlength=len(self._event_step)))
+        self._in_flight_after = (started - ended).astype(np.int64)
 
     def covariances(self, beacons: BeaconField | None = None) -> PassCovariances:
         fixes = _heard_fixes(self.path, self.params, beacons)
         m = self._model
         position, cross = _recursion(m.heading, m.distance, m.noise, self.params.sigma_compass**2, self._p0,
-                                     fixes.step, fixes.dim, fixes.h, fixes.r, self._steps, self._early,
-                                     self._late, self._late_slot)
+                                     fixes.step, fixes.dim, fixes.h, fixes.r, self._steps, self._event_step,
+                                     self._early_event, self._late_event, self._in_flight_after)
         out_position = np.empty_like(position)
         out_position[self._step_order] = position
         out_cross = np.empty_like(cross)
@@ -152,126 +157,166 @@ def _heard_fixes(path: NominalPath, params: FilterParams, beacons: BeaconField |
     return _Fixes(poses.astype(np.int64), np.where(bearing, 2, 1).astype(np.int64), h, np.ascontiguousarray(r))
 
 
-_TH, _BIAS, _N = models.THETA, models.BIAS, models.STATE_DIM
+_X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, models.SCALE, models.STATE_DIM
 
 
 @numba.njit(cache=True)
 def _recursion(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float, p0: FloatArray,
-               fix_step: IntArray, fix_dim: IntArray, fix_h: FloatArray, fix_r: FloatArray,
-               steps: IntArray, early: IntArray, late_sorted: IntArray,
-               late_slot: IntArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
-    """The recursion of ``PassPredictor.covariances``; ``steps`` sorted, pairs sorted by ``early``, and
-    ``late_sorted[j]`` the later step of pair ``late_slot[j]``, in increasing order.
+               fix_step: IntArray, fix_dim: IntArray, fix_h: FloatArray, fix_r: FloatArray, steps: IntArray,
+               event_step: IntArray, early_event: IntArray, late_event: IntArray,
+               in_flight_after: IntArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
+    """The recursion of ``PassPredictor.covariances``; ``steps`` sorted; ``event_step`` the sorted steps
+    where a pair starts or ends, ``early_event``/``late_event`` each pair's events (pairs sorted by
+    their start), ``in_flight_after[e]`` the pairs in flight after event ``e``.
 
-    ``Cov(e_now, e_early)`` of the pairs in flight is ``m @ carried``: ``m`` (5x5), the product
-    of the error dynamics since ``carried`` was last brought up to date, is one product a step,
-    while ``carried`` is 5x2 per pair in flight (a lane's worth): it is multiplied only when a
-    pair starts or ends.
+    ``Cov(e_late, e_early)`` is ``(prod A) P_early``, the error dynamics multiplied from the earlier
+    step to the later. Carrying that product for every pair in flight costs a 5x5 by 5x2 product
+    per pair at every event (a lane's worth of pairs at every sample: most of the recursion).
+    Instead the product between consecutive events is kept as a leaf of a product tree (a node
+    is its right child times its left), and each pair's product is assembled from the tree's
+    nodes over its events, about twice the logarithm of the events in number.
     """
     n = heading.shape[0]
-    pairs = early.shape[0]
+    pairs = early_event.shape[0]
+    events = event_step.shape[0]
     position = np.zeros((steps.shape[0], 2, 2))
-    cross = np.zeros((pairs, 2, 2))
-    carried = np.zeros((_N, 2 * pairs))
-    # the pairs in flight, in any order (a pair leaves by swapping with the last)
-    active = np.zeros(pairs, dtype=np.int64)
-    where = np.zeros(pairs, dtype=np.int64)
-    in_flight = 0
+    size = 1
+    while size < max(events, 1):
+        size *= 2
+    tree = np.zeros((2 * size, _N, _N))
+    for node in range(2 * size):
+        for i in range(_N):
+            tree[node, i, i] = 1.0
+    early_p = np.zeros((pairs, _N, 2))
     p = p0.copy()
     m = np.eye(_N)
     f = np.zeros((_N, _N))
     q = np.zeros((_N, _N))
     fp = np.zeros((_N, _N))
-    a_step = np.zeros((_N, _N))
     ph = np.zeros(_N)
-    g = np.zeros(_N)
-    column = np.zeros(_N)
-    dirty = False
-    started = next_fix = next_step = next_late = 0
+    ph2, gain, hm, s2 = np.zeros((_N, 2)), np.zeros((_N, 2)), np.zeros((2, _N)), np.zeros((2, 4))  # _fuse's
+    in_flight = False
+    started = next_fix = next_step = next_event = 0
     for k in range(n + 1):
         if next_fix < fix_step.shape[0] and fix_step[next_fix] == k:
-            _fuse(p, m, fix_h[next_fix], fix_r[next_fix], fix_dim[next_fix])
-            dirty = True
+            _fuse(p, m, fix_h[next_fix], fix_r[next_fix], fix_dim[next_fix], ph2, gain, hm, s2)
             next_fix += 1
         while next_step < steps.shape[0] and steps[next_step] == k:
             position[next_step] = p[:2, :2]
             next_step += 1
-        event = (started < pairs and early[started] == k) or (next_late < pairs and late_sorted[next_late] == k)
-        if event:
-            if dirty:  # bring carried up to date
-                for e in range(in_flight):
-                    for c in range(2 * active[e], 2 * active[e] + 2):
-                        for j in range(_N):
-                            column[j] = carried[j, c]
-                        for i in range(_N):
-                            acc = 0.0
-                            for j in range(_N):
-                                acc += m[i, j] * column[j]
-                            carried[i, c] = acc
+        if next_event < events and event_step[next_event] == k:
+            tree[size + next_event] = m  # the dynamics since the previous event
             for i in range(_N):
                 for j in range(_N):
                     m[i, j] = 1.0 if i == j else 0.0
-            dirty = False
-        while started < pairs and early[started] == k:
-            carried[:, 2 * started:2 * started + 2] = p[:, :2]
-            active[in_flight], where[started] = started, in_flight
-            in_flight += 1
-            started += 1
-        while next_late < pairs and late_sorted[next_late] == k:
-            slot = late_slot[next_late]
-            cross[slot] = carried[:2, 2 * slot:2 * slot + 2]
-            in_flight -= 1
-            moved = active[in_flight]
-            active[where[slot]], where[moved] = moved, where[slot]
-            next_late += 1
+            while started < pairs and early_event[started] == next_event:
+                early_p[started] = p[:, :2]
+                started += 1
+            in_flight = in_flight_after[next_event] > 0
+            next_event += 1
         if k == n:
             break
         step_matrix(heading[k], distance[k], noise, f, q)
         predict_step(f, q, p, fp)
         s = compass_update(p, ph, r_compass)
-        if in_flight:
-            for i in range(_N):
-                g[i] = ph[i] / s
-            for i in range(_N):
-                for j in range(_N):
-                    a_step[i, j] = f[i, j] - g[i] * (f[_TH, j] + f[_BIAS, j])
-            for i in range(_N):
-                for j in range(_N):
-                    acc = 0.0
-                    for a in range(_N):
-                        acc += a_step[i, a] * m[a, j]
-                    fp[i, j] = acc
-            m[:, :] = fp
-            dirty = True
+        if in_flight:  # outside every pair the dynamics are never asked for
+            _carry(f, ph, s, m)
+    for node in range(size - 1, 0, -1):
+        _product(tree[2 * node + 1], tree[2 * node], tree[node])
+    cross = np.zeros((pairs, 2, 2))
+    later = np.zeros(64, dtype=np.int64)  # the right-hand nodes of a range, latest first
+    v = np.zeros((_N, 2))
+    for pair in range(pairs):
+        v[:, :] = early_p[pair]
+        lo, hi, n_later = size + early_event[pair] + 1, size + late_event[pair] + 1, 0
+        while lo < hi:
+            if lo & 1:
+                _apply(tree[lo], v)
+                lo += 1
+            if hi & 1:
+                hi -= 1
+                later[n_later] = hi
+                n_later += 1
+            lo //= 2
+            hi //= 2
+        for t in range(n_later - 1, -1, -1):
+            _apply(tree[later[t]], v)
+        cross[pair] = v[:2, :]
     return position, cross
 
 
 @numba.njit(cache=True)
-def _fuse(p: FloatArray, m: FloatArray, h: FloatArray, r: FloatArray, dim: int) -> None:  # pragma: no cover
+def _product(a: FloatArray, b: FloatArray, out: FloatArray) -> None:  # pragma: no cover (compiled)
+    """``out = a @ b`` (5x5)."""
+    for i in range(_N):
+        for j in range(_N):
+            acc = 0.0
+            for c in range(_N):
+                acc += a[i, c] * b[c, j]
+            out[i, j] = acc
+
+
+@numba.njit(cache=True)
+def _apply(a: FloatArray, v: FloatArray) -> None:  # pragma: no cover (compiled)
+    """``v = a @ v`` in place (5x5 by 5x2)."""
+    for c in range(2):
+        v0, v1, v2, v3, v4 = v[0, c], v[1, c], v[2, c], v[3, c], v[4, c]
+        for i in range(_N):
+            v[i, c] = a[i, 0] * v0 + a[i, 1] * v1 + a[i, 2] * v2 + a[i, 3] * v3 + a[i, 4] * v4
+
+
+@numba.njit(cache=True)
+def _carry(f: FloatArray, ph: FloatArray, s: float, m: FloatArray) -> None:  # pragma: no cover (compiled)
+    """``m = A m`` in place, for one step's error dynamics ``A = F - g (e_theta + e_bias)^T F`` with the
+    compass gain ``g = ph / s`` and ``F`` of ``step_matrix``'s form.
+
+    ``(e_theta + e_bias)^T F`` is ``[0, 0, 1, decay, 0]``, so each row of ``A`` has at most four
+    terms besides zeros; they are summed in the order a full product sums them (a zero term
+    adds nothing, a unit one is exact), so ``m`` is a full product's to the bit.
+    """
+    xs, ys, decay = f[_X, _SCALE], f[_Y, _SCALE], f[_BIAS, _BIAS]
+    # A's heading and bias columns, row by row
+    th_x, bias_x = f[_X, _TH] - ph[_X] / s, f[_X, _BIAS] - ph[_X] / s * decay
+    th_y, bias_y = f[_Y, _TH] - ph[_Y] / s, f[_Y, _BIAS] - ph[_Y] / s * decay
+    th_th, bias_th = f[_TH, _TH] - ph[_TH] / s, f[_TH, _BIAS] - ph[_TH] / s * decay
+    th_b, bias_b = f[_BIAS, _TH] - ph[_BIAS] / s, f[_BIAS, _BIAS] - ph[_BIAS] / s * decay
+    th_s, bias_s = f[_SCALE, _TH] - ph[_SCALE] / s, f[_SCALE, _BIAS] - ph[_SCALE] / s * decay
+    for j in range(_N):
+        m_x, m_y, m_th, m_bias, m_scale = m[_X, j], m[_Y, j], m[_TH, j], m[_BIAS, j], m[_SCALE, j]
+        m[_X, j] = ((m_x + th_x * m_th) + bias_x * m_bias) + xs * m_scale
+        m[_Y, j] = ((m_y + th_y * m_th) + bias_y * m_bias) + ys * m_scale
+        m[_TH, j] = th_th * m_th + bias_th * m_bias
+        m[_BIAS, j] = th_b * m_th + bias_b * m_bias
+        m[_SCALE, j] = (th_s * m_th + bias_s * m_bias) + m_scale
+
+
+@numba.njit(cache=True)
+def _fuse(p: FloatArray, m: FloatArray, h: FloatArray, r: FloatArray, dim: int, ph: FloatArray, gain: FloatArray,
+          hm: FloatArray, s_and_inverse: FloatArray) -> None:  # pragma: no cover (compiled)
     """One fix's Kalman update of ``p`` (5x5) and of the carried dynamics ``m``, in place:
-    ``K = P H^T S^-1``, ``P -= K H P`` (symmetrised), ``m -= K H m``; ``dim`` rows of ``h`` and ``r``."""
-    ph = np.zeros((_N, 2))
+    ``K = P H^T S^-1``, ``P -= K H P`` (symmetrised), ``m -= K H m``; ``dim`` rows of ``h`` and ``r``.
+    ``ph``, ``gain`` (5x2), ``hm`` (2x5) and ``s_and_inverse`` (2x4) are scratch: there is a fix at
+    most steps of a pass, and an allocation costs more than the update. Only their first ``dim``
+    columns (rows) are read."""
+    s, s_inv = s_and_inverse[:, :2], s_and_inverse[:, 2:]
     for i in range(_N):
         for c in range(dim):
             acc = 0.0
             for a in range(_N):
                 acc += p[i, a] * h[c, a]
             ph[i, c] = acc
-    s = np.zeros((2, 2))
     for c in range(dim):
         for d in range(dim):
             acc = r[c, d]
             for a in range(_N):
                 acc += h[c, a] * ph[a, d]
             s[c, d] = acc
-    s_inv = np.zeros((2, 2))
     if dim == 1:
         s_inv[0, 0] = 1.0 / s[0, 0]
     else:
         det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
         s_inv[0, 0], s_inv[0, 1] = s[1, 1] / det, -s[0, 1] / det
         s_inv[1, 0], s_inv[1, 1] = -s[1, 0] / det, s[0, 0] / det
-    gain = np.zeros((_N, 2))
     for i in range(_N):
         for d in range(dim):
             acc = 0.0
@@ -288,7 +333,6 @@ def _fuse(p: FloatArray, m: FloatArray, h: FloatArray, r: FloatArray, dim: int) 
         for j in range(i + 1, _N):
             mean = 0.5 * (p[i, j] + p[j, i])
             p[i, j] = p[j, i] = mean
-    hm = np.zeros((2, _N))
     for c in range(dim):
         for j in range(_N):
             acc = 0.0
