@@ -11,6 +11,7 @@ compiled (numba) like ``error_segments``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -54,17 +55,68 @@ def heard_beacons(path: NominalPath, beacons: BeaconField) -> IntArray:
                           beacons.dz**2, beacons.d_max**2, np.asarray(beacons.from_step, dtype=np.float64))
 
 
+# The beacons are binned in square cells at least the horizontal reach wide, so a pose hears only
+# beacons of its own cell and the eight around it; at most this many cells (beacons spread far
+# apart with a short reach get wider cells).
+MAX_BINS = 1 << 20
+
+
 @numba.njit(cache=True)
 def _nearest_heard(xy: FloatArray, bxy: FloatArray, dz2: float, reach2: float,
                    from_step: FloatArray) -> IntArray:  # pragma: no cover (compiled)
     heard = np.full(xy.shape[0], -1, dtype=np.int64)
+    horizontal2 = reach2 - dz2
+    if bxy.shape[0] == 0 or horizontal2 < 0.0:
+        return heard
+    x0, y0 = bxy[:, 0].min(), bxy[:, 1].min()
+    span = max(bxy[:, 0].max() - x0, bxy[:, 1].max() - y0)
+    cell = max(math.sqrt(horizontal2), span / math.sqrt(MAX_BINS), 1e-3)
+    nx = int((bxy[:, 0].max() - x0) / cell) + 1
+    ny = int((bxy[:, 1].max() - y0) / cell) + 1
+    # the beacons by bin: bin b holds order[begin[b]:begin[b + 1]]
+    bin_of = np.empty(bxy.shape[0], dtype=np.int64)
+    for b in range(bxy.shape[0]):
+        bin_of[b] = int((bxy[b, 0] - x0) / cell) * ny + int((bxy[b, 1] - y0) / cell)
+    order = np.argsort(bin_of, kind="mergesort")
+    begin = np.zeros(nx * ny + 1, dtype=np.int64)
+    for b in range(bxy.shape[0]):
+        begin[bin_of[b] + 1] += 1
+    for c in range(nx * ny):
+        begin[c + 1] += begin[c]
     for i in range(xy.shape[0]):
+        cx = math.floor((xy[i, 0] - x0) / cell)
+        cy = math.floor((xy[i, 1] - y0) / cell)
+        if cx < -1 or cx > nx or cy < -1 or cy > ny:
+            continue
         best = np.inf
-        for b in range(bxy.shape[0]):
-            d2 = (xy[i, 0] - bxy[b, 0]) ** 2 + (xy[i, 1] - bxy[b, 1]) ** 2 + dz2
-            if d2 <= reach2 and i + 1 >= from_step[b] and d2 < best:
-                best, heard[i] = d2, b
+        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                c = gx * ny + gy
+                for t in range(begin[c], begin[c + 1]):
+                    b = order[t]
+                    d2 = (xy[i, 0] - bxy[b, 0]) ** 2 + (xy[i, 1] - bxy[b, 1]) ** 2 + dz2
+                    # the nearest; of equally near ones the first (the beacons' own order)
+                    if d2 <= reach2 and i + 1 >= from_step[b] and (d2 < best or (d2 == best and b < heard[i])):
+                        best, heard[i] = d2, b
     return heard
+
+
+def first_in_reach(path: NominalPath, xy: FloatArray, dz: float, d_max: float) -> IntArray:
+    """Per point of ``xy`` (B, 2): the first pose 0..n of the path within slant range ``d_max`` of a
+    beacon there (``dz`` below the AUV), or -1: from then on a beacon there would be heard."""
+    return _first_in_reach(np.ascontiguousarray(path.xy), np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2),
+                           d_max**2 - dz**2)
+
+
+@numba.njit(cache=True)
+def _first_in_reach(xy: FloatArray, bxy: FloatArray, horizontal2: float) -> IntArray:  # pragma: no cover
+    first = np.full(bxy.shape[0], -1, dtype=np.int64)
+    for b in range(bxy.shape[0]):
+        for i in range(xy.shape[0]):
+            if (xy[i, 0] - bxy[b, 0]) ** 2 + (xy[i, 1] - bxy[b, 1]) ** 2 <= horizontal2:
+                first[b] = i
+                break
+    return first
 
 
 @dataclass(frozen=True, slots=True)

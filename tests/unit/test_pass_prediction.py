@@ -55,6 +55,25 @@ def test_heard_beacons_by_hand_at_the_edge_of_range_and_from_the_drop() -> None:
     assert np.all(never == -1)
 
 
+def test_heard_beacons_over_a_lawnmower_among_many_beacons_match_the_rule_by_hand() -> None:
+    """The binned search against every beacon tried: sixty beacons over a 600 m box (bins of the
+    40 m reach), two on the same spot (the first of them is heard), some dropped late, and a
+    path running beyond the beacons' box on every side."""
+    rng = np.random.default_rng(5)
+    corners = [(-80.0, -80.0), (680.0, -80.0)]
+    for k in range(1, 8):  # lanes 100 m apart, alternating, each past both sides of the box
+        y = -80.0 + 100.0 * k
+        corners += [(680.0, y), (-80.0, y)] if k % 2 else [(-80.0, y), (680.0, y)]
+    path = sample_path(np.array(corners), 3.0, 1.0)
+    xy = rng.uniform(0.0, 600.0, (60, 2))
+    xy[17] = xy[4]
+    from_step = np.where(rng.random(60) < 0.3, rng.integers(0, len(path.xy), 60), 0).astype(float)
+    heard = heard_beacons(path, BeaconField(xy, DZ, from_step, D_MAX))
+    assert np.array_equal(heard, _heard_by_hand(path, xy, from_step))
+    assert 0 < np.count_nonzero(heard >= 0) < len(heard)
+    assert 17 not in heard and 4 in heard
+
+
 def _numerical_h(s: np.ndarray, beacon: np.ndarray) -> np.ndarray:
     """d usbl_h / d state at ``s``, by central differences of the filter's own measurement model."""
     h = np.zeros((2, models.STATE_DIM))
