@@ -61,13 +61,17 @@ class StepModel:
     the nominal states are known in advance, so a compiled recursion builds them as it goes
     instead of holding two 5x5 matrices a step (100 MB for a week-long sweep)."""
 
-    heading: FloatArray  # (n,) the heading each step moves along (turn first, then step)
+    # (n,) cosine and sine of the heading each step moves along (turn first, then step), once per
+    # path: a planner runs the recursions a dozen times on one path, and they were a third of a step
+    cos: FloatArray
+    sin: FloatArray
     distance: FloatArray  # (n,)
     noise: FloatArray  # [bias_decay, sigma_d^2, sigma_omega^2, bias_process_var]
 
     @staticmethod
     def of(params: FilterParams, theta: FloatArray, u: FloatArray) -> StepModel:
-        return StepModel(np.ascontiguousarray(theta[:-1] + u[:, 1]), np.ascontiguousarray(u[:, 0], dtype=np.float64),
+        heading = np.ascontiguousarray(theta[:-1] + u[:, 1])
+        return StepModel(*_cos_sin(heading), np.ascontiguousarray(u[:, 0], dtype=np.float64),
                          np.array([params.bias_decay, params.sigma_d**2, params.sigma_omega**2,
                                    params.bias_process_var]))
 
@@ -123,7 +127,7 @@ class SegmentPredictor:
             raise ValueError(f"start {start} is not a step of the path (0 to {self.n})")
         steps = max(min(steps, self.n - start), 0)
         m = self._steps
-        p, last, bias, radius = _run(m.heading, m.distance, m.noise, self._r_compass, self._use_compass,
+        p, last, bias, radius = _run(m.cos, m.sin, m.distance, m.noise, self._r_compass, self._use_compass,
                                self._sigma_omega2, np.ascontiguousarray(state.p, dtype=np.float64),
                                float(state.bias[0]), float(state.bias[1]), state.steps_since_fix, start, steps,
                                keep_covariance)
@@ -134,7 +138,7 @@ _X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, 
 
 
 @numba.njit(cache=True)
-def _run(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float, use_compass: bool,
+def _run(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float, use_compass: bool,
          sigma_omega2: float, p0: FloatArray, bias_x: float, bias_y: float, since_fix: int, start: int,
          steps: int, keep: bool) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:  # pragma: no cover
     """``ErrorPropagator.step`` ``steps`` times from step ``start``: the covariance after each (``keep``,
@@ -153,7 +157,7 @@ def _run(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass
     radius[0] = _radius(p, bias_x, bias_y)
     for i in range(steps):
         k = start + i
-        step_matrix(heading[k], distance[k], noise, f, q)
+        step_matrix(cos[k], sin[k], distance[k], noise, f, q)
         predict_step(f, q, p, fp)
         if use_compass:
             compass_update(p, ph, r_compass)
@@ -161,8 +165,8 @@ def _run(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass
         else:
             heading_var = (since_fix + i + 1) * sigma_omega2
         shrink = math.exp(-heading_var / 2.0) - 1.0
-        bias_x += distance[k] * math.cos(heading[k]) * shrink
-        bias_y += distance[k] * math.sin(heading[k]) * shrink
+        bias_x += distance[k] * cos[k] * shrink
+        bias_y += distance[k] * sin[k] * shrink
         if keep:
             p_out[i + 1] = p
         bias[i + 1, 0], bias[i + 1, 1] = bias_x, bias_y
@@ -171,10 +175,21 @@ def _run(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass
 
 
 @numba.njit(cache=True)
-def step_matrix(heading: float, d: float, noise: FloatArray, f: FloatArray, q: FloatArray) -> None:  # pragma: no cover
-    """``F`` and ``Q`` of one step at the nominal state, into ``f`` and ``q``: ``models.motion_jacobians``
-    with no scale error, and ``Q = G diag(sigma_d^2, sigma_w^2) G^T`` plus the bias's process noise."""
-    c, sn = math.cos(heading), math.sin(heading)
+def _cos_sin(heading: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
+    """The cosine and sine of each heading, by the compiled code's own ``math.cos`` (numpy's may differ
+    in the last bit: the recursions stay what they were when they took them step by step)."""
+    c, s = np.empty_like(heading), np.empty_like(heading)
+    for k in range(heading.shape[0]):
+        c[k], s[k] = math.cos(heading[k]), math.sin(heading[k])
+    return c, s
+
+
+@numba.njit(cache=True)
+def step_matrix(c: float, sn: float, d: float, noise: FloatArray, f: FloatArray,
+                q: FloatArray) -> None:  # pragma: no cover (compiled)
+    """``F`` and ``Q`` of one step at the nominal state (heading cosine ``c``, sine ``sn``, distance ``d``),
+    into ``f`` and ``q``: ``models.motion_jacobians`` with no scale error, and
+    ``Q = G diag(sigma_d^2, sigma_w^2) G^T`` plus the bias's process noise."""
     decay, sd2, so2, bias_q = noise[0], noise[1], noise[2], noise[3]
     f[:, :] = 0.0
     for a in range(_N):

@@ -176,7 +176,7 @@ class PassPredictor:
     def covariances(self, beacons: BeaconField | None = None) -> PassCovariances:
         fixes = _heard_fixes(self.path, self.params, beacons)
         m = self._model
-        position, cross = _recursion(m.heading, m.distance, m.noise, self.params.sigma_compass**2, self._p0,
+        position, cross = _recursion(m.cos, m.sin, m.distance, m.noise, self.params.sigma_compass**2, self._p0,
                                      fixes.step, fixes.dim, fixes.h, fixes.r, self._steps, self._event_step,
                                      self._early_event, self._late_event, self._in_flight_after)
         out_position = np.empty_like(position)
@@ -213,9 +213,9 @@ _X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, 
 
 
 @numba.njit(cache=True)
-def _recursion(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float, p0: FloatArray,
-               fix_step: IntArray, fix_dim: IntArray, fix_h: FloatArray, fix_r: FloatArray, steps: IntArray,
-               event_step: IntArray, early_event: IntArray, late_event: IntArray,
+def _recursion(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float,
+               p0: FloatArray, fix_step: IntArray, fix_dim: IntArray, fix_h: FloatArray, fix_r: FloatArray,
+               steps: IntArray, event_step: IntArray, early_event: IntArray, late_event: IntArray,
                in_flight_after: IntArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
     """The recursion of ``PassPredictor.covariances``; ``steps`` sorted; ``event_step`` the sorted steps
     where a pair starts or ends, ``early_event``/``late_event`` each pair's events (pairs sorted by
@@ -228,7 +228,7 @@ def _recursion(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_c
     is its right child times its left), and each pair's product is assembled from the tree's
     nodes over its events, about twice the logarithm of the events in number.
     """
-    n = heading.shape[0]
+    n = distance.shape[0]
     pairs = early_event.shape[0]
     events = event_step.shape[0]
     position = np.zeros((steps.shape[0], 2, 2))
@@ -268,7 +268,7 @@ def _recursion(heading: FloatArray, distance: FloatArray, noise: FloatArray, r_c
             next_event += 1
         if k == n:
             break
-        step_matrix(heading[k], distance[k], noise, f, q)
+        step_matrix(cos[k], sin[k], distance[k], noise, f, q)
         predict_step(f, q, p, fp)
         s = compass_update(p, ph, r_compass)
         if in_flight:  # outside every pair the dynamics are never asked for
