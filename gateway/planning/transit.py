@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import networkx as nx
@@ -10,7 +11,7 @@ import numpy.typing as npt
 import shapely
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path as all_pairs_shortest_paths
-from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry import LineString, Polygon
 
 Point2 = tuple[float, float]
 
@@ -24,6 +25,8 @@ RING_QUAD_SEGS = 2
 # fall inside the other one and nothing in the channel sees a node.
 FINE_RING_QUAD_SEGS = 8
 VISIBILITY_QUAD_SEGS = 64
+# The coarse polygon round each keep-out that visibility tests first.
+PREFILTER_QUAD_SEGS = 4
 
 
 def _chord_factor(quad_segs: int) -> float:
@@ -78,6 +81,7 @@ class Transits:
 
     def __init__(self, obstacles: tuple[Polygon, ...], margin: float, ring_quad_segs: int = RING_QUAD_SEGS) -> None:
         self.obstacles, self.margin = obstacles, margin
+        self._obstacle_array = np.asarray(obstacles, dtype=object).reshape(-1)  # for distances in bulk
         self._ring_quad_segs = ring_quad_segs
         self._finer_graph: Transits | None = None
         # Visibility is tested against a fine polygon inscribed in the buffer
@@ -92,6 +96,18 @@ class Transits:
         for k in self._inside:
             shapely.prepare(k)
         self._bounds = [k.bounds for k in self._inside]
+        # Polygons of few edges (tested some ten times faster) round each keep-out and in it, GEOS
+        # confirming that they are (else there are none): a coarse one whose edges keep a centimetre
+        # more than the keep-out's radius from the obstacle, and the obstacle itself. A segment that
+        # misses the outer one misses the keep-out; one that meets the inner one meets it.
+        radius = max(margin - EDGE_TOLERANCE_M, 0.5 * EDGE_TOLERANCE_M)
+        self._brackets: list[tuple[Polygon, Polygon] | None] = []
+        for o, k in zip(obstacles, self._inside, strict=True):
+            outer, inner = transit_ring(o, radius, PREFILTER_QUAD_SEGS), copy.copy(o)  # prepared: not the caller's
+            shapely.prepare(outer)
+            shapely.prepare(inner)
+            ok = shapely.contains_properly(outer, k) and shapely.contains_properly(k, inner)
+            self._brackets.append((outer, inner) if ok else None)
         ring_nodes = [(float(x), float(y)) for o in obstacles
                       for x, y in transit_ring(o, margin, ring_quad_segs).exterior.coords[:-1]]
         points = shapely.points(np.asarray(ring_nodes).reshape(-1, 2))
@@ -121,14 +137,26 @@ class Transits:
         return True
 
     def visible_many(self, a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
-        """``visible`` for the segments ``a[i]`` to ``b[i]``, all at once (shapely's vectorised predicates)."""
+        """``visible`` for the segments ``a[i]`` to ``b[i]``, all at once (shapely's vectorised predicates).
+
+        Against each keep-out, only the segments whose box meets its box,
+        that meet the coarse polygon round it and miss the obstacle in it are
+        tested exactly: the others' answers are known.
+        """
         lo, hi = np.minimum(a, b), np.maximum(a, b)
         clear = np.ones(len(a), dtype=bool)
-        for k in self._inside:
+        for k, bracket in zip(self._inside, self._brackets, strict=True):
             x0, y0, x1, y1 = k.bounds
             near = np.flatnonzero((lo[:, 0] <= x1) & (hi[:, 0] >= x0) & (lo[:, 1] <= y1) & (hi[:, 1] >= y0))
             if near.size:  # only segments whose box meets the keep-out's are tested exactly
                 lines = shapely.linestrings(np.stack([a[near], b[near]], axis=1))
+                if bracket is not None:  # ... of those, only the ones between the polygons round it and in it
+                    outer, inner = bracket
+                    meets = shapely.intersects(outer, lines)
+                    near, lines = near[meets], lines[meets]
+                    crosses = shapely.intersects(inner, lines)
+                    clear[near[crosses]] = False
+                    near, lines = near[~crosses], lines[~crosses]
                 clear[near] &= ~shapely.intersects(k, lines)  # the prepared one first: GEOS uses it
         return clear
 
@@ -193,7 +221,7 @@ class Transits:
 
     def path(self, start: Point2, goal: Point2) -> list[Point2]:
         for label, p in (("start", start), ("goal", goal)):
-            if any(o.distance(Point(p)) < self.margin - EDGE_TOLERANCE_M for o in self.obstacles):
+            if np.any(shapely.distance(self._obstacle_array, shapely.points(p)) < self.margin - EDGE_TOLERANCE_M):
                 raise TransitError(f"transit {label} {p} lies within {self.margin} m of an obstacle")
         if self.visible(start, goal):
             return [start, goal]

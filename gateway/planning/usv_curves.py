@@ -140,6 +140,24 @@ def segment_length(seg: Segment) -> float:
     return float(np.hypot(step[:, 0], step[:, 1]).sum())
 
 
+def even_samples(cubics: Sequence[Cubic], spacing: float) -> list[list[Point2]]:
+    """Each cubic's ``even_points`` at ``max(2, ceil(segment_length / spacing))`` steps, ends included.
+
+    All at once, those of the same step count in one product: the same
+    numbers as one cubic at a time (the same product per cubic).
+    """
+    if not cubics:
+        return []
+    ctrl = np.array([(c.p0, c.p1, c.p2, c.p3) for c in cubics], dtype=float)
+    steps = [max(2, math.ceil(length / spacing)) for length in _cubic_lengths(ctrl).tolist()]
+    out: list[list[Point2]] = [[] for _ in cubics]
+    for n in set(steps):
+        which = [i for i, m in enumerate(steps) if m == n]
+        for i, pts in zip(which, (_even_bernstein(n) @ ctrl[which]).tolist(), strict=True):
+            out[i] = [(x, y) for x, y in pts]
+    return out
+
+
 # --------------------------------------------------------------------------
 # corner shapes (all in units of the turn radius; curvature scales as 1/size)
 
@@ -368,8 +386,12 @@ def as_point(v: np.ndarray) -> Point2:
 
 
 def clearance(p: Point2, obstacles: tuple[Polygon, ...]) -> float:
-    point = Point(p)
-    return min((o.distance(point) for o in obstacles), default=math.inf)
+    return float(_distances(obstacles, p).min()) if obstacles else math.inf
+
+
+def _distances(obstacles: tuple[Polygon, ...], p: Point2) -> np.ndarray:
+    """Each obstacle's distance from ``p`` (in one call: a route measures thousands)."""
+    return np.asarray(shapely.distance(_obstacle_array(obstacles), shapely.points(p)))
 
 
 # --------------------------------------------------------------------------
@@ -451,6 +473,16 @@ def _keeps_clear(segments: Sequence[Segment], obstacles: tuple[Polygon, ...], fl
     if not obstacles or not segments:
         return True
     sag = CHECK_SPACING_M**2 / (8.0 * turn_radius) if turn_radius > 0.0 else 0.0
+    boxes = _boxes(obstacles)
+    # Most manoeuvres are nowhere near an obstacle. A cubic lies in its control points' box (its points
+    # are their convex combinations): where no such box comes within ``floor + sag`` and a millimetre
+    # (far above the samples' rounding) of an obstacle's, no samples' box below comes near one either.
+    hull = np.array([(seg.p0, seg.p1, seg.p2, seg.p3) if isinstance(seg, Cubic) else (seg.p0, seg.p0, seg.p1, seg.p1)
+                     for seg in segments])
+    far = np.maximum(np.maximum(boxes[None, :, :2] - hull.max(axis=1)[:, None, :],
+                                hull.min(axis=1)[:, None, :] - boxes[None, :, 2:]), 0.0)
+    if not np.any(np.hypot(far[..., 0], far[..., 1]) < floor + sag + 1e-3):
+        return True
     cubics = [seg for seg in segments if isinstance(seg, Cubic)]
     samples: Iterator[np.ndarray] = iter(())
     if cubics:
@@ -462,7 +494,6 @@ def _keeps_clear(segments: Sequence[Segment], obstacles: tuple[Polygon, ...], fl
     starts = np.cumsum([0] + [len(p) for p in paths[:-1]])
     every = np.concatenate(paths)
     lo, hi = np.minimum.reduceat(every, starts), np.maximum.reduceat(every, starts)
-    boxes = _boxes(obstacles)
     # a box's distance never exceeds its contents': only pairs whose boxes come nearer than
     # ``need`` (and a micrometre, against rounding) are measured exactly
     gap = np.maximum(np.maximum(boxes[None, :, :2] - hi[:, None, :], lo[:, None, :] - boxes[None, :, 2:]), 0.0)
@@ -474,6 +505,11 @@ def _keeps_clear(segments: Sequence[Segment], obstacles: tuple[Polygon, ...], fl
     lines[near] = shapely.linestrings(np.concatenate([paths[i] for i in near]),
                                       indices=np.repeat(np.arange(len(near)), [len(paths[i]) for i in near]))
     return not np.any(shapely.distance(np.asarray(obstacles, dtype=object)[obs_i], lines[seg_i]) < need[seg_i])
+
+
+@functools.lru_cache(maxsize=64)
+def _obstacle_array(obstacles: tuple[Polygon, ...]) -> np.ndarray:
+    return np.asarray(obstacles, dtype=object).reshape(-1)
 
 
 @functools.lru_cache(maxsize=64)
@@ -619,7 +655,7 @@ def _headings(s: Point2, u_in: np.ndarray, u_out: np.ndarray, obstacles: tuple[P
         out.extend([_rot90(u_in), -_rot90(u_in)])
     if obstacles:
         stop = Point(s)
-        nearest = min(obstacles, key=lambda o: o.distance(stop)).exterior
+        nearest = obstacles[int(np.argmin(_distances(obstacles, s)))].exterior  # the first of the nearest
         q = nearest.interpolate(nearest.project(stop))  # the stop is outside, so on the boundary
         normal = np.array([s[0] - q.x, s[1] - q.y])
         if np.hypot(*normal) > 1e-9:
@@ -658,12 +694,14 @@ def _candidates(vertex: Point2, is_stop: bool, entry: _Edge, exit: _Edge, obstac
     if turn_radius == 0.0:
         yield _Manoeuvre((vertex,), 0.0, 0.0)
         return
-    headings = _headings(vertex, u_in, u_out, obstacles)
     if not span:
         delta = abs(_angle(u_in, u_out))
         if not is_stop and delta <= MAX_CORNER_RAD:
             cut = corner_cut(delta, turn_radius)
             yield _Manoeuvre((vertex,), cut, cut)
+    # only once the corner cut is refused: most turns take it, and finding the nearest obstacle costs more
+    headings = _headings(vertex, u_in, u_out, obstacles)
+    if not span:
         for psi in headings:
             yield _stop_manoeuvre(vertex, u_in, u_out, psi, turn_radius)
         for loop in _dubins(vertex, _heading(u_in), vertex, _heading(u_out), turn_radius):

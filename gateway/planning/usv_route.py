@@ -67,6 +67,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from shapely.geometry import Polygon
 
@@ -79,9 +80,8 @@ from gateway.planning.usv_curves import (
     as_point,
     clearance,
     clearance_tolerance,
-    even_points,
+    even_samples,
     leg_margin,
-    segment_length,
     smooth,
     smooth_legs,
     stop_reach,
@@ -119,20 +119,40 @@ def _transits(obstacles: tuple[Polygon, ...], margin: float) -> Transits:
 # order
 
 
-def _estimate(seq: list[int], dist: list[list[float]], deadlines: list[float], speed: float) -> tuple[float, float]:
-    """(start delay, length) of visiting stops ``seq`` (ids into dist, 0 is home) and returning home.
-
-    Plain floats, not arrays: the random walk estimates thousands of orders
-    of a few dozen legs, where numpy's per-call overhead would dominate.
-    """
+@numba.njit(cache=True)
+def _estimate(seq: np.ndarray, dist: np.ndarray, deadlines: np.ndarray, speed: float) -> tuple[float, float]:
+    """(start delay, length) of visiting stops ``seq`` (ids into dist, 0 is home) and returning home."""
     here, travelled, delay = 0, 0.0, 0.0
     for stop in seq:
-        travelled += dist[here][stop]
+        travelled += dist[here, stop]
         late = travelled / speed - deadlines[stop - 1]
         if late > delay:
             delay = late
         here = stop
-    return delay, travelled + dist[here][0]
+    return delay, travelled + dist[here, 0]
+
+
+@numba.njit(cache=True)
+def _walk(base: np.ndarray, moves: np.ndarray, dist: np.ndarray, deadlines: np.ndarray, speed: float,
+          max_delay: float, max_length: float) -> np.ndarray:
+    """The relocations ``moves`` (i, j: take out the stop at i, put it back at j) from ``base``, each kept
+    only while the order stays within ``max_delay`` and ``max_length`` (and ``1e-9``)."""
+    seq, cand = base.copy(), base.copy()
+    for m in range(len(moves)):
+        i, j = moves[m, 0], moves[m, 1]
+        if i == j:
+            continue
+        cand[:] = seq
+        moved = seq[i]
+        if i < j:
+            cand[i:j] = seq[i + 1:j + 1]
+        else:
+            cand[j + 1:i + 1] = seq[j:i]
+        cand[j] = moved
+        delay, length = _estimate(cand, dist, deadlines, speed)
+        if delay <= max_delay + 1e-9 and length <= max_length + 1e-9:
+            seq[:] = cand
+    return seq
 
 
 def _deadline_order(n_drops: int, n_stops: int, deadlines: np.ndarray, dist: np.ndarray) -> list[int]:
@@ -149,23 +169,21 @@ def _deadline_order(n_drops: int, n_stops: int, deadlines: np.ndarray, dist: np.
 
 def _random_order(base: list[int], dist: np.ndarray, deadlines: np.ndarray, speed: float,
                   rng: np.random.Generator, slack_s: float) -> list[int]:
-    """A random walk of relocations from ``base`` that stays within the delay and length slacks."""
-    rows, due = dist.tolist(), deadlines.tolist()
-    base_delay, base_length = _estimate(base, rows, due, speed)
-    max_delay, max_length = base_delay + slack_s, base_length * (1.0 + LENGTH_SLACK)
-    seq = list(base)
-    if len(seq) < 2:
-        return seq
-    for _ in range(MOVES_PER_STOP * len(seq)):
-        i, j = rng.integers(len(seq), size=2).tolist()
-        if i == j:
-            continue
-        cand = list(seq)
-        cand.insert(j, cand.pop(i))
-        delay, length = _estimate(cand, rows, due, speed)
-        if delay <= max_delay + 1e-9 and length <= max_length + 1e-9:
-            seq = cand
-    return seq
+    """A random walk of relocations from ``base`` that stays within the delay and length slacks.
+
+    The moves are drawn first, one ``rng.integers`` call each as always (they
+    never depended on the walk), then walked compiled: the walk estimates
+    thousands of orders of up to a few hundred stops.
+    """
+    if len(base) < 2:
+        return list(base)
+    order = np.asarray(base, dtype=np.int64)
+    dist, due = np.ascontiguousarray(dist, dtype=np.float64), np.ascontiguousarray(deadlines, dtype=np.float64)
+    base_delay, base_length = _estimate(order, dist, due, speed)
+    moves = np.array([rng.integers(len(base), size=2).tolist() for _ in range(MOVES_PER_STOP * len(base))],
+                     dtype=np.int64)
+    return [int(s) for s in _walk(order, moves, dist, due, speed, base_delay + slack_s,
+                                  base_length * (1.0 + LENGTH_SLACK))]
 
 
 # --------------------------------------------------------------------------
@@ -239,11 +257,10 @@ def _build(start: Point2, stops: list[Point2], seq: list[int], obstacles: tuple[
     segments, ends = smooth(expanded, turn_radius, bridges)
     points: list[Point2] = [start]
     seg_end: list[int] = []
-    spacing = WAYPOINT_SPACING * turn_radius
+    samples = iter(even_samples([seg for seg in segments if isinstance(seg, Cubic)], WAYPOINT_SPACING * turn_radius))
     for seg in segments:
         if isinstance(seg, Cubic):
-            n = max(2, math.ceil(segment_length(seg) / spacing))
-            points.extend(as_point(p) for p in even_points(seg, n)[1:-1])
+            points.extend(next(samples)[1:-1])
             points.append(seg.p3)
         else:
             points.append(seg.p1)

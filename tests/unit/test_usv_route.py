@@ -7,26 +7,39 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LineString, MultiPoint, Point, Polygon, box
 
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
-from gateway.planning.transit import Point2
+from gateway.planning.transit import Point2, Transits
 from gateway.planning.usv_curves import (
+    CHECK_SPACING_M,
     MIN_CURVE_M,
     Cubic,
     Line,
     UsvRouteError,
+    _keeps_clear,
     clearance_tolerance,
     corner_cut,
+    even_points,
+    even_samples,
     leg_margin,
     segment_curvature,
     segment_heading,
+    segment_length,
     segment_point,
 )
-from gateway.planning.usv_route import DELAY_SLACK_S, UsvRoute, plan_usv_route
+from gateway.planning.usv_route import (
+    DELAY_SLACK_S,
+    LENGTH_SLACK,
+    MOVES_PER_STOP,
+    UsvRoute,
+    _random_order,
+    plan_usv_route,
+)
 
 T = np.linspace(0.0, 1.0, 2001)
 SPEED = 5.0
@@ -399,3 +412,119 @@ def test_generated_drop_between_two_overlapping_obstacle_margins_has_no_route() 
     route = plan_usv_route(ISSUE_16_START, ISSUE_16_DROPS, deadlines, moved, margin, SPEED, turn_radius,
                            np.random.default_rng(0))
     check_route(route, ISSUE_16_START, ISSUE_16_DROPS, deadlines, moved, margin, turn_radius)
+
+
+# --------------------------------------------------------------------------
+# the fast paths, held to the plain computations they replace
+
+
+def _reference_order(base: list[int], dist: np.ndarray, deadlines: np.ndarray, speed: float,
+                     rng: np.random.Generator, slack_s: float) -> list[int]:
+    """The random walk in plain Python, one relocation at a time (as ``_random_order`` was)."""
+    rows, due = dist.tolist(), deadlines.tolist()
+
+    def estimate(seq: list[int]) -> tuple[float, float]:
+        here, travelled, delay = 0, 0.0, 0.0
+        for stop in seq:
+            travelled += rows[here][stop]
+            delay = max(delay, travelled / speed - due[stop - 1])
+            here = stop
+        return delay, travelled + rows[here][0]
+
+    base_delay, base_length = estimate(base)
+    seq = list(base)
+    if len(seq) < 2:
+        return seq
+    for _ in range(MOVES_PER_STOP * len(seq)):
+        i, j = rng.integers(len(seq), size=2).tolist()
+        if i == j:
+            continue
+        cand = list(seq)
+        cand.insert(j, cand.pop(i))
+        delay, length = estimate(cand)
+        if delay <= base_delay + slack_s + 1e-9 and length <= base_length * (1.0 + LENGTH_SLACK) + 1e-9:
+            seq = cand
+    return seq
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_compiled_random_walk_is_the_plain_one(seed: int) -> None:
+    """Same orders and the same draws from the generator, on tight and loose deadlines."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(0, 40))
+    pts = rng.uniform(-2000.0, 2000.0, size=(n + 1, 2))
+    dist = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
+    deadlines = np.append(rng.uniform(0.0, 400.0 * (seed % 3), size=n - n // 3), np.full(n // 3, math.inf))
+    base = [int(k) for k in rng.permutation(np.arange(1, n + 1))]
+    mine, theirs = np.random.default_rng([seed, 1]), np.random.default_rng([seed, 1])
+    assert _random_order(base, dist, deadlines, SPEED, mine, 30.0) == _reference_order(
+        base, dist, deadlines, SPEED, theirs, 30.0)
+    assert mine.bit_generator.state == theirs.bit_generator.state
+
+
+def _obstacles(rng: np.random.Generator) -> tuple[Polygon, ...]:
+    """A convex and a concave obstacle, at random."""
+    square = box(*rng.uniform(-300.0, -100.0, size=2), *rng.uniform(0.0, 200.0, size=2))
+    x, y = rng.uniform(200.0, 400.0, size=2)
+    notch = Polygon([(x, y), (x + 300.0, y), (x + 300.0, y + 200.0), (x + 150.0, y + 40.0), (x, y + 200.0)])
+    return square, notch
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.012, 20.0, 60.0])
+def test_the_visibility_prefilter_changes_no_answer(margin: float) -> None:
+    """``visible_many`` against the keep-outs tested one segment at a time (the polygons round and in
+    them are in place, so the prefilter is what is tested)."""
+    rng = np.random.default_rng(int(margin * 1000))
+    transits = Transits(_obstacles(rng), margin)
+    assert all(bracket is not None for bracket in transits._brackets)
+    # segments from everywhere, many of them grazing the keep-outs (ends on and near the rings)
+    ends = np.concatenate([rng.uniform(-500.0, 900.0, size=(3000, 2)), np.asarray(transits.nodes),
+                           np.asarray(transits.nodes) + rng.normal(0.0, 0.02, size=(len(transits.nodes), 2))])
+    a, b = ends[rng.integers(len(ends), size=20000)], ends[rng.integers(len(ends), size=20000)]
+    lines = shapely.linestrings(np.stack([a, b], axis=1))
+    blocked = np.zeros(len(a), dtype=bool)
+    for k in transits._inside:
+        blocked |= shapely.intersects(lines, k)
+    assert 0 < blocked.sum() < len(a)
+    assert np.array_equal(transits.visible_many(a, b), ~blocked)
+
+
+def _reference_keeps_clear(segments: list[Line | Cubic], obstacles: tuple[Polygon, ...], floor: float,
+                           turn_radius: float) -> bool:
+    """``_keeps_clear`` without its boxes: every segment (cubics sampled the same way) measured."""
+    sag = CHECK_SPACING_M**2 / (8.0 * turn_radius)
+    for seg in segments:
+        if isinstance(seg, Line):
+            path, need = LineString([seg.p0, seg.p1]), floor
+        else:
+            n = max(2, math.ceil(segment_length(seg) / CHECK_SPACING_M))
+            path, need = LineString(even_points(seg, n)), floor + sag
+        if any(o.distance(path) < need for o in obstacles):
+            return False
+    return True
+
+
+def test_the_clearance_check_skips_only_what_is_far() -> None:
+    rng = np.random.default_rng(3)
+    obstacles = _obstacles(rng)
+    answers = []
+    for _ in range(400):
+        p = rng.uniform(-500.0, 900.0, size=2)
+        size = rng.uniform(1.0, 80.0)
+        segments: list[Line | Cubic] = [
+            Cubic(*(tuple(map(float, q)) for q in p + rng.normal(0.0, size, size=(4, 2)))),
+            Line(tuple(map(float, p)), tuple(map(float, p + rng.normal(0.0, size, size=2))))]
+        floor = float(rng.uniform(0.0, 60.0))
+        answers.append(_keeps_clear(segments, obstacles, floor, 15.0))
+        assert answers[-1] == _reference_keeps_clear(segments, obstacles, floor, 15.0)
+    assert 0 < sum(answers) < len(answers)
+
+
+def test_waypoint_samples_are_each_cubics_own() -> None:
+    rng = np.random.default_rng(4)
+    cubics = [Cubic(*(tuple(map(float, q)) for q in rng.uniform(-1.0, 1.0, size=2) * 1e4
+                      + rng.normal(0.0, rng.uniform(0.01, 300.0), size=(4, 2)))) for _ in range(300)]
+    for cubic, points in zip(cubics, even_samples(cubics, 7.5), strict=True):
+        n = max(2, math.ceil(segment_length(cubic) / 7.5))
+        assert points == [(float(x), float(y)) for x, y in even_points(cubic, n)]
+    assert even_samples([], 7.5) == []
