@@ -110,20 +110,17 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/fusion.py", 621, 16, "BinOp: - -> +"):
         "dead branch: k is None only if no step of the compass run is in the history, but the run's last "
         "step is the one just closed, appended to the history before _after_compass runs",
-    ("gateway/nav/error_segments.py", 120, 89, "Constant: False -> True"):
+    ("gateway/nav/error_segments.py", 124, 89, "Constant: False -> True"):
         "segment(keep_covariance=True) by default: every step's covariance is kept, so state(i) reads it "
         "instead of running the i steps again from the run's start; the same recursion either way, so the same "
         "numbers (it costs memory and time, which no unit test measures)",
-    ("gateway/nav/pass_prediction.py", 138, 7, "BoolOp: or -> and"):
+    ("gateway/nav/pass_prediction.py", 195, 7, "BoolOp: or -> and"):
         "_heard_fixes with beacons but none heard: the early return is a shortcut, the general path with no "
         "pose builds the same empty arrays (steps and dims int64 (0,), h (0, 2, 5), r (0, 2, 2) from "
         "usbl_noise of empty arrays); 'or beacons is None' only narrows the type (poses is empty then too)",
-    ("gateway/nav/pass_prediction.py", 70, 18, "Constant: True -> False"):
+    ("gateway/nav/pass_prediction.py", 122, 18, "Constant: True -> False"):
         "_Fixes is private and never assigned to after construction (nor hashed: it holds arrays), "
         "so frozen=False changes nothing",
-    ("gateway/nav/pass_prediction.py", 175, 28, "Constant: 2 -> 3"):
-        "carried = np.zeros((_N, 3 * pairs)) for 2 * pairs: only columns 2 slot and 2 slot + 1 of a pair "
-        "slot < pairs are written or read, the extra pairs columns stay unused zeros",
     ("gateway/nav/batched_kernels.py", 89, 18, "Constant: 11 -> 12"):
         "the predict kernel's scratch buffer cs one entry longer: its loops run over the 11 sigma points "
         "and never read the twelfth",

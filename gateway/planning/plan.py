@@ -75,7 +75,7 @@ class PlannedBeacon:
     lon: float
     depth: float
     planned_time_s: float  # AUV expected at the calibration point, s from the AUV's start
-    deadline_s: float  # latest drop, s from the USV's start
+    deadline_s: float  # latest drop (a margin before the AUV first comes within reach), s from the USV's start
     usv_arrival_s: float  # planned drop, s from the USV's start
     # the constraint that placed it: "range" (Algorithm 1, eta * d_max), "max_error" (the explicit cap) or
     # "coverage" (a lower threshold, for the predicted coverage to meet planner.coverage_target)

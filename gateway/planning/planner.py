@@ -10,7 +10,7 @@ import numpy as np
 from shapely.geometry import Point
 from shapely.prepared import prep
 
-from gateway.nav.pass_prediction import BeaconField
+from gateway.nav.pass_prediction import BeaconField, first_in_reach
 from gateway.nav.prediction import eq4_radius, predict_radius, sample_path
 from gateway.planning.beacons import CalibrationPoint, ErrorWalk, calibration_threshold, place_calibration_points
 from gateway.planning.bounds import MAX_BEACONS, MAX_DECOYS, PlanningError, lane_bound_problem, steps_bound_problem
@@ -58,10 +58,10 @@ def auv_route(scenario: Scenario, coverage: Coverage) -> list[tuple[float, float
 class _Trial:
     """The walk at one calibration threshold, the USV route that drops its beacons, the coverage predicted.
 
-    A trial without a route (``usv`` None) takes every beacon as on the seabed from the start: the
-    route drops most long before the AUV comes near (it is predicted 0.1 to 0.8 points of coverage
-    above the routed plan on the paper scenario), and costs nothing to find, so the search runs on
-    those and checks its answer with the route.
+    A trial without a route (``usv`` None) takes every beacon as on the seabed from the start. A
+    route drops each before the AUV first comes within its reach (``auv_deadlines``), so the AUV
+    hears the same fixes and the routed plan is predicted the same coverage; a trial without one
+    costs nothing to find, so the search runs on those and routes its answer.
     """
 
     threshold: float  # the walk's max_error
@@ -150,8 +150,9 @@ def _routed_for_target(trial: Callable[[float, bool], _Trial], algorithm1: float
     """The fewest beacons whose routed plan is predicted to meet ``target`` (``_fewest_for_target``).
 
     The search runs on unrouted trials (beacons on the seabed from the start), and its answer
-    is routed. A route drops some beacons late, so that plan may fall short: the search then
-    goes on from there on routed trials, in steps of a tenth of the threshold to begin with.
+    is routed. That plan falls short only where the route could not drop a beacon where the
+    walk put it (a drop squeezed against an obstacle, walked again with more room: ``trial``):
+    the search then goes on from there on routed trials, in steps of a tenth of the threshold.
     """
     first = trial(algorithm1, False)
     found = first
@@ -230,8 +231,13 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     predictor = pass_predictor(geometry, path, params, scenario.initial_covariance())
 
     def auv_deadlines(calib: tuple[CalibrationPoint, ...]) -> list[float]:
-        """When each beacon must be on the seabed, in the AUV's clock (the USV's is shifted by the delay)."""
-        return [c.time_s - scenario.deadline_margin_s for c in calib]
+        """When each beacon must be on the seabed, in the AUV's clock (the USV's is shifted by the delay):
+        a margin before the AUV first comes within its reach. Algorithm 1 needs it by the fix it was
+        placed for; but the AUV passes within reach earlier, on the lanes before, and a pass before
+        the drop hears nothing (at 2000 m that was 0.5 points of coverage, a dozen more beacons)."""
+        first = first_in_reach(path, np.array([(c.x, c.y) for c in calib]).reshape(-1, 2), dz, d_max)
+        return [min(c.time_s, float(path.time[f]) if f >= 0 else math.inf) - scenario.deadline_margin_s
+                for c, f in zip(calib, first, strict=True)]
 
     walks: dict[tuple[float, bool], ErrorWalk | None] = {}
 

@@ -122,6 +122,22 @@ def test_paper_beacons_are_dropped_before_their_deadlines(paper_plans: dict[floa
             assert b.deadline_s < plan.auv_start_delay_s + b.planned_time_s
 
 
+def test_every_beacon_is_down_before_the_auv_first_comes_within_its_reach(paper: Scenario,
+                                                                         paper_plans: dict[float, Plan]) -> None:
+    """A pass within reach before the drop would hear nothing: the deadline is the first pass's, less
+    the margin, found here by brute force along the nominal path (in the AUV's clock)."""
+    for d, plan in paper_plans.items():
+        path = sample_path(np.array([(w.x, w.y) for w in plan.auv_route]), paper.auv_speed_mps, paper.filter_step_s)
+        reach = math.sqrt(d**2 - (paper.beacon_depth_m - paper.auv_depth_m) ** 2)
+        early = 0
+        for b in plan.beacons:
+            first = path.time[np.flatnonzero(np.hypot(*(path.xy - (b.x, b.y)).T) <= reach)[0]]
+            assert b.deadline_s - plan.auv_start_delay_s == pytest.approx(first - paper.deadline_margin_s, abs=1e-6)
+            assert b.usv_arrival_s - plan.auv_start_delay_s <= first - paper.deadline_margin_s + 1e-9
+            early += first < b.planned_time_s - 600.0
+        assert early >= len(plan.beacons) // 2, (d, early)  # most are in reach well before their fix
+
+
 def test_same_seed_same_plan_and_another_seed_moves_the_beacons(paper: Scenario) -> None:
     a = make_plan(paper, seed=11, d_max=300.0)
     assert make_plan(load_scenario("paper"), seed=11, d_max=300.0).to_json() == a.to_json()
