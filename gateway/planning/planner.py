@@ -65,6 +65,7 @@ class _Trial:
     """
 
     threshold: float  # the walk's max_error
+    draw: int  # which of the seed's draws moved its drop points (0: the threshold search's own)
     walk: ErrorWalk | None
     usv: UsvRoute | None
     delay: int  # whole seconds: the AUV waits this long after the USV
@@ -83,6 +84,10 @@ class _Trial:
 # threshold tried (a fix leaves some metres of error; below a few times that every step would want one).
 TARGET_TRIALS = 8
 MIN_THRESHOLD_M = 15.0
+# Then other draws of the drop points' random moves, at a threshold this much higher each time one
+# meets the target with fewer beacons (``_fewer_by_draws``).
+OTHER_DRAWS = 6
+DRAW_GROWTH = 1.1
 
 
 def _fewest_for_target(trial: Callable[[float], _Trial], first: _Trial, target: float,
@@ -146,22 +151,53 @@ def _fewest_for_target(trial: Callable[[float], _Trial], first: _Trial, target: 
     return best_met if best_met is not None else best
 
 
-def _routed_for_target(trial: Callable[[float, bool], _Trial], algorithm1: float, target: float) -> _Trial:
+def _fewer_by_draws(trial: Callable[[float, int], _Trial], found: _Trial, target: float, ceiling: float) -> _Trial:
+    """Fewer beacons than ``found`` (which meets ``target``), from other draws of the random moves.
+
+    A drop point moves at random, up the track and across it, and the walk resumes from
+    the moved fix, so one draw at a threshold may need a beacon or two more than another,
+    and reach a different coverage (at the paper's 2000 m, 9 to 12 beacons at one threshold,
+    covering 97.8 to 98.9 % of the plan's share). The threshold search runs on one draw,
+    where the coverage changes with the threshold alone; then each of ``OTHER_DRAWS`` more
+    draws is tried at a threshold ``DRAW_GROWTH`` above the best so far (at most
+    ``ceiling``), and one that meets the target with fewer beacons, or as many and more
+    coverage, becomes the best. Every draw is as random as the first: choosing among a
+    few leaves the drop points no more predictable to an observer.
+    """
+    best = found
+    for draw in range(1, OTHER_DRAWS + 1):
+        try:
+            candidate = trial(min(best.threshold * DRAW_GROWTH, ceiling), draw)
+        except PlanningError:  # more beacons than the planner's bound: not fewer
+            continue
+        if candidate.predicted.share_of_planned >= target and (
+                candidate.beacons < best.beacons or (candidate.beacons == best.beacons and
+                                                     candidate.predicted.share_of_planned
+                                                     > best.predicted.share_of_planned)):
+            best = candidate
+    return best
+
+
+def _routed_for_target(trial: Callable[[float, bool, int], _Trial], algorithm1: float, target: float) -> _Trial:
     """The fewest beacons whose routed plan is predicted to meet ``target`` (``_fewest_for_target``).
 
-    The search runs on unrouted trials (beacons on the seabed from the start), and its answer
-    is routed. That plan falls short only where the route could not drop a beacon where the
-    walk put it (a drop squeezed against an obstacle, walked again with more room: ``trial``):
-    the search then goes on from there on routed trials, in steps of a tenth of the threshold.
+    The search runs on unrouted trials (beacons on the seabed from the start), then on other
+    draws (``_fewer_by_draws``), and its answer is routed. That plan falls short only where the
+    route could not drop a beacon where the walk put it (a drop squeezed against an obstacle,
+    walked again with more room: ``trial``): the search then goes on from there on routed
+    trials of the first draw, in steps of a tenth of the threshold.
     """
-    first = trial(algorithm1, False)
+    first = trial(algorithm1, False, 0)
     found = first
     if first.predicted.share_of_planned < target:
-        found = _fewest_for_target(lambda t: trial(t, False), first, target, math.log(2.0))
-    routed = trial(found.threshold, True)
-    if routed.predicted.share_of_planned >= target or found.predicted.share_of_planned < target:
-        return routed  # met, or out of reach even unrouted: the best found, which falls short
-    return _fewest_for_target(lambda t: trial(t, True), routed, target, math.log(1.0 / 0.9))
+        found = _fewest_for_target(lambda t: trial(t, False, 0), first, target, math.log(2.0))
+    if found.predicted.share_of_planned < target:  # out of reach even unrouted: the best found
+        return trial(found.threshold, True, found.draw)
+    found = _fewer_by_draws(lambda t, draw: trial(t, False, draw), found, target, algorithm1)
+    routed = trial(found.threshold, True, found.draw)
+    if routed.predicted.share_of_planned >= target:
+        return routed
+    return _fewest_for_target(lambda t: trial(t, True, 0), routed, target, math.log(1.0 / 0.9))
 
 
 def check_options(scenario: Scenario, d_max: float, direction_deg: float | None, decoys: int | None,
@@ -239,24 +275,25 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
         return [min(c.time_s, float(path.time[f]) if f >= 0 else math.inf) - scenario.deadline_margin_s
                 for c, f in zip(calib, first, strict=True)]
 
-    walks: dict[tuple[float, bool], ErrorWalk | None] = {}
+    walks: dict[tuple[float, bool, int], ErrorWalk | None] = {}
 
-    def walk_at(threshold: float, roomy: bool = False) -> ErrorWalk | None:
-        if (threshold, roomy) not in walks:
-            walks[(threshold, roomy)] = place_calibration_points(
+    def walk_at(threshold: float, roomy: bool = False, draw: int = 0) -> ErrorWalk | None:
+        if (threshold, roomy, draw) not in walks:
+            walks[(threshold, roomy, draw)] = place_calibration_points(
                 path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
-                rng=np.random.default_rng([seed, 0]) if irregular else None, allowed=allowed_for(roomy),
-                max_error=threshold, max_points=MAX_BEACONS, prediction=scenario.prediction) if use_beacons else None
-        return walks[(threshold, roomy)]
+                rng=np.random.default_rng([seed, 0] if draw == 0 else [seed, 0, draw]) if irregular else None,
+                allowed=allowed_for(roomy), max_error=threshold, max_points=MAX_BEACONS,
+                prediction=scenario.prediction) if use_beacons else None
+        return walks[(threshold, roomy, draw)]
 
     def usv_route_for(calib: tuple[CalibrationPoint, ...]) -> UsvRoute:
         return plan_usv_route(scenario.usv_start, [(c.x, c.y) for c in calib], auv_deadlines(calib),
                               scenario.obstacles, margin, scenario.usv_speed_mps, scenario.usv_turn_radius_m,
                               np.random.default_rng([seed, 1]), decoys)
 
-    def trial(threshold: float, routed: bool = True) -> _Trial:
-        """The walk at ``threshold``, its USV route (``routed``), its predicted coverage."""
-        walk = walk_at(threshold)
+    def trial(threshold: float, routed: bool = True, draw: int = 0) -> _Trial:
+        """The walk at ``threshold`` (the seed's ``draw``), its USV route (``routed``), its predicted coverage."""
+        walk = walk_at(threshold, draw=draw)
         calib = walk.points if walk is not None else ()
         usv, delay, on_seabed = None, 0, np.zeros(len(calib))
         if routed:
@@ -265,13 +302,13 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
             except UsvRouteError:
                 # a drop squeezed against an obstacle (a narrow channel): the walk again, every drop
                 # with a turning circle's room beyond the margin; if the route still fails, it says where
-                walk = walk_at(threshold, roomy=True)
+                walk = walk_at(threshold, roomy=True, draw=draw)
                 calib = walk.points if walk is not None else ()
                 usv = usv_route_for(calib)
             delay = math.ceil(usv.delay_s)
             on_seabed = np.array([(usv.arrival_s[k] - delay) / scenario.filter_step_s for k in range(len(calib))])
         field = BeaconField(np.array([(c.x, c.y) for c in calib]).reshape(-1, 2), dz, on_seabed, d_max)
-        return _Trial(threshold, walk, usv, delay, predict_coverage(geometry, predictor.covariances(field)))
+        return _Trial(threshold, draw, walk, usv, delay, predict_coverage(geometry, predictor.covariances(field)))
 
     algorithm1 = calibration_threshold(d_max, scenario.eta, cap)
     if target is None:

@@ -1,5 +1,6 @@
-"""The coverage target's search of the calibration threshold (planner._fewest_for_target), on a
-known law: coverage and beacon count as functions of the threshold, no walk, no route."""
+"""The coverage target's search of the calibration threshold (planner._fewest_for_target) and of
+other draws (planner._fewer_by_draws), on a known law: coverage and beacon count as functions of
+the threshold (and the draw), no walk, no route."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ def _trial_of(share: Callable[[float], float], beacons: Callable[[float], int],
             raise PlanningError("more than 200 beacons")
         walk = SimpleNamespace(points=tuple(range(beacons(threshold))))
         predicted = SimpleNamespace(share_of_planned=share(threshold), covered_fraction=share(threshold))
-        return planner._Trial(threshold, walk, None, 0, predicted)  # type: ignore[arg-type]
+        return planner._Trial(threshold, 0, walk, None, 0, predicted)  # type: ignore[arg-type]
 
     return trial, calls
 
@@ -85,3 +86,47 @@ def test_an_unreachable_target_keeps_the_best_coverage_tried() -> None:
     assert found.predicted.share_of_planned == pytest.approx(0.99)
     assert found.threshold <= 50.0  # on the plateau, the most any threshold gives
     assert min(calls) == pytest.approx(planner.MIN_THRESHOLD_M)  # it went down to the floor
+
+
+def _draws_trial(table: dict[int, tuple[int, float]], refused: frozenset[int] = frozenset()
+                 ) -> tuple[Callable[[float, int], Any], list[tuple[float, int]]]:
+    """Draw ``k`` gives ``table[k]`` = (beacons, share) at whatever threshold it is tried."""
+    calls: list[tuple[float, int]] = []
+
+    def trial(threshold: float, draw: int) -> Any:
+        calls.append((threshold, draw))
+        if draw in refused:
+            raise PlanningError("more than 200 beacons")
+        beacons, share = table[draw]
+        walk = SimpleNamespace(points=tuple(range(beacons)))
+        predicted = SimpleNamespace(share_of_planned=share, covered_fraction=share)
+        return planner._Trial(threshold, draw, walk, None, 0, predicted)  # type: ignore[arg-type]
+
+    return trial, calls
+
+
+def test_other_draws_give_fewer_beacons_only_where_they_still_meet_the_target() -> None:
+    """Target 0.97, the search's answer 20 beacons at 147 m. Draw 1 needs more beacons; draw 2 meets
+    it with fewer and becomes the best, so the next draws are tried 1.1 x higher; draw 3 has as many
+    as the best and less coverage, draw 4 fewer but misses the target; draw 5 as many as the
+    best and more coverage: the best; draw 6 is refused (too many beacons) and skipped."""
+    table = {0: (20, 0.975), 1: (22, 0.98), 2: (18, 0.972), 3: (18, 0.971), 4: (15, 0.96), 5: (18, 0.979)}
+    trial, calls = _draws_trial(table, refused=frozenset({6}))
+    found = trial(147.0, 0)
+    best = planner._fewer_by_draws(trial, found, 0.97, ceiling=ALGORITHM1)
+    assert [d for _, d in calls[1:]] == list(range(1, planner.OTHER_DRAWS + 1))
+    tried = {d: t for t, d in calls[1:]}
+    assert tried[1] == tried[2] == pytest.approx(147.0 * planner.DRAW_GROWTH)
+    assert tried[3] == tried[4] == tried[5] == pytest.approx(147.0 * planner.DRAW_GROWTH**2)
+    assert tried[6] == pytest.approx(147.0 * planner.DRAW_GROWTH**3)
+    assert best.draw == 5 and best.threshold == pytest.approx(147.0 * planner.DRAW_GROWTH**2)
+
+
+def test_other_draws_never_raise_the_threshold_past_algorithm_1s_nor_return_a_miss() -> None:
+    """Met already at Algorithm 1's threshold: the draws are tried at that threshold, not above, and
+    draws that miss the target (whatever their count) leave the answer as it was."""
+    trial, calls = _draws_trial({0: (5, 0.96), **{k: (4, 0.94) for k in range(1, 10)}})
+    found = trial(ALGORITHM1, 0)
+    best = planner._fewer_by_draws(trial, found, 0.95, ceiling=ALGORITHM1)
+    assert best is found
+    assert len(calls) == 1 + planner.OTHER_DRAWS and all(t == ALGORITHM1 for t, _ in calls)
