@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from gateway.evaluation.coverage import BoolArray
+from gateway.evaluation.coverage import BoolArray, IntArray
 from gateway.nav.models import FloatArray
 
 # A covered fraction equal to 1 - delta must count as reaching it, whichever way the two roundings went.
@@ -101,14 +101,32 @@ def p_coverage(covered_fractions: FloatArray | Sequence[float], delta: float, ep
     return CoverageProbability(probability, delta, epsilon, int(c.size))
 
 
-def rmse_over_time(estimate: FloatArray, truth: FloatArray) -> FloatArray:
-    """Horizontal RMSE across runs at every time step (paper eq. 11, Fig. 10): (n,) metres."""
-    return np.asarray(np.sqrt(np.mean(_squared_errors(estimate, truth), axis=0)))
+def squared_error_sums(estimate: FloatArray, truth: FloatArray,
+                       last: IntArray | None = None) -> tuple[FloatArray, FloatArray]:
+    """Per time step: the squared horizontal errors summed over the runs still on their own mission,
+    and how many those are, each (n,). Run ``r``'s mission is its poses ``0..last[r]`` (all without
+    ``last``): a run that has reached its end is frozen there while the others go on, and counting
+    those poses would weigh its end-point error once more per step the slowest run takes."""
+    squared = _squared_errors(estimate, truth)
+    if last is None:
+        return squared.sum(axis=0), np.full(squared.shape[1], float(squared.shape[0]))
+    on = np.arange(squared.shape[1])[None, :] <= np.asarray(last)[:, None]
+    return np.where(on, squared, 0.0).sum(axis=0), on.sum(axis=0).astype(np.float64)
 
 
-def rmse(estimate: FloatArray, truth: FloatArray) -> float:
-    """Horizontal RMSE over every run and time step (paper eq. 11 over the whole mission)."""
-    return float(np.sqrt(np.mean(_squared_errors(estimate, truth))))
+def rmse_over_time(estimate: FloatArray, truth: FloatArray, last: IntArray | None = None) -> FloatArray:
+    """Horizontal RMSE across runs at every time step (paper eq. 11, Fig. 10): (n,) metres; with
+    ``last``, across the runs still on their mission (``squared_error_sums``; NaN where none is)."""
+    total, count = squared_error_sums(estimate, truth, last)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(np.sqrt(total / count))
+
+
+def rmse(estimate: FloatArray, truth: FloatArray, last: IntArray | None = None) -> float:
+    """Horizontal RMSE over every run and time step (paper eq. 11 over the whole mission); with
+    ``last``, over each run's own mission (``squared_error_sums``)."""
+    total, count = squared_error_sums(estimate, truth, last)
+    return float(np.sqrt(total.sum() / count.sum()))
 
 
 def endpoint_errors(estimate: FloatArray, truth: FloatArray) -> FloatArray:

@@ -622,8 +622,10 @@ def metrics_row(result: MonteCarloResult, plan: Plan, delta: float = DELTA, epsi
     error percentiles, calibration success (``None`` without beacons).
     ``curves`` holds the figures' data: RMSE over time every
     ``curve_every_s``, the coverage histogram (Fig. 8), every run's end-point
-    error (Fig. 11) and the success per beacon. A run that stopped early keeps
-    its last error to the end (it is frozen there).
+    error (Fig. 11) and the success per beacon. A run that stopped early is
+    frozen at its end point while the others go on: the RMSE (the scalar and
+    the curve) counts each run over its own mission only, the end-point
+    error counts that end once.
     """
     mask = result.grid.inside
     counts = result.counts
@@ -635,12 +637,15 @@ def metrics_row(result: MonteCarloResult, plan: Plan, delta: float = DELTA, epsi
     def f64(a: Float32Array) -> FloatArray:
         return a.astype(np.float64)
 
-    # over time chunks: the float64 copies of a 500-run mission stay small
+    # over time chunks: the float64 copies of a 500-run mission stay small. Eq. 11 over each run's
+    # own mission: a run that has finished is frozen at its end point until the slowest one does
+    last = np.where(result.finish_step >= 0, result.finish_step, result.poses - 1)
     chunk = 4096
-    rmse_t = np.concatenate([metrics.rmse_over_time(f64(est[:, k:k + chunk]), f64(tru[:, k:k + chunk]))
-                             for k in range(0, result.poses, chunk)])
-    # every run has the same number of poses, so eq. 11 over the mission is the RMS of the curve
-    rmse = float(np.sqrt(np.mean(rmse_t**2)))
+    sums = [metrics.squared_error_sums(f64(est[:, k:k + chunk]), f64(tru[:, k:k + chunk]), last - k)
+            for k in range(0, result.poses, chunk)]
+    total, flying = np.concatenate([t for t, _ in sums]), np.concatenate([c for _, c in sums])
+    rmse = float(np.sqrt(total.sum() / flying.sum()))
+    rmse_t = np.sqrt(total / flying)  # the slowest run flies to the last pose: never 0 / 0
     endpoint = metrics.endpoint_errors(f64(est[:, -1:]), f64(tru[:, -1:]))
     ends = metrics.spread(endpoint)
     window = calibration_window_s(plan) if window_s is None else window_s

@@ -244,6 +244,20 @@ def test_constant_offset_gives_rmse_and_endpoint_error_five() -> None:
     assert (summary.p50, summary.p95, summary.mean, summary.max) == pytest.approx((5.0, 5.0, 5.0, 5.0))
 
 
+def test_rmse_counts_each_run_over_its_own_mission_not_while_it_waits_for_the_slowest() -> None:
+    """Run 0 reaches its end at pose 1 (error 3 m) and is frozen there; run 1 flies to pose 3 at 4 m.
+    Eq. 11 over the missions: (0 + 9 + 0 + 16 + 16 + 16) / 6; the frozen poses would add 9 twice."""
+    truth = np.zeros((2, 4, 2))
+    estimate = np.zeros((2, 4, 2))
+    estimate[0, 1:, 0] = 3.0
+    estimate[1, 1:, 1] = 4.0
+    last = np.array([1, 3])
+    assert rmse(estimate, truth, last) == pytest.approx(np.sqrt(57.0 / 6.0))
+    assert rmse(estimate, truth) == pytest.approx(np.sqrt(75.0 / 8.0))
+    np.testing.assert_allclose(rmse_over_time(estimate, truth, last), [0.0, np.sqrt(12.5), 4.0, 4.0])
+    assert np.isnan(rmse_over_time(estimate, truth, np.array([0, 0]))[1])  # nobody flying: no RMSE
+
+
 def test_rmse_is_across_runs_at_each_step() -> None:
     truth = np.zeros((2, 2, 2))
     estimate = np.array([[[0.0, 0.0], [1.0, 0.0]], [[6.0, 8.0], [1.0, 0.0]]])

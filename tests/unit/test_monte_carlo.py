@@ -5,6 +5,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import functools
+import math
 from pathlib import Path
 
 import numpy as np
@@ -147,6 +148,23 @@ def test_the_proposed_methods_fixes_happen_at_the_planned_calibrations() -> None
         nearest = [np.abs(result.fixes.progress_s[mine & (result.fixes.run == r)] - beacon.planned_time_s).min()
                    for r in range(result.runs) if (mine & (result.fixes.run == r)).any()]
         assert np.median(nearest) <= window
+
+
+def test_the_rmse_counts_each_run_until_its_own_end() -> None:
+    """Runs finish at different poses and wait frozen for the slowest: eq. 11 and its curve count each
+    run's poses up to its own finish, the end-point error that run's last pose."""
+    plan = quick_plan()
+    result = mc.simulate(plan, "ukf_only", 16, seed=0)
+    assert (result.finish_step >= 0).all() and np.ptp(result.finish_step) > 0  # some wait for others
+    row = mc.metrics_row(result, plan)
+    est, tru = result.estimate[..., :2].astype(np.float64), result.truth[..., :2].astype(np.float64)
+    error = np.hypot(*(est - tru).transpose(2, 0, 1))
+    own = [error[r, :result.finish_step[r] + 1] for r in range(result.runs)]
+    assert row["rmse_m"] == pytest.approx(math.sqrt(sum((e**2).sum() for e in own) / sum(e.size for e in own)))
+    assert row["rmse_m"] != pytest.approx(math.sqrt(np.mean(error**2)), rel=1e-6)
+    flying = [np.sqrt(np.mean([e[k] ** 2 for e in own if k < e.size])) for k in range(0, result.poses, 10)]
+    assert row["curves"]["rmse_m"] == pytest.approx(flying)
+    assert row["endpoint_error_p50_m"] == pytest.approx(np.median(error[:, -1]))
 
 
 def test_ukf_only_hears_no_beacon() -> None:
