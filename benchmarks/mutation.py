@@ -121,6 +121,10 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/pass_prediction.py", 122, 18, "Constant: True -> False"):
         "_Fixes is private and never assigned to after construction (nor hashed: it holds arrays), "
         "so frozen=False changes nothing",
+    ("gateway/nav/pass_prediction.py", 74, 13, "BinOp: / -> *"):
+        "_nearest_heard's bin count along x as the span times the bin width for the span over it: more "
+        "bins than beacons' rows (empty ones), each pose still checks its own and the neighbouring bins, "
+        "so the same beacon is heard; it costs memory (the count is no longer bounded by MAX_BINS)",
     ("gateway/nav/batched_kernels.py", 89, 18, "Constant: 11 -> 12"):
         "the predict kernel's scratch buffer cs one entry longer: its loops run over the 11 sigma points "
         "and never read the twelfth",
