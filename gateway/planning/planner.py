@@ -151,21 +151,22 @@ def _fewest_for_target(trial: Callable[[float], _Trial], first: _Trial, target: 
     return best_met if best_met is not None else best
 
 
-def _fewer_by_draws(trial: Callable[[float, int], _Trial], found: _Trial, target: float, ceiling: float) -> _Trial:
+def _fewer_by_draws(trial: Callable[[float, int], _Trial], found: _Trial, target: float, ceiling: float,
+                    draws: int = OTHER_DRAWS) -> _Trial:
     """Fewer beacons than ``found`` (which meets ``target``), from other draws of the random moves.
 
     A drop point moves at random, up the track and across it, and the walk resumes from
     the moved fix, so one draw at a threshold may need a beacon or two more than another,
     and reach a different coverage (at the paper's 2000 m, 9 to 12 beacons at one threshold,
     covering 97.8 to 98.9 % of the plan's share). The threshold search runs on one draw,
-    where the coverage changes with the threshold alone; then each of ``OTHER_DRAWS`` more
+    where the coverage changes with the threshold alone; then each of ``draws`` more
     draws is tried at a threshold ``DRAW_GROWTH`` above the best so far (at most
     ``ceiling``), and one that meets the target with fewer beacons, or as many and more
     coverage, becomes the best. Every draw is as random as the first: choosing among a
     few leaves the drop points no more predictable to an observer.
     """
     best = found
-    for draw in range(1, OTHER_DRAWS + 1):
+    for draw in range(1, draws + 1):
         try:
             candidate = trial(min(best.threshold * DRAW_GROWTH, ceiling), draw)
         except PlanningError:  # more beacons than the planner's bound: not fewer
@@ -178,7 +179,8 @@ def _fewer_by_draws(trial: Callable[[float, int], _Trial], found: _Trial, target
     return best
 
 
-def _routed_for_target(trial: Callable[[float, bool, int], _Trial], algorithm1: float, target: float) -> _Trial:
+def _routed_for_target(trial: Callable[[float, bool, int], _Trial], algorithm1: float, target: float,
+                       draws: int = OTHER_DRAWS) -> _Trial:
     """The fewest beacons whose routed plan is predicted to meet ``target`` (``_fewest_for_target``).
 
     The search runs on unrouted trials (beacons on the seabed from the start), then on other
@@ -193,7 +195,7 @@ def _routed_for_target(trial: Callable[[float, bool, int], _Trial], algorithm1: 
         found = _fewest_for_target(lambda t: trial(t, False, 0), first, target, math.log(2.0))
     if found.predicted.share_of_planned < target:  # out of reach even unrouted: the best found
         return trial(found.threshold, True, found.draw)
-    found = _fewer_by_draws(lambda t, draw: trial(t, False, draw), found, target, algorithm1)
+    found = _fewer_by_draws(lambda t, draw: trial(t, False, draw), found, target, algorithm1, draws)
     routed = trial(found.threshold, True, found.draw)
     if routed.predicted.share_of_planned >= target:
         return routed
@@ -314,7 +316,8 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     if target is None:
         chosen = trial(algorithm1)
     else:
-        chosen = _routed_for_target(trial, algorithm1, target)
+        # drop points on the track (irregular=False) are the same in every draw
+        chosen = _routed_for_target(trial, algorithm1, target, OTHER_DRAWS if irregular else 0)
     assert chosen.usv is not None
     walk, calib, usv, delay, predicted = chosen.walk, chosen.calib, chosen.usv, chosen.delay, chosen.predicted
     threshold_used = min(chosen.threshold, algorithm1)

@@ -19,6 +19,7 @@ from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import unary_union
 
 from gateway.nav.prediction import sample_path
+from gateway.planning import planner
 from gateway.planning.beacons import place_calibration_points
 from gateway.planning.lanes import free_area, keep_out, plan_lanes
 from gateway.planning.plan import Plan
@@ -136,6 +137,28 @@ def test_every_beacon_is_down_before_the_auv_first_comes_within_its_reach(paper:
             assert b.usv_arrival_s - plan.auv_start_delay_s <= first - paper.deadline_margin_s + 1e-9
             early += first < b.planned_time_s - 600.0
         assert early >= len(plan.beacons) // 2, (d, early)  # most are in reach well before their fix
+
+
+def test_drops_on_the_track_try_no_other_draw(paper: Scenario, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With ``irregular=False`` every draw is the same walk: the coverage search tries each threshold
+    once, where the randomised plan walks its last threshold again in other draws."""
+    def walked(**kwargs: Any) -> list[float]:
+        thresholds: list[float] = []
+        real = planner.place_calibration_points
+
+        def recording(*args: Any, **kw: Any) -> Any:
+            thresholds.append(kw["max_error"])
+            return real(*args, **kw)
+
+        with monkeypatch.context() as m:
+            m.setattr(planner, "place_calibration_points", recording)
+            make_plan(paper, d_max=500.0, **kwargs)
+        return thresholds
+
+    on_track = walked(irregular=False)
+    assert len(on_track) == len(set(on_track))
+    randomised = walked()
+    assert len(randomised) - len(set(randomised)) >= planner.OTHER_DRAWS // 2
 
 
 def test_same_seed_same_plan_and_another_seed_moves_the_beacons(paper: Scenario) -> None:
