@@ -23,8 +23,10 @@ the vehicle hears from the plan's beacons, ``pass_prediction.heard_beacons``):
   for swept margin.
 * **At the lane ends on the boundary**: the sonar starts and stops where the
   estimate passes the lane's ends, so an along-track error shifts the swept
-  length: ``sd_along / sqrt(2 pi)`` metres lost per end on average, over the
-  lane's width.
+  length: over the lane's width, ``E[max(X - m, 0)]`` metres lost per end,
+  ``m`` how far in from the end the target begins (five offsets across the
+  width: a lane on a slanted edge runs past the target on one side of its
+  strip; 0 where the edge is square to the lane, ``sd_along / sqrt(2 pi)``).
 
 The expected covered fraction is what the plan flown exactly covers (its
 nominal track painted on the evaluation's 10 m grid) less the expected
@@ -61,6 +63,7 @@ from gateway.planning.lanes import Lane
 from gateway.planning.plan import is_swept
 
 SAMPLE_M = 50.0
+END_OFFSETS = 5  # across a lane's width at an end on the boundary: where the target begins
 LOOK_ACROSS = 1.6  # lane spacings: how far across a sample looks for its neighbour
 _MIN_ACROSS = 0.3  # lane spacings: nearer than this is the same pass (a contour chain's joint)
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
@@ -85,6 +88,7 @@ class CoverageGeometry:
     end_steps: IntArray  # (N,)
     end_along: FloatArray  # (N, 2) unit vector along the lane
     end_width: FloatArray  # (N,) metres of target the end stands for
+    end_margin: FloatArray  # (N, END_OFFSETS) across the width: how far in the target begins
     target_area_m2: float
     planned_fraction: float  # the nominal track painted on the grid
 
@@ -229,7 +233,8 @@ def coverage_geometry(route: list[tuple[float, float, str]], lanes: list[Lane], 
     er = np.concatenate(edge_rows) if edge_rows else np.zeros(0, dtype=np.int64)
 
     # lane ends on the boundary: a lane's first start and last end (not a chain's joints)
-    end_steps, end_along, end_width = [], [], []
+    end_steps, end_along, end_width, end_margin = [], [], [], []
+    inside = shapely.prepared.prep(target)
     for m, lane in enumerate(lanes):
         chained_before = m > 0 and math.dist(lanes[m - 1].end, lane.start) < 1e-6
         chained_after = m + 1 < len(lanes) and math.dist(lane.end, lanes[m + 1].start) < 1e-6
@@ -238,8 +243,11 @@ def coverage_geometry(route: list[tuple[float, float, str]], lanes: list[Lane], 
             if chained or boundary.distance(shapely.Point(point)) > swath:
                 continue
             end_steps.append(int(np.clip(round(k / step_len), 0, n_steps)))
-            end_along.append(u[m] * (-1.0 if at_end else 1.0))
+            inward = u[m] * (-1.0 if at_end else 1.0)
+            end_along.append(inward)
             end_width.append(spacing)
+            end_margin.append(_target_begins(inside, boundary, np.asarray(point), inward, normal[m], spacing,
+                                             float(length[m])))
 
     grid = target_grid(target, cell_m)
     sonar = nominal_sonar(route, path, speed, step_s)
@@ -256,7 +264,24 @@ def coverage_geometry(route: list[tuple[float, float, str]], lanes: list[Lane], 
         edge_group=np.concatenate(edge_group) if edge_group else np.zeros(0, dtype=np.int64),
         end_steps=np.array(end_steps, dtype=np.int64), end_along=np.array(end_along).reshape(-1, 2),
         end_width=np.array(end_width, dtype=np.float64),
+        end_margin=np.array(end_margin, dtype=np.float64).reshape(-1, END_OFFSETS),
         target_area_m2=float(inside.sum()) * cell_m * cell_m, planned_fraction=planned_fraction)
+
+
+def _target_begins(inside: shapely.prepared.PreparedGeometry, boundary: shapely.LinearRing, end: FloatArray,
+                   inward: FloatArray, normal: FloatArray, width: float, reach: float) -> list[float]:
+    """At ``END_OFFSETS`` offsets across a lane's width at one of its ends: how far in from the end
+    (along ``inward``) the target begins: 0 where the target reaches the end, ``reach`` (the lane's
+    length) where the lane misses it there."""
+    out = []
+    for k in range(END_OFFSETS):
+        q = end + ((k + 0.5) / END_OFFSETS - 0.5) * width * normal
+        if inside.contains(shapely.Point(q)):
+            out.append(0.0)
+            continue
+        hits = shapely.intersection(shapely.LineString([q, q + reach * inward]), boundary)
+        out.append(float(shapely.distance(shapely.Point(q), hits)) if not hits.is_empty else reach)
+    return out
 
 
 def expected_excess(sd: FloatArray, threshold: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -300,7 +325,10 @@ def predict_coverage(geom: CoverageGeometry, cov: PassCovariances, delta: float 
     edge_sd = np.sqrt(np.maximum(_project(p_edge, geom.edge_normal), 0.0))
     edge_mean, edge_var = expected_excess(edge_sd, geom.edge_margin)
     end_sd = np.sqrt(np.maximum(_project(p_end, geom.end_along), 0.0))
-    end_mean, end_var = expected_excess(end_sd, np.zeros(len(end_sd)))
+    part_mean, part_var = expected_excess(np.repeat(end_sd[:, None], END_OFFSETS, axis=1), geom.end_margin)
+    # each end's offsets move together: the mean and the spread of the sum of its parts
+    end_mean = part_mean.mean(axis=1)
+    end_var = np.sqrt(part_var).mean(axis=1) ** 2
 
     area = geom.target_area_m2
     losses = {"strips": float(np.sum(strip_mean * geom.strip_length)) / area,

@@ -99,6 +99,31 @@ def test_two_parallel_lanes_against_their_own_monte_carlo() -> None:
     assert predicted == pytest.approx(painted, abs=0.004)
 
 
+def test_a_lane_ending_at_a_slanted_edge_loses_only_the_target_it_stops_short_of() -> None:
+    """The north edge runs at 45 degrees (x = 960 + y): the first lane's end at (1000, 0) overshoots
+    the target by 40 m at its centre line, by 76 m at the strip's west side and 4 m at its east
+    side (five offsets 18 m apart across its 90 m). An along-track shift loses target only past
+    those margins; the other three ends meet the target (margin 0)."""
+    gap, length = 90.0, 1000.0
+    route, lanes, path = _two_lanes(gap, length)
+    from shapely.geometry import Polygon
+
+    target = Polygon([(0.0, -60.0), (length - 100.0, -60.0), (length + 100.0, 140.0), (0.0, 140.0)])
+    geom = coverage_geometry(route, lanes, path, target, SWATH, gap, 0.0, 1.0, 1.0, cell_m=2.0)
+    assert len(geom.end_steps) == 4
+    assert geom.end_margin[1] == pytest.approx([76.0, 58.0, 40.0, 22.0, 4.0])
+    assert np.all(geom.end_margin[[0, 2, 3]] == 0.0)
+    # the model's loss at that end, sd 30 m along the lane there and nothing anywhere else
+    steps, pairs = sample_steps(geom)
+    position = np.zeros((len(steps), 2, 2))
+    position[len(steps) - 4 + 1] = np.diag([30.0**2, 0.0])
+    model = predict_coverage(geom, PassCovariances(position, np.zeros((len(pairs), 2, 2))))
+    parts, _ = expected_excess(np.full(5, 30.0), np.array([76.0, 58.0, 40.0, 22.0, 4.0]))
+    assert model.loss_by_kind["ends"] == pytest.approx(parts.sum() * gap / 5 / geom.target_area_m2)
+    flush, _ = expected_excess(np.array([30.0]), np.array([0.0]))  # an end square to the edge
+    assert model.loss_by_kind["ends"] < flush[0] * gap / geom.target_area_m2 / 3.0  # was the whole of it
+
+
 def test_cross_covariance_of_passes_matches_the_reference_recursion() -> None:
     """Without fixes: position blocks equal ErrorPropagator's, and the cross-covariance of a step with
     itself is its covariance."""
