@@ -66,8 +66,12 @@ class Ended:
 
 @dataclass
 class ReplayResult:
-    recorded: dict[float, tuple[float, float]] = field(default_factory=dict)  # time -> (x, y), last wins
+    # time -> the last estimate for it: a late fix rewinds the filter and publishes again the
+    # times it re-runs, so a time may be published twice (``*_count`` counts every one)
+    recorded: dict[float, tuple[float, float]] = field(default_factory=dict)
     replayed: dict[float, NavState] = field(default_factory=dict)
+    recorded_count: int = 0
+    replayed_count: int = 0
     inputs: Counter[str] = field(default_factory=Counter)
     outcomes: Counter[str] = field(default_factory=Counter)
     ended: Ended = field(default_factory=Ended)
@@ -143,6 +147,7 @@ class Replay:
     def _states(self, states: list[NavState]) -> None:
         for state in states:
             self.result.replayed[state.time] = state
+            self.result.replayed_count += 1
 
     def _message(self, topic: str, body: dict[str, Any]) -> None:
         nav = self.nav
@@ -164,6 +169,7 @@ class Replay:
             self.result.outcomes[f"deployment {nav.on_deployed(base64.b64decode(body['payload']))}"] += 1
         elif topic == ESTIMATES.topic:
             self.result.recorded[float(body["time"])] = (float(body["x"]), float(body["y"]))
+            self.result.recorded_count += 1
 
     def _take(self, topic: str, data: bytes, index: int) -> None:
         """One recorded input or estimate; a damaged one is counted and skipped, the rest replayed."""
@@ -210,12 +216,15 @@ class Replay:
 
 
 def compare(result: ReplayResult) -> dict[str, Any]:
-    """The replayed estimates against the recorded ones, at the times both have."""
+    """The replayed estimates against the recorded ones, at the times both have (the last of each).
+
+    ``recorded_estimates`` and ``replayed_estimates`` count every estimate, ``recorded_times`` the
+    times they are for: fewer where a late fix made the gateway publish a time again."""
     common = sorted(set(result.recorded) & set(result.replayed))
     diffs = [math.hypot(result.replayed[t].x - result.recorded[t][0], result.replayed[t].y - result.recorded[t][1])
              for t in common]
-    return {"recorded_estimates": len(result.recorded), "replayed_estimates": len(result.replayed),
-            "compared_estimates": len(common),
+    return {"recorded_estimates": result.recorded_count, "replayed_estimates": result.replayed_count,
+            "recorded_times": len(result.recorded), "compared_estimates": len(common),
             "max_position_difference_m": max(diffs) if diffs else None,
             "mean_position_difference_m": sum(diffs) / len(diffs) if diffs else None}
 

@@ -103,7 +103,9 @@ def check_recording(out: Path) -> None:
     assert counts["/usv/fix"] >= 1  # the boat's position, from its GLOBAL_POSITION_INT, for the map
     replayed = run_replay([Path(path)], out / "replay", [])
     assert replayed["ended"]["complete"] is True
-    assert replayed["compared_estimates"] == replayed["recorded_estimates"] == counters["nav_published"]
+    # every estimate recorded and replayed; a time a late fix made the gateway publish again counts once
+    assert replayed["recorded_estimates"] == replayed["replayed_estimates"] == counters["nav_published"]
+    assert replayed["compared_estimates"] == replayed["recorded_times"] > 0  # every time reproduced
     assert replayed["max_position_difference_m"] <= 1e-9
 
 

@@ -14,6 +14,7 @@ from collections import Counter
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 from mcap.exceptions import McapError
 from mcap.records import Channel as McapChannel
@@ -26,9 +27,16 @@ from gateway.nav.filter import NavState
 from gateway.navigation import FrameOutcome, Navigation, RawFrame
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
-from gateway.recording.flight_log import CAN_FRAMES, METADATA_NAME, FlightLog
+from gateway.recording.flight_log import CAN_FRAMES, ESTIMATES, METADATA_NAME, FlightLog
 from gateway.recording.recorder import McapRecorder
-from gateway.recording.replay import ReplayError, filter_overrides, recording_files, run_replay
+from gateway.recording.replay import (
+    Replay,
+    ReplayError,
+    compare,
+    filter_overrides,
+    recording_files,
+    run_replay,
+)
 from gateway.service import recording_metadata
 from protocols import can_frames, payloads
 from protocols.acoustic import BeaconDeployed, UsblPing
@@ -124,7 +132,10 @@ def test_a_recording_rotated_into_parts_replays_to_the_same_bits(plan, tmp_path:
     assert report["ended"]["complete"] is True
     assert report["inputs"]["/can/frames"] == recorder.counts[CAN_FRAMES.topic]
     assert report["outcomes"]["usbl fused"] > 0  # the run passed the beacon and fused its pings
-    assert report["compared_estimates"] == report["recorded_estimates"] == len(published) > 100  # one a filter step
+    assert report["compared_estimates"] == report["recorded_times"] == len(published) > 100  # one a filter step
+    # each ping's late fix publishes the re-run steps again: every estimate recorded and replayed
+    assert report["recorded_estimates"] == report["replayed_estimates"] == recorder.counts[ESTIMATES.topic]
+    assert report["recorded_estimates"] > report["recorded_times"]
     assert report["max_position_difference_m"] == 0.0
     # a changed filter moves the track: the replay really runs the filter, it does not copy the record
     tuned = run_replay(parts, tmp_path / "tuned", ["filter.sigma_compass=0.1", "filter.usbl.random_to_constant=2.0"])
@@ -265,3 +276,19 @@ def test_a_damaged_record_is_counted_and_skipped_and_the_rest_replayed(plan, tmp
     assert report["compared_estimates"] == clean["compared_estimates"]
     # one IMU rate sample fewer (the held rate is the same: a straight run) changes nothing
     assert report["max_position_difference_m"] == 0.0
+
+
+def test_a_time_published_again_after_a_late_fix_counts_as_two_estimates_and_one_time() -> None:
+    """A late fix rewinds the filter and the gateway publishes the re-run times again: the report
+    counts every estimate, compares the last one of each time, and says how many times there were."""
+    replay = Replay()
+    cov = np.eye(5)
+    for t, x in ((1.0, 10.0), (2.0, 20.0), (2.0, 21.0), (3.0, 30.0)):  # 2.0 again, moved by the fix
+        replay.result.recorded[t] = (x, 0.0)
+        replay.result.recorded_count += 1
+    replay._states([NavState(t, x, 0.0, 0.0, 0.0, 0.0, cov) for t, x in ((1.0, 10.0), (2.0, 20.0))])
+    replay._states([NavState(t, x, 0.0, 0.0, 0.0, 0.0, cov) for t, x in ((2.0, 21.0), (3.0, 30.0))])
+    report = compare(replay.result)
+    assert (report["recorded_estimates"], report["replayed_estimates"]) == (4, 4)
+    assert report["recorded_times"] == report["compared_estimates"] == 3
+    assert report["max_position_difference_m"] == 0.0  # the last of time 2.0 on both sides
