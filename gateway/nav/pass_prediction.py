@@ -246,12 +246,11 @@ def _recursion(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: Fl
     q = np.zeros((_N, _N))
     fp = np.zeros((_N, _N))
     ph = np.zeros(_N)
-    ph2, gain, hm, s2 = np.zeros((_N, 2)), np.zeros((_N, 2)), np.zeros((2, _N)), np.zeros((2, 4))  # _fuse's
     in_flight = False
     started = next_fix = next_step = next_event = 0
     for k in range(n + 1):
         if next_fix < fix_step.shape[0] and fix_step[next_fix] == k:
-            _fuse(p, m, fix_h[next_fix], fix_r[next_fix], fix_dim[next_fix], ph2, gain, hm, s2)
+            _fuse(p, m, fix_h[next_fix], fix_r[next_fix], fix_dim[next_fix])
             next_fix += 1
         while next_step < steps.shape[0] and steps[next_step] == k:
             position[next_step] = p[:2, :2]
@@ -276,7 +275,7 @@ def _recursion(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: Fl
     for node in range(size - 1, 0, -1):
         _product(tree[2 * node + 1], tree[2 * node], tree[node])
     cross = np.zeros((pairs, 2, 2))
-    later = np.zeros(64, dtype=np.int64)  # the right-hand nodes of a range, latest first
+    later = np.zeros(64, dtype=np.int64)  # the right-hand nodes of a range, latest first (one a level)
     v = np.zeros((_N, 2))
     for pair in range(pairs):
         v[:, :] = early_p[pair]
@@ -343,14 +342,14 @@ def _carry(f: FloatArray, ph: FloatArray, s: float, m: FloatArray) -> None:  # p
 
 
 @numba.njit(cache=True)
-def _fuse(p: FloatArray, m: FloatArray, h: FloatArray, r: FloatArray, dim: int, ph: FloatArray, gain: FloatArray,
-          hm: FloatArray, s_and_inverse: FloatArray) -> None:  # pragma: no cover (compiled)
+def _fuse(p: FloatArray, m: FloatArray, h: FloatArray, r: FloatArray, dim: int) -> None:  # pragma: no cover
     """One fix's Kalman update of ``p`` (5x5) and of the carried dynamics ``m``, in place:
-    ``K = P H^T S^-1``, ``P -= K H P`` (symmetrised), ``m -= K H m``; ``dim`` rows of ``h`` and ``r``.
-    ``ph``, ``gain`` (5x2), ``hm`` (2x5) and ``s_and_inverse`` (2x4) are scratch: there is a fix at
-    most steps of a pass, and an allocation costs more than the update. Only their first ``dim``
-    columns (rows) are read."""
-    s, s_inv = s_and_inverse[:, :2], s_and_inverse[:, 2:]
+    ``K = P H^T S^-1``, ``P -= K H P`` (symmetrised), ``m -= K H m``; ``dim`` rows of ``h`` and ``r``."""
+    ph = np.zeros((_N, 2))
+    s = np.zeros((2, 2))
+    s_inv = np.zeros((2, 2))
+    gain = np.zeros((_N, 2))
+    hm = np.zeros((2, _N))
     for i in range(_N):
         for c in range(dim):
             acc = 0.0
