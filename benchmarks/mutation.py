@@ -63,6 +63,7 @@ TESTS: dict[str, list[str]] = {
     "gateway/nav/batched_kernels.py": ["tests/unit/test_batched_filter.py"],
     "gateway/nav/error_segments.py": ["tests/unit/test_error_segments.py"],
     "gateway/nav/pass_prediction.py": ["tests/unit/test_pass_prediction.py", "tests/unit/test_coverage_model.py"],
+    "gateway/nav/usbl_kernel.py": ["tests/unit/test_fusion_models.py", "tests/unit/test_batched_filter.py"],
     # ErrorPropagator is the reference the compiled recursion is held to, eq. 4 has its own tests
     "gateway/nav/prediction.py": ["tests/unit/test_prediction.py", "tests/unit/test_error_segments.py",
                                   "tests/unit/test_prediction_eq4.py"],
@@ -79,9 +80,9 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/evaluation/metrics.py", 21, 12, "Constant: 1e-12 -> 2e-12"):
         "_ROUNDING only absorbs round-off of a fraction equal to 1 - delta; 1e-12 or 2e-12, both are far "
         "above that round-off (1e-16) and far below any real difference between two fractions",
-    ("gateway/evaluation/metrics.py", 171, 71, "Constant: 1 -> 2"):
+    ("gateway/evaluation/metrics.py", 189, 71, "Constant: 1 -> 2"):
         "reshape(-1) -> reshape(-2): numpy >= 2 takes any negative size as the one unknown dimension",
-    ("gateway/evaluation/metrics.py", 175, 56, "Constant: 1 -> 2"):
+    ("gateway/evaluation/metrics.py", 193, 56, "Constant: 1 -> 2"):
         "reshape(-1) -> reshape(-2): numpy >= 2 takes any negative size as the one unknown dimension",
     **{("gateway/nav/filter.py", line, column, "Constant: False -> True"):
        f"the open-lower-bound flag of an int field ({name}): Reader.dataclass reads int fields with "
@@ -110,37 +111,37 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/fusion.py", 621, 16, "BinOp: - -> +"):
         "dead branch: k is None only if no step of the compass run is in the history, but the run's last "
         "step is the one just closed, appended to the history before _after_compass runs",
-    ("gateway/nav/error_segments.py", 124, 89, "Constant: False -> True"):
-        "segment(keep_covariance=True) by default: every step's covariance is kept, so state(i) reads it "
-        "instead of running the i steps again from the run's start; the same recursion either way, so the same "
+    ("gateway/nav/error_segments.py", 114, 19, "Constant: 64 -> 65"):
+        "CHECKPOINT_STEPS one more: a run keeps its covariance every 65 steps instead of 64, and state(i) "
+        "runs again from the checkpoint before i; the same recursion from the same state, so the same "
         "numbers (it costs memory and time, which no unit test measures)",
-    ("gateway/nav/pass_prediction.py", 195, 7, "BoolOp: or -> and"):
+    ("gateway/nav/pass_prediction.py", 217, 7, "BoolOp: or -> and"):
         "_heard_fixes with beacons but none heard: the early return is a shortcut, the general path with no "
         "pose builds the same empty arrays (steps and dims int64 (0,), h (0, 2, 5), r (0, 2, 2) from "
-        "usbl_noise of empty arrays); 'or beacons is None' only narrows the type (poses is empty then too)",
-    ("gateway/nav/pass_prediction.py", 122, 18, "Constant: True -> False"):
+        "_fix_geometry of no fix); 'or beacons is None' only narrows the type (poses is empty then too)",
+    ("gateway/nav/pass_prediction.py", 124, 18, "Constant: True -> False"):
         "_Fixes is private and never assigned to after construction (nor hashed: it holds arrays), "
         "so frozen=False changes nothing",
-    ("gateway/nav/pass_prediction.py", 74, 13, "BinOp: / -> *"):
+    ("gateway/nav/pass_prediction.py", 76, 13, "BinOp: / -> *"):
         "_nearest_heard's bin count along x as the span times the bin width for the span over it: more "
         "bins than beacons' rows (empty ones), each pose still checks its own and the neighbouring bins, "
         "so the same beacon is heard; it costs memory (the count is no longer bounded by MAX_BINS)",
-    ("gateway/nav/batched_kernels.py", 89, 18, "Constant: 11 -> 12"):
+    ("gateway/nav/batched_kernels.py", 90, 18, "Constant: 11 -> 12"):
         "the predict kernel's scratch buffer cs one entry longer: its loops run over the 11 sigma points "
         "and never read the twelfth",
-    ("gateway/nav/batched_kernels.py", 315, 23, "Constant: 4 -> 5"):
+    ("gateway/nav/batched_kernels.py", 316, 23, "Constant: 4 -> 5"):
         "_update's view dzs of the work array one column wider (2:5): only its columns 0 and 1 are written "
         "and read, and the third column overlaps no other view that is",
-    ("gateway/nav/batched_kernels.py", 492, 64, "Constant: 0.0 -> 1.0"):
+    ("gateway/nav/batched_kernels.py", 482, 64, "Constant: 0.0 -> 1.0"):
         "first_arrivals' east offset of a run that hears nothing starting at 1 instead of 0: the Monte "
         "Carlo reads dx only for the runs that hear a beacon (per_run > 0), where it is always set",
-    ("gateway/nav/batched_kernels.py", 92, 34, "Constant: 1 -> 2"):
+    ("gateway/nav/batched_kernels.py", 93, 34, "Constant: 1 -> 2"):
         "the predict kernel's scratch buffer of the moving sigma points' headings one entry longer: "
         "its loops run to 2 * _MOVING + 1 and never read the extra entry",
-    ("gateway/nav/batched.py", 259, 20, "Constant: 1 -> 2"):
+    ("gateway/nav/batched.py", 257, 20, "Constant: 1 -> 2"):
         "w = self.wc[1] -> self.wc[2]: the covariance weights of the 2n non-central sigma points are all "
         "np.full's 0.5 / (n + lambda) (only wc[0] is set apart), so wc[2] is wc[1] to the bit",
-    ("gateway/evaluation/metrics.py", 176, 58, "Constant: 0 -> 1"):
+    ("gateway/evaluation/metrics.py", 194, 58, "Constant: 0 -> 1"):
         "calibration_success with no runs: np.zeros(1) instead of np.zeros(0) as the fixes gives a near matrix "
         "of one row, but np.add.at adds it at no index (run_of_fix is empty): the (0, m) result is the same",
     ("gateway/nav/fusion.py", 524, 11, "Compare: <= -> <"):

@@ -69,9 +69,7 @@ class BatchedNavFilter:
         # that broke a covariance would hide behind the numpy form's right answer but for this count
         self.kernel_refusals = 0
         self._lower = np.zeros((n, n, self.runs))  # the factor's buffer; its upper triangle stays zero
-        u = params.usbl
-        self._usbl_constants = np.array([u.sound_speed, u.rel_sound_speed_error, u.timing_error_s,
-                                         u.rel_phase_error, u.random_to_constant, u.angle_floor_rad])
+        self._usbl_constants = params.usbl.vector()
 
     @property
     def x(self) -> FloatArray:

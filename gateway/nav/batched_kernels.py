@@ -32,6 +32,7 @@ import numpy.typing as npt
 
 from gateway.nav import models
 from gateway.nav.models import FloatArray
+from gateway.nav.usbl_kernel import polar_noise
 
 BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
@@ -401,7 +402,6 @@ def update_usbl(x: FloatArray, p: FloatArray, runs: IntArray, mask: BoolArray, s
     Entry ``i`` of the other arrays is run ``runs[i]``'s; ``usbl`` holds ``models.UsblConstants``'
     fields in order. False if a covariance had no factor (``x`` and ``p`` then partly updated:
     pass copies)."""
-    sound_speed, rel_c, timing, rel_phase, rho, floor = usbl[0], usbl[1], usbl[2], usbl[3], usbl[4], usbl[5]
     xs = np.empty(_N)
     ps = np.empty((_N, _N))
     z = np.empty(2)
@@ -414,23 +414,13 @@ def update_usbl(x: FloatArray, p: FloatArray, runs: IntArray, mask: BoolArray, s
             for b in range(_N):
                 ps[a, b] = p[a, b, r]
         s, az, dzb, bx, by = slant[i], azimuth[i], dz[i], beacon_xy[i, 0], beacon_xy[i, 1]
-        horiz = math.sqrt(max(s * s - dzb * dzb, 1e-6))  # models.horizontal_range
         # batched._usbl_noise: eq. 9 in polar form, times the pass's inflation
-        ca = horiz * math.cos(az) / s
-        cb = horiz * math.sin(az) / s
-        cg = dzb / s
-        travel_time = s / sound_speed
-        rel2 = (2.0 * rel_c) ** 2 + (timing / travel_time) ** 2 + rel_phase**2
-        floor2 = floor**2
-        scale = (1.0 + rho**2) * s * s
-        vx = scale * (ca * ca * rel2 + floor2)
-        vy = scale * (cb * cb * rel2 + floor2)
-        vz = scale * (cg * cg * rel2 + floor2)
-        px, py = -math.sin(az), math.cos(az)
+        horiz = polar_noise(s, az, dzb, usbl, noise)
         ns = noise_scale[i]
-        noise[0, 0] = (vx * ca * ca + vy * cb * cb + vz * cg * cg) * ns
-        noise[1, 1] = (vx * px * px + vy * py * py) / (horiz * horiz) * ns
-        noise[0, 1] = noise[1, 0] = (vx * ca * px + vy * cb * py) / horiz * ns
+        noise[0, 0] *= ns
+        noise[1, 1] *= ns
+        noise[0, 1] *= ns
+        noise[1, 0] *= ns
         bearing = math.atan2(abs(dzb), horiz) <= max_elevation  # models.bearing_usable
         predicted = math.hypot(bx - xs[_X], by - xs[_Y])
         # models.polar_usable

@@ -80,9 +80,10 @@ class StepModel:
 class Segment:
     """Every step of a run: ``index 0`` is the state given, ``i`` the state after ``i`` steps.
 
-    The covariance of every step is kept only when asked for (``covariance``): Algorithm 1
-    needs the radius of every step but the covariance of one, and writing 25 numbers a step
-    cost more than computing them. ``state(i)`` runs the ``i`` steps again from the start.
+    The covariance is kept every ``every`` steps (``covariance[c]`` at index ``c * every``):
+    Algorithm 1 needs the radius of every step but the covariance of one, and writing 25
+    numbers a step cost more than computing them. ``state(i)`` runs the steps again from
+    the checkpoint before ``i``: the same recursion from the same state, so the same numbers.
     """
 
     start: int  # path step of index 0
@@ -90,20 +91,27 @@ class Segment:
     radius: FloatArray  # (L+1,)
     first: ErrorState  # index 0
     last: FloatArray  # (5, 5) the covariance at index L
-    covariance: FloatArray | None  # (L+1, 5, 5), when kept
+    covariance: FloatArray  # (L // every + 1, 5, 5) the covariance at every ``every``-th index
+    every: int
     predictor: SegmentPredictor
 
     def state(self, i: int) -> ErrorState:
         if not 0 <= i < len(self.radius):
             raise IndexError(f"step {i} of a run of {len(self.radius) - 1}")
         bias = (float(self.bias[i, 0]), float(self.bias[i, 1]))
+        c, rest = divmod(i, self.every)
         if i == len(self.radius) - 1:
             p = self.last
-        elif self.covariance is not None:
-            p = self.covariance[i]
+        elif rest == 0:
+            p = self.covariance[c]
         else:
-            p = self.predictor.segment(self.first, self.start, i).last
+            since = ErrorState(self.covariance[c], bias, self.first.steps_since_fix + c * self.every)
+            p = self.predictor.segment(since, self.start + c * self.every, rest).last
         return ErrorState(p.copy(), bias, self.first.steps_since_fix + i)
+
+
+# Steps between the covariances a run keeps: ``Segment.state`` runs at most this many again.
+CHECKPOINT_STEPS = 64
 
 
 class SegmentPredictor:
@@ -121,17 +129,22 @@ class SegmentPredictor:
         self._sigma_omega2 = params.sigma_omega**2
         self._use_compass = use_compass
 
-    def segment(self, state: ErrorState, start: int, steps: int, keep_covariance: bool = False) -> Segment:
-        """The predicted error over path steps ``start`` to ``start + steps`` from ``state``."""
+    def segment(self, state: ErrorState, start: int, steps: int, every: int = CHECKPOINT_STEPS,
+                stop_at: float = math.inf) -> Segment:
+        """The predicted error over path steps ``start`` to ``start + steps`` from ``state``, the
+        covariance kept every ``every`` steps; it stops early after the first step whose radius
+        reaches ``stop_at``."""
         if not 0 <= start <= self.n:
             raise ValueError(f"start {start} is not a step of the path (0 to {self.n})")
+        if every < 1:
+            raise ValueError(f"every is {every}, must be at least 1")
         steps = max(min(steps, self.n - start), 0)
         m = self._steps
         p, last, bias, radius = _run(m.cos, m.sin, m.distance, m.noise, self._r_compass, self._use_compass,
-                               self._sigma_omega2, np.ascontiguousarray(state.p, dtype=np.float64),
-                               float(state.bias[0]), float(state.bias[1]), state.steps_since_fix, start, steps,
-                               keep_covariance)
-        return Segment(start, bias, radius, state, last, p if keep_covariance else None, self)
+                                     self._sigma_omega2, np.ascontiguousarray(state.p, dtype=np.float64),
+                                     float(state.bias[0]), float(state.bias[1]), state.steps_since_fix, start,
+                                     steps, every, stop_at)
+        return Segment(start, bias, radius, state, last, p, every, self)
 
 
 _X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, models.SCALE, models.STATE_DIM
@@ -139,11 +152,12 @@ _X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, 
 
 @numba.njit(cache=True)
 def _run(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float, use_compass: bool,
-         sigma_omega2: float, p0: FloatArray, bias_x: float, bias_y: float, since_fix: int, start: int,
-         steps: int, keep: bool) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:  # pragma: no cover
-    """``ErrorPropagator.step`` ``steps`` times from step ``start``: the covariance after each (``keep``,
-    else none), the covariance after the last, and the bias and radius after each."""
-    p_out = np.empty((steps + 1 if keep else 0, _N, _N))
+         sigma_omega2: float, p0: FloatArray, bias_x: float, bias_y: float, since_fix: int, start: int, steps: int,
+         every: int, stop_at: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:  # pragma: no cover
+    """``ErrorPropagator.step`` ``steps`` times from step ``start``, or until the radius reaches
+    ``stop_at``: the covariance at every ``every``-th index, the covariance after the last step,
+    and the bias and radius after each."""
+    p_out = np.empty((steps // every + 1, _N, _N))
     bias = np.empty((steps + 1, 2))
     radius = np.empty(steps + 1)
     p = p0.copy()
@@ -151,10 +165,10 @@ def _run(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: FloatArr
     q = np.empty((_N, _N))
     fp = np.empty((_N, _N))
     ph = np.empty(_N)
-    if keep:
-        p_out[0] = p
+    p_out[0] = p
     bias[0, 0], bias[0, 1] = bias_x, bias_y
     radius[0] = _radius(p, bias_x, bias_y)
+    done = steps
     for i in range(steps):
         k = start + i
         step_matrix(cos[k], sin[k], distance[k], noise, f, q)
@@ -167,11 +181,14 @@ def _run(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: FloatArr
         shrink = math.exp(-heading_var / 2.0) - 1.0
         bias_x += distance[k] * cos[k] * shrink
         bias_y += distance[k] * sin[k] * shrink
-        if keep:
-            p_out[i + 1] = p
+        if (i + 1) % every == 0:
+            p_out[(i + 1) // every] = p
         bias[i + 1, 0], bias[i + 1, 1] = bias_x, bias_y
         radius[i + 1] = _radius(p, bias_x, bias_y)
-    return p_out, p, bias, radius
+        if radius[i + 1] >= stop_at:
+            done = i + 1
+            break
+    return p_out[:done // every + 1], p, bias[:done + 1], radius[:done + 1]
 
 
 @numba.njit(cache=True)

@@ -123,6 +123,11 @@ class UsblConstants:
     # quadrature, per axis.
     angle_floor_rad: float = 0.0017453292519943296  # 0.1 deg
 
+    def vector(self) -> FloatArray:
+        """The fields in order, for compiled code (``usbl_kernel.polar_noise``)."""
+        return np.array([self.sound_speed, self.rel_sound_speed_error, self.timing_error_s, self.rel_phase_error,
+                         self.random_to_constant, self.angle_floor_rad])
+
 
 def usbl_axis_sigma(slant: FloatArray, direction_cos: FloatArray, k: UsblConstants) -> FloatArray:
     """Eq. 9: ``sigma = r sqrt(cos^2 a ((2 dc/c)^2 + (dT/T)^2 + (dphi/phi)^2) + floor^2)``.

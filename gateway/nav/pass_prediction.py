@@ -24,8 +24,10 @@ from gateway.nav.filter import FilterParams
 from gateway.nav.fusion import PASS_GAP_S
 from gateway.nav.models import FloatArray
 from gateway.nav.prediction import NominalPath
+from gateway.nav.usbl_kernel import polar_noise
 
 IntArray = npt.NDArray[np.int64]
+_X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, models.SCALE, models.STATE_DIM
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,8 +148,12 @@ class PassPredictor:
 
     What does not depend on the beacons (the path's Jacobians and noise, the
     order of the steps) is computed once: the planner tries many beacon sets
-    on one path.
+    on one path. Beacon sets heard alike give the same covariances, which are
+    kept (the last ``CACHED`` sets): a routed plan hears what its unrouted trial
+    did, and a set heard nowhere is the no-fix case.
     """
+
+    CACHED = 16
 
     def __init__(self, path: NominalPath, params: FilterParams, p0: FloatArray, steps: npt.ArrayLike,
                  pairs: npt.ArrayLike) -> None:
@@ -172,9 +178,23 @@ class PassPredictor:
         started = np.cumsum(np.bincount(self._early_event, minlength=len(self._event_step)))
         ended = np.cumsum(np.bincount(self._late_event, minlength=len(self._event_step)))
         self._in_flight_after = (started - ended).astype(np.int64)
+        self._cache: dict[bytes, PassCovariances] = {}
 
     def covariances(self, beacons: BeaconField | None = None) -> PassCovariances:
-        fixes = _heard_fixes(self.path, self.params, beacons)
+        """The covariances with the fixes heard from ``beacons`` (None: none); read-only arrays."""
+        heard = heard_beacons(self.path, beacons) if beacons is not None else np.zeros(0, dtype=np.int64)
+        poses = np.flatnonzero(heard >= 0)
+        # what the fixes depend on: the poses, the beacon each hears, where that beacon is
+        key = b"" if beacons is None or not poses.size else (
+            poses.tobytes() + heard[poses].tobytes() + np.ascontiguousarray(beacons.xy, dtype=np.float64).tobytes()
+            + np.float64(beacons.dz).tobytes())
+        if key not in self._cache:
+            if len(self._cache) >= self.CACHED:
+                del self._cache[next(iter(self._cache))]
+            self._cache[key] = self._compute(_heard_fixes(self.path, self.params, beacons, heard))
+        return self._cache[key]
+
+    def _compute(self, fixes: _Fixes) -> PassCovariances:
         m = self._model
         position, cross = _recursion(m.cos, m.sin, m.distance, m.noise, self.params.sigma_compass**2, self._p0,
                                      fixes.step, fixes.dim, fixes.h, fixes.r, self._steps, self._event_step,
@@ -183,33 +203,48 @@ class PassPredictor:
         out_position[self._step_order] = position
         out_cross = np.empty_like(cross)
         out_cross[self._pair_order] = cross
+        out_position.setflags(write=False)
+        out_cross.setflags(write=False)
         return PassCovariances(out_position, out_cross)
 
 
-def _heard_fixes(path: NominalPath, params: FilterParams, beacons: BeaconField | None) -> _Fixes:
-    """Per pose with a fix: ``H`` and ``R`` of the linearised ``[slant, azimuth]`` update at the nominal
-    pose (the slant alone when steep), eq. 9's ``R`` inflated for the k-th fix of its pass."""
-    heard = heard_beacons(path, beacons) if beacons is not None else np.zeros(0, dtype=np.int64)
+def _heard_fixes(path: NominalPath, params: FilterParams, beacons: BeaconField | None,
+                 heard: IntArray) -> _Fixes:
+    """Per pose with a fix (``heard``: ``heard_beacons``'): ``H`` and ``R`` of the linearised ``[slant,
+    azimuth]`` update at the nominal pose (the slant alone when steep), eq. 9's ``R`` inflated for the
+    k-th fix of its pass."""
     poses = np.flatnonzero(heard >= 0) + 1
-    h = np.zeros((len(poses), 2, models.STATE_DIM))
     if not poses.size or beacons is None:
-        return _Fixes(poses.astype(np.int64), np.zeros(0, dtype=np.int64), h, np.zeros((0, 2, 2)))
+        return _Fixes(poses.astype(np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, 2, models.STATE_DIM)),
+                      np.zeros((0, 2, 2)))
     which = heard[poses - 1]
+    h, r, slant = _fix_geometry(path.xy, path.theta, poses, which, np.ascontiguousarray(beacons.xy, dtype=np.float64),
+                                float(beacons.dz), params.usbl.vector())
     count = _fix_of_pass(poses, which, len(beacons.xy), PASS_GAP_S / params.step_s)
-    dx = beacons.xy[which, 0] - path.xy[poses, 0]
-    dy = beacons.xy[which, 1] - path.xy[poses, 1]
-    horiz2 = np.maximum(dx * dx + dy * dy, 1e-6)
-    slant = np.sqrt(horiz2 + beacons.dz**2)
-    azimuth = np.arctan2(dy, dx) - path.theta[poses]
-    r = models.usbl_noise(slant, azimuth, beacons.dz, params.usbl)
-    r = r * models.pass_inflation(count, params.usbl.random_to_constant)[:, None, None]
-    h[:, 0, models.X], h[:, 0, models.Y] = -dx / slant, -dy / slant
-    h[:, 1, models.X], h[:, 1, models.Y], h[:, 1, models.THETA] = dy / horiz2, -dx / horiz2, -1.0
+    r *= models.pass_inflation(count, params.usbl.random_to_constant)[:, None, None]
     bearing = models.bearing_usable(slant, beacons.dz, params.max_bearing_elevation_rad)
-    return _Fixes(poses.astype(np.int64), np.where(bearing, 2, 1).astype(np.int64), h, np.ascontiguousarray(r))
+    return _Fixes(poses.astype(np.int64), np.where(bearing, 2, 1).astype(np.int64), h, r)
 
 
-_X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, models.SCALE, models.STATE_DIM
+@numba.njit(cache=True)
+def _fix_geometry(xy: FloatArray, theta: FloatArray, poses: IntArray, which: IntArray, bxy: FloatArray, dz: float,
+                  usbl: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:  # pragma: no cover (compiled)
+    """Per fix (pose ``poses[i]`` hearing beacon ``which[i]``): the Jacobian of ``[slant, azimuth]`` at the
+    nominal pose, eq. 9's noise (``usbl_kernel.polar_noise``), the slant range."""
+    n = poses.shape[0]
+    h = np.zeros((n, 2, _N))
+    r = np.empty((n, 2, 2))
+    slant = np.empty(n)
+    for i in range(n):
+        k, b = poses[i], which[i]
+        dx, dy = bxy[b, 0] - xy[k, 0], bxy[b, 1] - xy[k, 1]
+        horiz2 = max(dx * dx + dy * dy, 1e-6)
+        s = math.sqrt(horiz2 + dz * dz)
+        polar_noise(s, math.atan2(dy, dx) - theta[k], dz, usbl, r[i])
+        h[i, 0, _X], h[i, 0, _Y] = -dx / s, -dy / s
+        h[i, 1, _X], h[i, 1, _Y], h[i, 1, _TH] = dy / horiz2, -dx / horiz2, -1.0
+        slant[i] = s
+    return h, r, slant
 
 
 @numba.njit(cache=True)
@@ -246,11 +281,12 @@ def _recursion(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: Fl
     q = np.zeros((_N, _N))
     fp = np.zeros((_N, _N))
     ph = np.zeros(_N)
+    work = np.zeros((3, _N, 2))
     in_flight = False
     started = next_fix = next_step = next_event = 0
     for k in range(n + 1):
         if next_fix < fix_step.shape[0] and fix_step[next_fix] == k:
-            _fuse(p, m, fix_h[next_fix], fix_r[next_fix], fix_dim[next_fix])
+            _fuse(p, m, fix_h[next_fix], fix_r[next_fix], fix_dim[next_fix], work)
             next_fix += 1
         while next_step < steps.shape[0] and steps[next_step] == k:
             position[next_step] = p[:2, :2]
@@ -342,60 +378,52 @@ def _carry(f: FloatArray, ph: FloatArray, s: float, m: FloatArray) -> None:  # p
 
 
 @numba.njit(cache=True)
-def _fuse(p: FloatArray, m: FloatArray, h: FloatArray, r: FloatArray, dim: int) -> None:  # pragma: no cover
+def _fuse(p: FloatArray, m: FloatArray, h: FloatArray, r: FloatArray, dim: int,
+          work: FloatArray) -> None:  # pragma: no cover (compiled)
     """One fix's Kalman update of ``p`` (5x5) and of the carried dynamics ``m``, in place:
-    ``K = P H^T S^-1``, ``P -= K H P`` (symmetrised), ``m -= K H m``; ``dim`` rows of ``h`` and ``r``."""
-    ph = np.zeros((_N, 2))
-    s = np.zeros((2, 2))
-    s_inv = np.zeros((2, 2))
-    gain = np.zeros((_N, 2))
-    hm = np.zeros((2, _N))
+    ``K = P H^T S^-1``, ``P -= K H P`` (symmetrised), ``m -= K H m``; ``dim`` rows of ``h`` and ``r``;
+    ``work`` a (3, 5, 2) scratch (allocated per fix it cost 6 % of the recursion).
+
+    A fix sees the position and the heading: ``h``'s bias and scale columns are zero, and the
+    products skip them (adding a zero term changes no sum)."""
+    ph, gain, hm = work[0], work[1], work[2]  # hm transposed: hm[j, c] = (H m)[c, j]
     for i in range(_N):
         for c in range(dim):
-            acc = 0.0
-            for a in range(_N):
-                acc += p[i, a] * h[c, a]
-            ph[i, c] = acc
-    for c in range(dim):
-        for d in range(dim):
-            acc = r[c, d]
-            for a in range(_N):
-                acc += h[c, a] * ph[a, d]
-            s[c, d] = acc
-    if dim == 1:
-        s_inv[0, 0] = 1.0 / s[0, 0]
+            ph[i, c] = (p[i, _X] * h[c, _X] + p[i, _Y] * h[c, _Y]) + p[i, _TH] * h[c, _TH]
+
+    def innovation(c: int, d: int) -> float:
+        return float(((r[c, d] + h[c, _X] * ph[_X, d]) + h[c, _Y] * ph[_Y, d]) + h[c, _TH] * ph[_TH, d])
+
+    if dim == 2:  # the sums over the two rows written out (most fixes have both)
+        s00, s01, s10, s11 = innovation(0, 0), innovation(0, 1), innovation(1, 0), innovation(1, 1)
+        det = s00 * s11 - s01 * s10
+        i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+        for i in range(_N):
+            gain[i, 0] = ph[i, 0] * i00 + ph[i, 1] * i10
+            gain[i, 1] = ph[i, 0] * i01 + ph[i, 1] * i11
+        for i in range(_N):
+            for j in range(_N):
+                p[i, j] -= gain[i, 0] * ph[j, 0] + gain[i, 1] * ph[j, 1]
     else:
-        det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
-        s_inv[0, 0], s_inv[0, 1] = s[1, 1] / det, -s[0, 1] / det
-        s_inv[1, 0], s_inv[1, 1] = -s[1, 0] / det, s[0, 0] / det
-    for i in range(_N):
-        for d in range(dim):
-            acc = 0.0
-            for c in range(dim):
-                acc += ph[i, c] * s_inv[c, d]
-            gain[i, d] = acc
-    for i in range(_N):
-        for j in range(_N):
-            acc = 0.0
-            for c in range(dim):
-                acc += gain[i, c] * ph[j, c]
-            p[i, j] -= acc
+        i00 = 1.0 / innovation(0, 0)
+        for i in range(_N):
+            gain[i, 0] = ph[i, 0] * i00
+        for i in range(_N):
+            for j in range(_N):
+                p[i, j] -= gain[i, 0] * ph[j, 0]
     for i in range(_N):
         for j in range(i + 1, _N):
             mean = 0.5 * (p[i, j] + p[j, i])
             p[i, j] = p[j, i] = mean
     for c in range(dim):
         for j in range(_N):
-            acc = 0.0
-            for a in range(_N):
-                acc += h[c, a] * m[a, j]
-            hm[c, j] = acc
+            hm[j, c] = (h[c, _X] * m[_X, j] + h[c, _Y] * m[_Y, j]) + h[c, _TH] * m[_TH, j]
     for i in range(_N):
         for j in range(_N):
-            acc = 0.0
-            for c in range(dim):
-                acc += gain[i, c] * hm[c, j]
-            m[i, j] -= acc
+            if dim == 2:
+                m[i, j] -= gain[i, 0] * hm[j, 0] + gain[i, 1] * hm[j, 1]
+            else:
+                m[i, j] -= gain[i, 0] * hm[j, 0]
 
 
 @numba.njit(cache=True)

@@ -177,8 +177,7 @@ def predict_error(path: NominalPath, params: FilterParams, p0: FloatArray,
                   use_compass: bool = True) -> PredictedError:
     """Predicted bias, covariance and error radius at every step, without fixes."""
     seg = SegmentPredictor(params, path.theta, path.u, use_compass).segment(
-        ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, len(path.u), keep_covariance=True)
-    assert seg.covariance is not None
+        ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, len(path.u), every=1)
     return PredictedError(bias=seg.bias, covariance=seg.covariance, radius=seg.radius)
 
 

@@ -111,7 +111,7 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
     chunk = FIRST_RUN_STEPS
     points: list[CalibrationPoint] = []
     while k < n:
-        seg = fast.segment(state, k, chunk)
+        seg = fast.segment(state, k, chunk, stop_at=v_max)
         since_fix.append(seg)
         over = np.flatnonzero(seg.radius[1:] >= v_max)
         if over.size == 0:  # no fix due in this run: go on from its end, with a longer one

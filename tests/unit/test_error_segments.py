@@ -112,6 +112,37 @@ def test_compiled_run_without_compass_equals_the_recursion() -> None:
         SegmentPredictor(params, path.theta, path.u).segment(ErrorState(p0, (0.0, 0.0), 0), n + 1, 10)
 
 
+def test_a_run_keeps_checkpoints_and_stops_where_asked() -> None:
+    """``state(i)`` runs again from the checkpoint before ``i``: the same numbers to the bit as a run
+    that kept every step's covariance, either side of a checkpoint and on one. A run asked to stop at
+    a radius ends on the first step that reaches it, its radii and end state those of the full run."""
+    scenario = load_scenario("paper")
+    params, p0 = scenario.filter_params(), scenario.initial_covariance()
+    path = lawnmower_10km()
+    n = len(path.u)
+    fast = SegmentPredictor(params, path.theta, path.u)
+    start = ErrorState(p0, (0.0, 0.0), 7)
+    every = fast.segment(start, 100, n - 100, every=1)
+    kept = fast.segment(start, 100, n - 100, every=64)
+    assert kept.covariance.shape == ((n - 100) // 64 + 1, 5, 5)
+    for i in (0, 1, 63, 64, 65, 127, 128, 1000, n - 101, n - 100):
+        assert np.array_equal(kept.state(i).p, every.state(i).p), i
+        assert kept.state(i).steps_since_fix == 7 + i
+        assert kept.state(i).bias == every.state(i).bias
+    at = 150.0  # reached about two thousand steps in (the radius shrinks again on the turns)
+    first = int(np.flatnonzero(every.radius[1:] >= at)[0]) + 1
+    assert 1000 < first < n - 1000
+    stopped = fast.segment(start, 100, n - 100, stop_at=at)
+    assert len(stopped.radius) == first + 1
+    assert np.array_equal(stopped.radius, every.radius[:first + 1])
+    assert np.array_equal(stopped.state(first).p, every.state(first).p)
+    assert np.array_equal(stopped.state(first - 70).p, every.state(first - 70).p)
+    # a radius never reached: the whole run
+    assert len(fast.segment(start, 100, n - 100, stop_at=1e9).radius) == n - 99
+    with pytest.raises(ValueError, match="every is 0"):
+        fast.segment(start, 0, 10, every=0)
+
+
 def _reference_walk(path: NominalPath, params: FilterParams, p0: FloatArray, d_max: float, eta: float, dz: float,
                     rng: np.random.Generator | None,
                     allowed: object) -> tuple[list[beacons.CalibrationPoint], np.ndarray]:

@@ -8,12 +8,13 @@ horizontal reach against Pythagoras (issue 16: mutants of models.py).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from gateway.nav import models
+from gateway.nav import models, usbl_kernel
 from gateway.nav.models import UsblConstants
 
 
@@ -79,6 +80,27 @@ def test_eq9_polar_covariance_is_the_array_frame_covariance_through_the_measurem
     r = models.usbl_noise(np.asarray(slant), np.asarray(azimuth), dz, k)
     np.testing.assert_allclose(r, expected, rtol=1e-6, atol=1e-14)
     assert abs(r[0, 1]) > 1e-3 * math.sqrt(r[0, 0] * r[1, 1])  # a correlated case: the sign matters
+    # the compiled form the compiled loops take (the batched filter's update, the pass predictor)
+    compiled = np.zeros((2, 2))
+    assert usbl_kernel.polar_noise(slant, azimuth, dz, k.vector(), compiled) == pytest.approx(horiz, rel=1e-12)
+    np.testing.assert_allclose(compiled, r, rtol=1e-12, atol=0.0)
+
+
+def test_the_compiled_eq9_is_the_reference_over_geometries_and_constants() -> None:
+    """``usbl_kernel.polar_noise`` against ``models.usbl_noise`` from overhead to the horizon, all round
+    the bow, beacons above and below, and constants other than the defaults (each field read from its
+    own slot of ``UsblConstants.vector``)."""
+    k = UsblConstants(sound_speed=1480.0, rel_sound_speed_error=0.003, timing_error_s=2e-4,
+                      rel_phase_error=0.02, random_to_constant=0.7, angle_floor_rad=0.004)
+    vector = k.vector()
+    assert list(vector) == [getattr(k, f.name) for f in dataclasses.fields(k)]
+    out = np.zeros((2, 2))
+    for slant in (31.0, 80.0, 400.0, 2500.0):
+        for azimuth in np.linspace(-math.pi, math.pi, 13):
+            for dz in (30.0, -30.0, 1e-3):
+                reference = models.usbl_noise(np.asarray(slant), np.asarray(azimuth), dz, k)
+                usbl_kernel.polar_noise(slant, float(azimuth), dz, vector, out)
+                np.testing.assert_allclose(out, reference, rtol=1e-12, atol=0.0)
 
 
 def test_motion_jacobians_are_the_derivatives_of_the_motion_and_broadcast() -> None:

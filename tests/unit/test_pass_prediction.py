@@ -207,7 +207,7 @@ def test_the_compiled_kernels_agree_with_themselves_run_as_python(monkeypatch: p
     pairs = [(150, 190), (0, 300), (170, 170)]  # the last ends before the path does: its loop reads on
     compiled = PassPredictor(path, params, P0, steps, pairs).covariances(field)
     compiled_free = PassPredictor(path, params, P0, steps, pairs).covariances()
-    for name in ("_recursion", "_fuse", "_fix_of_pass", "_nearest_heard"):
+    for name in ("_recursion", "_fuse", "_fix_of_pass", "_nearest_heard", "_fix_geometry"):
         monkeypatch.setattr(pass_prediction, name, getattr(pass_prediction, name).py_func)
     python = PassPredictor(path, params, P0, steps, pairs).covariances(field)
     python_free = PassPredictor(path, params, P0, steps, pairs).covariances()
@@ -227,3 +227,36 @@ def test_the_public_records_are_immutable() -> None:
     out = PassPredictor(path, FilterParams(), P0, [0], []).covariances()
     with pytest.raises(dataclasses.FrozenInstanceError):
         out.position = np.zeros((1, 2, 2))  # type: ignore[misc]
+
+
+def test_beacon_sets_heard_alike_share_one_computation_and_no_other_does() -> None:
+    """The planner's routed plan drops each beacon before the AUV first comes within its reach, so it
+    hears what its unrouted trial did: the predictor returns the covariances it kept. A set heard
+    differently (a beacon dropped after the AUV first passed it, or moved) is computed afresh, and a
+    set heard nowhere is the no-fix case. The kept arrays are read-only: no caller can change another's."""
+    path, params, field = _lanes()
+    n = len(path.u)
+    predictor = PassPredictor(path, params, P0, [0, 170, 300, n], [(150, 190), (0, 300)])
+    first = predictor.covariances(field)
+    heard = heard_beacons(path, field)
+    first_pose = [int(np.flatnonzero(heard == b)[0]) + 1 for b in range(2)]
+    # on the seabed just in time for the first pose hearing each: heard alike
+    in_time = BeaconField(field.xy, DZ, np.array(first_pose, dtype=float), D_MAX)
+    assert predictor.covariances(in_time) is first
+    # B one pose late: its first fix is lost, so are the covariances after it
+    late = BeaconField(field.xy, DZ, np.array([first_pose[0], first_pose[1] + 1.0]), D_MAX)
+    later = predictor.covariances(late)
+    assert later is not first and later.position[-1][0, 0] > first.position[-1][0, 0]
+    fresh = PassPredictor(path, params, P0, [0, 170, 300, n], [(150, 190), (0, 300)]).covariances(late)
+    assert np.array_equal(later.position, fresh.position) and np.array_equal(later.cross, fresh.cross)
+    # A moved by a centimetre: heard at the same poses, from elsewhere
+    moved = BeaconField(field.xy + np.array([[0.01, 0.0], [0.0, 0.0]]), DZ, np.zeros(2), D_MAX)
+    assert np.array_equal(heard_beacons(path, moved), heard)
+    assert not np.array_equal(predictor.covariances(moved).position, first.position)
+    # heard nowhere: the no-fix covariances
+    never = BeaconField(field.xy, DZ, np.full(2, n + 1.0), D_MAX)
+    assert predictor.covariances(never) is predictor.covariances()
+    with pytest.raises(ValueError, match="read-only"):
+        first.position[0, 0, 0] = 0.0
+    with pytest.raises(ValueError, match="read-only"):
+        first.cross[0, 0, 0] = 0.0
