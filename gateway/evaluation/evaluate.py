@@ -27,12 +27,15 @@ from gateway.planning.planner import make_plan
 from gateway.planning.scenario import Override, load_scenario
 
 # The trade-off curves (report.json beacon_curves): the proposed placement at Algorithm 1's threshold and
-# at these multiples of the plan's own, random placement at these multiples of the plan's count (averaged
-# over CURVE_DRAWS draws), each flown with the curve's runs.
+# at these multiples of the plan's own, each flown with the curve's runs; random placement at these
+# multiples of the plan's count, averaged over CURVE_DRAWS layouts flown with a third of the curve's runs
+# each. Layouts of one count differ by a point of coverage and more, and a hundred runs of one layout
+# pin it to a tenth of that: the spread of the layouts, not of the runs, decides the random curve.
 CURVE_THRESHOLD_FACTORS = (1.5, 1.0 / 1.5, 1.0 / 2.25)
 CURVE_COUNT_FACTORS = (1.0, 1.5, 2.0, 3.0)
 CURVE_COUNTS_WITHOUT_BEACONS = (2, 4, 8, 16)
-CURVE_DRAWS = 2
+CURVE_DRAWS = 6
+CURVE_RUNS_PER_DRAW = 1.0 / 3.0
 
 D_MAX_M = (300.0, 500.0, 1000.0, 2000.0)
 BAND_PERCENTILES = (5.0, 50.0, 95.0)
@@ -146,8 +149,10 @@ def beacon_curves(plan: Plan, scenario: Any, runs: int, seed: int, delta: float,
 
     The proposed curve replans the scenario with the coverage target off and the calibration threshold
     at Algorithm 1's and at multiples of the plan's; the random curve flies ``random_beacons`` with the
-    plan's beacons repeated to each count. ``random_needed`` is the count at which the random curve
-    (interpolated) first reaches the plan's own covered fraction on the same runs, None if it never does.
+    plan's beacons repeated to each count, each count's point the mean over ``CURVE_DRAWS`` layouts
+    (``covered_once_se``: the standard error of that mean). ``random_needed`` is the count at which the
+    random curve (interpolated) first reaches the plan's own covered fraction, None if it never does;
+    ``random_needed_range`` the same for the curve a standard error above and below.
     """
     own = {"beacons": len(plan.beacons), **_curve_point(plan, "proposed" if plan.beacons else "ukf_only", runs,
                                                           seed, delta, epsilon, progress)}
@@ -175,13 +180,22 @@ def beacon_curves(plan: Plan, scenario: Any, runs: int, seed: int, delta: float,
         beacons = tuple(dataclasses.replace(template, beacon_id=k + 1) for k in range(count)) if template else \
             tuple(_placeholder(plan, k) for k in range(count))
         variant = dataclasses.replace(plan, beacons=beacons)
-        draws = [_curve_point(variant, "random_beacons", runs, seed + draw, delta, epsilon, progress)
+        draw_runs = max(round(runs * CURVE_RUNS_PER_DRAW), 1)
+        draws = [_curve_point(variant, "random_beacons", draw_runs, seed + draw, delta, epsilon, progress)
                  for draw in range(CURVE_DRAWS)]
+        covered = [p["covered_once_fraction"] for p in draws]
         random.append({"beacons": count, **{k: float(np.mean([p[k] for p in draws])) for k in draws[0]},
-                       "draws": CURVE_DRAWS})
+                       "covered_once_se": float(np.std(covered, ddof=1) / math.sqrt(len(covered))),
+                       "draws": CURVE_DRAWS, "runs_per_draw": draw_runs})
+    level = own["covered_once_fraction"]
+
+    def shifted(sign: float) -> list[dict[str, float]]:
+        return [{**p, "covered_once_fraction": p["covered_once_fraction"] + sign * p["covered_once_se"]}
+                for p in random]
+
     return {"runs": runs, "proposed": proposed, "random": random, "plan_beacons": n,
-            "plan_covered_once_fraction": own["covered_once_fraction"],
-            "random_needed": _crossing(random, own["covered_once_fraction"])}
+            "plan_covered_once_fraction": level, "random_needed": _crossing(random, level),
+            "random_needed_range": [_crossing(shifted(1.0), level), _crossing(shifted(-1.0), level)]}
 
 
 def _placeholder(plan: Plan, k: int) -> Any:

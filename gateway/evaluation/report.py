@@ -212,6 +212,7 @@ def goals(ev: Evaluation) -> list[dict[str, Any]]:
                         "ours": {"proposed_beacons": len(plan.beacons), "proposed_covered": curve[
                             "plan_covered_once_fraction"],
                                  "random_beacons_needed": f"more than {tried}" if needed is None else needed,
+                                 "within_a_standard_error": _needed_range(curve),
                                  "curve_runs": curve["runs"]},
                         "holds": needed is None or needed >= GOAL_RANDOM_FACTOR * len(plan.beacons)})
         for row, predicted in ((proposed, plan.predicted_covered_fraction),
@@ -228,6 +229,13 @@ def goals(ev: Evaluation) -> list[dict[str, Any]]:
                         "ours": {"proposed": plan.concealment_score, "naive": plan.naive_concealment_score},
                         "holds": plan.concealment_score <= PROPOSED_REVEALS})
     return out
+
+
+def _needed_range(curve: dict[str, Any]) -> str:
+    """The random count reaching the plan's coverage on the random curve a standard error above and below."""
+    tried = max(pt["beacons"] for pt in curve["random"])
+    low, high = curve.get("random_needed_range", (None, None))
+    return " to ".join(f"more than {tried}" if v is None else f"{v:.1f}" for v in (low, high))
 
 
 def markdown(ev: Evaluation) -> str:
@@ -262,18 +270,21 @@ def markdown(ev: Evaluation) -> str:
                      f"P(C >= 0.9) {p.predicted_p_coverage:.2f}")
     if ev.beacon_curves:
         lines += ["", "Beacons against coverage and RMSE (figure 12; "
-                  f"{next(iter(ev.beacon_curves.values()))['runs']} runs a point, random averaged over its draws):",
+                  f"{next(iter(ev.beacon_curves.values()))['runs']} runs a point; random the mean of "
+                  f"{next(iter(ev.beacon_curves.values()))['random'][0]['draws']} layouts):",
                   "", "| d_max (m) | placement | beacons: covered once / RMSE m |", "|---|---|---|"]
         for key, c in ev.beacon_curves.items():
             for kind in ("proposed", "random"):
-                points = "; ".join(f"{pt['beacons']}: {pt['covered_once_fraction']:.3f} / {pt['rmse_m']:.0f}"
-                                   for pt in c[kind])
+                points = "; ".join(f"{pt['beacons']}: {pt['covered_once_fraction']:.3f}"
+                                   + (f" +- {pt['covered_once_se']:.3f}" if "covered_once_se" in pt else "")
+                                   + f" / {pt['rmse_m']:.0f}" for pt in c[kind])
                 lines.append(f"| {key} | {kind} | {points} |")
             needed = c["random_needed"]
             tried = max(pt["beacons"] for pt in c["random"])
             needed_text = f"more than {tried}" if needed is None else f"{needed:.1f}"
             lines.append(f"| {key} | random beacons for the plan's {c['plan_covered_once_fraction']:.3f} "
-                         f"({c['plan_beacons']} proposed) | {needed_text} |")
+                         f"({c['plan_beacons']} proposed) | {needed_text} ({_needed_range(c)} within a "
+                         "standard error of the random layouts) |")
     lines += ["", "## Against the paper's claims", ""]
     for c in claims(ev):
         verdict = {True: "holds", False: "does not hold", None: "not applicable"}[c["holds"]]

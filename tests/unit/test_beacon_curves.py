@@ -22,6 +22,7 @@ def test_the_random_count_reaching_a_coverage_by_hand() -> None:
 
 
 def test_beacon_curves_on_quick() -> None:
+    """Four runs a point: the random layouts are flown with a third of them each (one)."""
     scenario = load_scenario("quick", [Override("usbl.d_max_m", 200.0, "--d-max"),
                                        Override("planner.coverage_target", 0.995, "t")])
     plan = make_plan(scenario, seed=0)
@@ -31,8 +32,12 @@ def test_beacon_curves_on_quick() -> None:
     assert len(plan.beacons) in [p["beacons"] for p in proposed]
     assert len(proposed) >= 2  # Algorithm 1's threshold and the plan's give different counts here
     assert [p["beacons"] for p in random] == sorted({max(1, round(f * len(plan.beacons))) for f in CURVE_COUNT_FACTORS})
-    assert all(p["draws"] == CURVE_DRAWS for p in random)
-    assert curves["random_needed"] == _crossing(random, curves["plan_covered_once_fraction"])
+    assert all(p["draws"] == CURVE_DRAWS and p["runs_per_draw"] == 1 and p["covered_once_se"] >= 0.0 for p in random)
+    level = curves["plan_covered_once_fraction"]
+    assert curves["random_needed"] == _crossing(random, level)
+    above = [{**p, "covered_once_fraction": p["covered_once_fraction"] + p["covered_once_se"]} for p in random]
+    below = [{**p, "covered_once_fraction": p["covered_once_fraction"] - p["covered_once_se"]} for p in random]
+    assert curves["random_needed_range"] == [_crossing(above, level), _crossing(below, level)]
     for p in proposed + random:
         assert 0.0 < p["covered_once_fraction"] <= 1.0 and p["rmse_m"] > 0.0
     facts = plan_facts(plan)
