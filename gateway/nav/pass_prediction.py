@@ -64,18 +64,15 @@ MAX_BINS = 1 << 20
 
 
 @numba.njit(cache=True)
-def _nearest_heard(xy: FloatArray, bxy: FloatArray, dz2: float, reach2: float,
-                   from_step: FloatArray) -> IntArray:  # pragma: no cover (compiled)
-    heard = np.full(xy.shape[0], -1, dtype=np.int64)
-    horizontal2 = reach2 - dz2
-    if bxy.shape[0] == 0 or horizontal2 < 0.0:
-        return heard
+def _bins(bxy: FloatArray, horizontal2: float) -> tuple[float, float, float, int, int, IntArray,
+                                                         IntArray]:  # pragma: no cover (compiled)
+    """The beacons ``bxy`` (B >= 1, 2) binned for a reach of ``sqrt(horizontal2)``: the grid's origin, cell,
+    size (nx, ny) and the beacons by bin (bin ``gx * ny + gy`` holds ``order[begin[c]:begin[c + 1]]``)."""
     x0, y0 = bxy[:, 0].min(), bxy[:, 1].min()
     span = max(bxy[:, 0].max() - x0, bxy[:, 1].max() - y0)
     cell = max(math.sqrt(horizontal2), span / math.sqrt(MAX_BINS), 1e-3)
     nx = int((bxy[:, 0].max() - x0) / cell) + 1
     ny = int((bxy[:, 1].max() - y0) / cell) + 1
-    # the beacons by bin: bin b holds order[begin[b]:begin[b + 1]]
     bin_of = np.empty(bxy.shape[0], dtype=np.int64)
     for b in range(bxy.shape[0]):
         bin_of[b] = int((bxy[b, 0] - x0) / cell) * ny + int((bxy[b, 1] - y0) / cell)
@@ -85,6 +82,17 @@ def _nearest_heard(xy: FloatArray, bxy: FloatArray, dz2: float, reach2: float,
         begin[bin_of[b] + 1] += 1
     for c in range(nx * ny):
         begin[c + 1] += begin[c]
+    return x0, y0, cell, nx, ny, order, begin
+
+
+@numba.njit(cache=True)
+def _nearest_heard(xy: FloatArray, bxy: FloatArray, dz2: float, reach2: float,
+                   from_step: FloatArray) -> IntArray:  # pragma: no cover (compiled)
+    heard = np.full(xy.shape[0], -1, dtype=np.int64)
+    horizontal2 = reach2 - dz2
+    if bxy.shape[0] == 0 or horizontal2 < 0.0:
+        return heard
+    x0, y0, cell, nx, ny, order, begin = _bins(bxy, horizontal2)
     for i in range(xy.shape[0]):
         cx = math.floor((xy[i, 0] - x0) / cell)
         cy = math.floor((xy[i, 1] - y0) / cell)
@@ -112,12 +120,28 @@ def first_in_reach(path: NominalPath, xy: FloatArray, dz: float, d_max: float) -
 
 @numba.njit(cache=True)
 def _first_in_reach(xy: FloatArray, bxy: FloatArray, horizontal2: float) -> IntArray:  # pragma: no cover
+    """The poses in order, each against the beacons of its own and the neighbouring bins, until every
+    beacon has been reached (a beacon checked against every pose cost a pass of the path each)."""
     first = np.full(bxy.shape[0], -1, dtype=np.int64)
-    for b in range(bxy.shape[0]):
-        for i in range(xy.shape[0]):
-            if (xy[i, 0] - bxy[b, 0]) ** 2 + (xy[i, 1] - bxy[b, 1]) ** 2 <= horizontal2:
-                first[b] = i
-                break
+    if bxy.shape[0] == 0 or horizontal2 < 0.0:
+        return first
+    x0, y0, cell, nx, ny, order, begin = _bins(bxy, horizontal2)
+    left = bxy.shape[0]
+    for i in range(xy.shape[0]):
+        cx = math.floor((xy[i, 0] - x0) / cell)
+        cy = math.floor((xy[i, 1] - y0) / cell)
+        if cx < -1 or cx > nx or cy < -1 or cy > ny:
+            continue
+        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                c = gx * ny + gy
+                for t in range(begin[c], begin[c + 1]):
+                    b = order[t]
+                    if first[b] < 0 and (xy[i, 0] - bxy[b, 0]) ** 2 + (xy[i, 1] - bxy[b, 1]) ** 2 <= horizontal2:
+                        first[b] = i
+                        left -= 1
+        if left <= 0:
+            break
     return first
 
 

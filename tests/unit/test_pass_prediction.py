@@ -260,3 +260,25 @@ def test_beacon_sets_heard_alike_share_one_computation_and_no_other_does() -> No
         first.position[0, 0, 0] = 0.0
     with pytest.raises(ValueError, match="read-only"):
         first.cross[0, 0, 0] = 0.0
+
+
+def test_first_in_reach_is_the_first_pose_within_reach_by_brute_force() -> None:
+    """The binned scan against every pose tried for every beacon: beacons along and between the lanes,
+    two on one spot, two reached from the first pose (one exactly at the reach, 40 m: 40^2 + 30^2 = 50^2,
+    one within it from the second pose too), and ones
+    the path never comes near (-1); with no beacon, and with a reach below the depth, nothing."""
+    path = sample_path(np.array([(0.0, 0.0), (600.0, 0.0), (600.0, 100.0), (0.0, 100.0)]), 1.0, 1.0)
+    rng = np.random.default_rng(5)
+    xy = np.vstack([rng.uniform(-50.0, 650.0, (40, 2)) * [1.0, 0.25], [(300.0, 30.0), (300.0, 30.0)],
+                    [(0.0, -30.0), (0.0, -40.0), (5000.0, 5000.0), (300.0, -200.0)]])
+    first = pass_prediction.first_in_reach(path, xy, DZ, D_MAX)
+    horizontal2 = D_MAX**2 - DZ**2
+    expected = []
+    for bx, by in xy:
+        inside = np.flatnonzero((path.xy[:, 0] - bx) ** 2 + (path.xy[:, 1] - by) ** 2 <= horizontal2)
+        expected.append(int(inside[0]) if inside.size else -1)
+    assert list(first) == expected
+    assert first[-4] == first[-3] == 0 and first[-2] == -1 and first[-1] == -1 and first[40] == first[41] > 0
+    assert len(set(expected)) > 20  # the beacons are reached at many different poses
+    assert pass_prediction.first_in_reach(path, np.zeros((0, 2)), DZ, D_MAX).shape == (0,)
+    assert list(pass_prediction.first_in_reach(path, xy[:3], DZ, DZ / 2.0)) == [-1, -1, -1]
