@@ -71,7 +71,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario, _overrides(args))
         _out_dir(args.out)
         plan = make_plan(scenario, seed=args.seed, use_beacons=not args.no_beacons,
-                         direction_deg=args.direction_deg, irregular=not args.on_track, decoys=args.decoys)
+                         direction_deg=args.direction_deg, irregular=not args.on_track, decoys=args.decoys,
+                         progress=lambda line: print(f"planning: {line}", file=sys.stderr, flush=True))
     except ValueError as exc:  # a SettingsError, PlanningError, TransitError or UsvRouteError
         print(f"auvgw plan: {exc}", file=sys.stderr)
         return 2

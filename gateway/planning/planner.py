@@ -222,7 +222,8 @@ def check_options(scenario: Scenario, d_max: float, direction_deg: float | None,
 
 def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
               use_beacons: bool = True, direction_deg: float | None = None,
-              irregular: bool = True, decoys: int | None = None) -> Plan:
+              irregular: bool = True, decoys: int | None = None,
+              progress: Callable[[str], None] | None = None) -> Plan:
     """Plan a scenario.
 
     ``seed`` drives every random choice (drop point offsets, the USV's order
@@ -230,7 +231,9 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     the sweep direction instead of choosing it; ``irregular=False`` leaves
     the drop points on the track (the naive plan); ``decoys`` sets the
     number of decoy stops on the USV route (default: the route's own choice).
+    ``progress`` is told each stage and each trial of the beacon search, a line each.
     """
+    say = progress if progress is not None else (lambda line: None)
     d_max = scenario.d_max_m if d_max is None else d_max
     check_options(scenario, d_max, direction_deg, decoys, seed)
     frame = scenario.frame
@@ -248,6 +251,8 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     if problem:
         raise PlanningError(f"scenario {scenario.name}: {problem}")
     path = sample_path(points, scenario.auv_speed_mps, scenario.filter_step_s)
+    say(f"{len(coverage.lanes)} lanes at {math.degrees(coverage.direction):.1f} deg, {path.u[:, 0].sum() / 1000:.1f} "
+        f"km of route, {len(path.u)} filter steps")
     dz = scenario.beacon_depth_m - scenario.auv_depth_m
     margin = scenario.obstacle_margin_m
     keep_outs = {False: prep(keep_out(scenario.obstacles, margin)),
@@ -310,7 +315,11 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
             delay = math.ceil(usv.delay_s)
             on_seabed = np.array([(usv.arrival_s[k] - delay) / scenario.filter_step_s for k in range(len(calib))])
         field = BeaconField(np.array([(c.x, c.y) for c in calib]).reshape(-1, 2), dz, on_seabed, d_max)
-        return _Trial(threshold, draw, walk, usv, delay, predict_coverage(geometry, predictor.covariances(field)))
+        found = _Trial(threshold, draw, walk, usv, delay, predict_coverage(geometry, predictor.covariances(field)))
+        say(f"threshold {threshold:.1f} m" + (f", draw {draw}" if draw else "") + (", routed" if routed else "")
+            + f": {found.beacons} beacons, predicted {found.predicted.share_of_planned:.4f} of the planned coverage"
+            + (f" (target {target:g})" if target is not None else ""))
+        return found
 
     algorithm1 = calibration_threshold(d_max, scenario.eta, cap)
     if target is None:

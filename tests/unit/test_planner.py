@@ -463,3 +463,29 @@ def test_error_usbl_without_random_error() -> None:
     data = copy.deepcopy(QUICK)
     data["usbl"]["random_to_constant"] = 0.0
     assert "'usbl.random_to_constant'" in _error(data)
+
+
+def test_the_planner_reports_each_stage_and_trial_of_its_search(tmp_path: Path) -> None:
+    """``progress`` hears the lanes, then one line per trial of the coverage target's search (the
+    search's own, the other draws', the routed answer last), the routed line the plan's beacons; the
+    command line prints them to stderr."""
+    import re
+    import subprocess
+    import sys
+
+    lines: list[str] = []
+    plan = make_plan(load_scenario("quick"), progress=lines.append)
+    assert re.fullmatch(r"\d+ lanes at -?[\d.]+ deg, [\d.]+ km of route, \d+ filter steps", lines[0])
+    trial = re.compile(r"threshold ([\d.]+) m(, draw \d+)?(, routed)?: (\d+) beacons, predicted ([\d.]+) of the "
+                       r"planned coverage \(target 0.98\)")
+    matches = [trial.fullmatch(line) for line in lines[1:]]
+    assert all(matches) and len(matches) >= 2
+    assert [m.group(3) is not None for m in matches if m] == [False] * (len(matches) - 1) + [True]
+    last = matches[-1]
+    assert last is not None and int(last.group(4)) == len(plan.beacons)
+    assert float(last.group(5)) == pytest.approx(plan.predicted_covered_fraction / plan.predicted_planned_fraction,
+                                                 abs=1e-4)
+    out = subprocess.run([sys.executable, "-m", "gateway.cli", "plan", "quick", "--out", str(tmp_path)],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stderr.splitlines() == [f"planning: {line}" for line in lines]
