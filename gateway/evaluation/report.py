@@ -453,6 +453,9 @@ def _curves_figure(ev: Evaluation, path: Path) -> None:
             ax.fill_between(b, floor, covered, color=METHOD_COLOURS[method], alpha=0.2, lw=0)
             ax.plot(b, covered, "o-", color=METHOD_COLOURS[method], lw=2,
                     label=f"{METHOD_LABELS[method]}: covered once")
+            if all("covered_once_se" in p for p in c[kind]):  # the random layouts' standard error
+                ax.errorbar(b, covered, yerr=[p["covered_once_se"] for p in c[kind]], fmt="none",
+                            color=METHOD_COLOURS[method], capsize=3, lw=1)
             right.plot(b, [p["rmse_m"] for p in c[kind]], "s--", color=METHOD_COLOURS[method], alpha=0.6,
                        label=f"{METHOD_LABELS[method]}: RMSE")
         ax.axhline(GOAL_COVERED, color="k", ls=":", lw=0.8)
@@ -460,7 +463,9 @@ def _curves_figure(ev: Evaluation, path: Path) -> None:
         ax.set_xlabel("beacons")
         ax.set_ylabel("covered at least once")
         right.set_ylabel("RMSE (m)")
-        ax.set_title(f"d_max {d} m ({c['runs']} runs a point)")
+        layouts = c["random"][0].get("draws") if c["random"] else None
+        ax.set_title(f"d_max {d} m ({c['runs']} runs a point" + (f"; random: {layouts} layouts, +- 1 s.e.)"
+                                                                 if layouts else ")"))
         lines = ax.get_legend_handles_labels()
         more = right.get_legend_handles_labels()
         ax.legend(lines[0] + more[0], lines[1] + more[1], fontsize=7)
