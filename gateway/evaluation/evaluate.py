@@ -186,7 +186,7 @@ def beacon_curves(plan: Plan, scenario: Any, runs: int, seed: int, delta: float,
         covered = [p["covered_once_fraction"] for p in draws]
         random.append({"beacons": count, **{k: float(np.mean([p[k] for p in draws])) for k in draws[0]},
                        "covered_once_se": float(np.std(covered, ddof=1) / math.sqrt(len(covered))),
-                       "draws": CURVE_DRAWS, "runs_per_draw": draw_runs})
+                       "covered_once_by_layout": covered, "draws": CURVE_DRAWS, "runs_per_draw": draw_runs})
     level = own["covered_once_fraction"]
 
     def shifted(sign: float) -> list[dict[str, float]]:

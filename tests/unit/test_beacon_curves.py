@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from gateway.evaluation.evaluate import CURVE_COUNT_FACTORS, CURVE_DRAWS, _crossing, beacon_curves, plan_facts
@@ -32,7 +34,13 @@ def test_beacon_curves_on_quick() -> None:
     assert len(plan.beacons) in [p["beacons"] for p in proposed]
     assert len(proposed) >= 2  # Algorithm 1's threshold and the plan's give different counts here
     assert [p["beacons"] for p in random] == sorted({max(1, round(f * len(plan.beacons))) for f in CURVE_COUNT_FACTORS})
-    assert all(p["draws"] == CURVE_DRAWS and p["runs_per_draw"] == 1 and p["covered_once_se"] >= 0.0 for p in random)
+    for p in random:
+        layouts = p["covered_once_by_layout"]
+        assert p["draws"] == CURVE_DRAWS == len(layouts) and p["runs_per_draw"] == 1
+        assert p["covered_once_fraction"] == pytest.approx(sum(layouts) / len(layouts))
+        spread = math.sqrt(sum((c - p["covered_once_fraction"]) ** 2 for c in layouts) / (len(layouts) - 1))
+        assert p["covered_once_se"] == pytest.approx(spread / math.sqrt(len(layouts)))
+    assert any(p["covered_once_se"] > 0.0 for p in random)  # the layouts differ
     level = curves["plan_covered_once_fraction"]
     assert curves["random_needed"] == _crossing(random, level)
     above = [{**p, "covered_once_fraction": p["covered_once_fraction"] + p["covered_once_se"]} for p in random]
