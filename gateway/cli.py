@@ -70,9 +70,11 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.scenario, _overrides(args))
         _out_dir(args.out)
+        shown = args.progress or sys.stderr.isatty()
         plan = make_plan(scenario, seed=args.seed, use_beacons=not args.no_beacons,
                          direction_deg=args.direction_deg, irregular=not args.on_track, decoys=args.decoys,
-                         progress=lambda line: print(f"planning: {line}", file=sys.stderr, flush=True))
+                         progress=(lambda line: print(f"planning: {line}", file=sys.stderr, flush=True))
+                         if shown else None)
     except ValueError as exc:  # a SettingsError, PlanningError, TransitError or UsvRouteError
         print(f"auvgw plan: {exc}", file=sys.stderr)
         return 2
@@ -328,6 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="leave the drop points on the track (the naive, unconcealed plan)")
     p.add_argument("--decoys", type=flag_integer(0, MAX_DECOYS), default=None,
                    help="decoy stops on the USV route (default: about half the beacons)")
+    p.add_argument("--progress", action="store_true",
+                   help="print each stage and each trial of the beacon search on stderr (the default when "
+                        "stderr is a terminal; a failed plan then says more than its one line)")
     p.set_defaults(func=_cmd_plan)
 
     e = sub.add_parser("evaluate", help="Monte Carlo of a plan (plan.json) or of a scenario planned per d_max")

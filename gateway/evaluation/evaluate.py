@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -175,7 +175,7 @@ def beacon_curves(plan: Plan, scenario: Any, runs: int, seed: int, delta: float,
     n = len(plan.beacons)
     counts = sorted({max(1, round(f * n)) for f in CURVE_COUNT_FACTORS}) if n else list(CURVE_COUNTS_WITHOUT_BEACONS)
     template = plan.beacons[0] if plan.beacons else None
-    random: list[dict[str, float]] = []
+    random: list[dict[str, Any]] = []
     for count in counts:
         beacons = tuple(dataclasses.replace(template, beacon_id=k + 1) for k in range(count)) if template else \
             tuple(_placeholder(plan, k) for k in range(count))
@@ -189,7 +189,7 @@ def beacon_curves(plan: Plan, scenario: Any, runs: int, seed: int, delta: float,
                        "covered_once_by_layout": covered, "draws": CURVE_DRAWS, "runs_per_draw": draw_runs})
     level = own["covered_once_fraction"]
 
-    def shifted(sign: float) -> list[dict[str, float]]:
+    def shifted(sign: float) -> list[dict[str, Any]]:
         return [{**p, "covered_once_fraction": p["covered_once_fraction"] + sign * p["covered_once_se"]}
                 for p in random]
 
@@ -206,7 +206,7 @@ def _placeholder(plan: Plan, k: int) -> Any:
                          depth=plan.auv_depth_m + 1.0, planned_time_s=0.0, deadline_s=0.0, usv_arrival_s=0.0)
 
 
-def _crossing(curve: list[dict[str, float]], level: float) -> float | None:
+def _crossing(curve: Sequence[Mapping[str, Any]], level: float) -> float | None:
     """The (interpolated) count at which ``curve`` first reaches ``level`` of covered fraction."""
     previous = None
     for point in curve:

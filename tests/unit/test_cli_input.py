@@ -105,6 +105,7 @@ CASES: list[tuple[str, Argv, tuple[str, ...]]] = [
      ("--coverage-target", "'planner.coverage_target'")),
     ("plan --on-track", lambda f: ["plan", "quick", "--on-track=no", "--out", f.out()], ("--on-track",)),
     ("plan --decoys huge", lambda f: ["plan", "quick", "--decoys", "1000000", "--out", f.out()], ("--decoys",)),
+    ("plan --progress", lambda f: ["plan", "quick", "--progress=all", "--out", f.out()], ("--progress",)),
     # evaluate: every flag
     ("evaluate target", lambda f: ["evaluate", "nowhere.toml", "--out", f.out()], ("nowhere.toml",)),
     ("evaluate --out", lambda f: ["evaluate", str(f.plan), "--out", str(f.a_file / "sub")], ("--out",)),

@@ -468,7 +468,8 @@ def test_error_usbl_without_random_error() -> None:
 def test_the_planner_reports_each_stage_and_trial_of_its_search(tmp_path: Path) -> None:
     """``progress`` hears the lanes, then one line per trial of the coverage target's search (the
     search's own, the other draws', the routed answer last), the routed line the plan's beacons; the
-    command line prints them to stderr."""
+    command line prints them to stderr with ``--progress`` (or on a terminal), and without it, to a
+    pipe, nothing but its summary on stdout (a failed plan says one line)."""
     import re
     import subprocess
     import sys
@@ -485,7 +486,10 @@ def test_the_planner_reports_each_stage_and_trial_of_its_search(tmp_path: Path) 
     assert last is not None and int(last.group(4)) == len(plan.beacons)
     assert float(last.group(5)) == pytest.approx(plan.predicted_covered_fraction / plan.predicted_planned_fraction,
                                                  abs=1e-4)
-    out = subprocess.run([sys.executable, "-m", "gateway.cli", "plan", "quick", "--out", str(tmp_path)],
+    out = subprocess.run([sys.executable, "-m", "gateway.cli", "plan", "quick", "--progress", "--out", str(tmp_path)],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stderr.splitlines() == [f"planning: {line}" for line in lines]
+    quiet = subprocess.run([sys.executable, "-m", "gateway.cli", "plan", "quick", "--out", str(tmp_path)],
+                           capture_output=True, text=True)
+    assert quiet.returncode == 0 and quiet.stderr == "" and quiet.stdout.startswith("quick: ")
