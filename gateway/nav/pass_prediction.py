@@ -177,7 +177,7 @@ class PassPredictor:
     did, and a set heard nowhere is the no-fix case.
     """
 
-    CACHED = 16
+    CACHED = 16  # a plan's unrouted trials (planner: 1 + TARGET_TRIALS + OTHER_DRAWS = 15) and the no-fix case
 
     def __init__(self, path: NominalPath, params: FilterParams, p0: FloatArray, steps: npt.ArrayLike,
                  pairs: npt.ArrayLike) -> None:

@@ -256,6 +256,9 @@ def test_beacon_sets_heard_alike_share_one_computation_and_no_other_does() -> No
     # heard nowhere: the no-fix covariances
     never = BeaconField(field.xy, DZ, np.full(2, n + 1.0), D_MAX)
     assert predictor.covariances(never) is predictor.covariances()
+    # the planner's routed answer finds its unrouted trial kept: at most 1 + 8 + 6 trials before it
+    from gateway.planning import planner
+    assert 1 + planner.TARGET_TRIALS + planner.OTHER_DRAWS < PassPredictor.CACHED
     with pytest.raises(ValueError, match="read-only"):
         first.position[0, 0, 0] = 0.0
     with pytest.raises(ValueError, match="read-only"):
