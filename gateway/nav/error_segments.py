@@ -104,9 +104,9 @@ class Segment:
             p = self.last
         elif rest == 0:
             p = self.covariance[c]
-        else:
-            since = ErrorState(self.covariance[c], bias, self.first.steps_since_fix + c * self.every)
-            p = self.predictor.segment(since, self.start + c * self.every, rest).last
+        else:  # the covariance alone is read, and it depends on neither the bias nor the steps since the fix
+            checkpoint = ErrorState(self.covariance[c], (0.0, 0.0), 0)
+            p = self.predictor.segment(checkpoint, self.start + c * self.every, rest).last
         return ErrorState(p.copy(), bias, self.first.steps_since_fix + i)
 
 

@@ -137,6 +137,12 @@ def test_a_run_keeps_checkpoints_and_stops_where_asked() -> None:
     assert np.array_equal(stopped.radius, every.radius[:first + 1])
     assert np.array_equal(stopped.state(first).p, every.state(first).p)
     assert np.array_equal(stopped.state(first - 70).p, every.state(first - 70).p)
+    # without the compass (the bias then counts the steps since the fix; the covariance does not)
+    free = SegmentPredictor(params, path.theta, path.u, use_compass=False)
+    every, kept = free.segment(start, 100, n - 100, every=1), free.segment(start, 100, n - 100)
+    for i in (65, 1000, n - 101):
+        assert np.array_equal(kept.state(i).p, every.state(i).p)
+        assert kept.state(i).bias == every.state(i).bias and kept.state(i).steps_since_fix == 7 + i
     # a radius never reached: the whole run
     assert len(fast.segment(start, 100, n - 100, stop_at=1e9).radius) == n - 99
     with pytest.raises(ValueError, match="every is 0"):
