@@ -115,14 +115,10 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "CHECKPOINT_STEPS one more: a run keeps its covariance every 65 steps instead of 64, and state(i) "
         "runs again from the checkpoint before i; the same recursion from the same state, so the same "
         "numbers (it costs memory and time, which no unit test measures)",
-    ("gateway/nav/pass_prediction.py", 241, 7, "BoolOp: or -> and"):
-        "_heard_fixes with beacons but none heard: the early return is a shortcut, the general path with no "
-        "pose builds the same empty arrays (steps and dims int64 (0,), h (0, 2, 5), r (0, 2, 2) from "
-        "_fix_geometry of no fix); 'or beacons is None' only narrows the type (poses is empty then too)",
     ("gateway/nav/pass_prediction.py", 148, 18, "Constant: True -> False"):
         "_Fixes is private and never assigned to after construction (nor hashed: it holds arrays), "
         "so frozen=False changes nothing",
-    ("gateway/nav/pass_prediction.py", 74, 13, "BinOp: / -> *"):
+    ("gateway/nav/pass_prediction.py", 78, 13, "BinOp: / -> *"):
         "_bins' count along x as the span times the bin width for the span over it: more bins than "
         "beacons' rows (empty ones), each pose still checks its own and the neighbouring bins, so the same "
         "beacon is heard and first reached; it costs memory (the count is no longer bounded by MAX_BINS)",

@@ -48,6 +48,9 @@ class BeaconField:
     d_max: float
 
 
+_NO_BEACONS = BeaconField(np.zeros((0, 2)), 0.0, np.zeros(0), 0.0)
+
+
 def heard_beacons(path: NominalPath, beacons: BeaconField) -> IntArray:
     """Per pose 1..n of the path: the beacon heard (the nearest in slant range, on the seabed), or -1.
 
@@ -67,7 +70,8 @@ MAX_BINS = 1 << 20
 def _bins(bxy: FloatArray, horizontal2: float) -> tuple[float, float, float, int, int, IntArray,
                                                          IntArray]:  # pragma: no cover (compiled)
     """The beacons ``bxy`` (B >= 1, 2) binned for a reach of ``sqrt(horizontal2)``: the grid's origin, cell,
-    size (nx, ny) and the beacons by bin (bin ``gx * ny + gy`` holds ``order[begin[c]:begin[c + 1]]``)."""
+    size (nx, ny) and the beacons by bin (bin ``gx * ny + gy`` holds ``order[begin[c]:begin[c + 1]]``). A pose
+    looks in its own bin and the eight around it, clipped to the grid: none, more than a bin outside it."""
     x0, y0 = bxy[:, 0].min(), bxy[:, 1].min()
     span = max(bxy[:, 0].max() - x0, bxy[:, 1].max() - y0)
     cell = max(math.sqrt(horizontal2), span / math.sqrt(MAX_BINS), 1e-3)
@@ -96,8 +100,6 @@ def _nearest_heard(xy: FloatArray, bxy: FloatArray, dz2: float, reach2: float,
     for i in range(xy.shape[0]):
         cx = math.floor((xy[i, 0] - x0) / cell)
         cy = math.floor((xy[i, 1] - y0) / cell)
-        if cx < -1 or cx > nx or cy < -1 or cy > ny:
-            continue
         best = np.inf
         for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
             for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
@@ -130,8 +132,6 @@ def _first_in_reach(xy: FloatArray, bxy: FloatArray, horizontal2: float) -> IntA
     for i in range(xy.shape[0]):
         cx = math.floor((xy[i, 0] - x0) / cell)
         cy = math.floor((xy[i, 1] - y0) / cell)
-        if cx < -1 or cx > nx or cy < -1 or cy > ny:
-            continue
         for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
             for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
                 c = gx * ny + gy
@@ -206,16 +206,17 @@ class PassPredictor:
 
     def covariances(self, beacons: BeaconField | None = None) -> PassCovariances:
         """The covariances with the fixes heard from ``beacons`` (None: none); read-only arrays."""
-        heard = heard_beacons(self.path, beacons) if beacons is not None else np.zeros(0, dtype=np.int64)
+        field = beacons if beacons is not None else _NO_BEACONS
+        heard = heard_beacons(self.path, field)
         poses = np.flatnonzero(heard >= 0)
         # what the fixes depend on: the poses, the beacon each hears, where that beacon is
-        key = b"" if beacons is None or not poses.size else (
-            poses.tobytes() + heard[poses].tobytes() + np.ascontiguousarray(beacons.xy, dtype=np.float64).tobytes()
-            + np.float64(beacons.dz).tobytes())
+        key = b"" if not poses.size else (
+            poses.tobytes() + heard[poses].tobytes() + np.ascontiguousarray(field.xy, dtype=np.float64).tobytes()
+            + np.float64(field.dz).tobytes())
         if key not in self._cache:
             if len(self._cache) >= self.CACHED:
                 del self._cache[next(iter(self._cache))]
-            self._cache[key] = self._compute(_heard_fixes(self.path, self.params, beacons, heard))
+            self._cache[key] = self._compute(_heard_fixes(self.path, self.params, field, heard))
         return self._cache[key]
 
     def _compute(self, fixes: _Fixes) -> PassCovariances:
@@ -232,15 +233,11 @@ class PassPredictor:
         return PassCovariances(out_position, out_cross)
 
 
-def _heard_fixes(path: NominalPath, params: FilterParams, beacons: BeaconField | None,
-                 heard: IntArray) -> _Fixes:
+def _heard_fixes(path: NominalPath, params: FilterParams, beacons: BeaconField, heard: IntArray) -> _Fixes:
     """Per pose with a fix (``heard``: ``heard_beacons``'): ``H`` and ``R`` of the linearised ``[slant,
     azimuth]`` update at the nominal pose (the slant alone when steep), eq. 9's ``R`` inflated for the
     k-th fix of its pass."""
     poses = np.flatnonzero(heard >= 0) + 1
-    if not poses.size or beacons is None:
-        return _Fixes(poses.astype(np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, 2, models.STATE_DIM)),
-                      np.zeros((0, 2, 2)))
     which = heard[poses - 1]
     h, r, slant = _fix_geometry(path.xy, path.theta, poses, which, np.ascontiguousarray(beacons.xy, dtype=np.float64),
                                 float(beacons.dz), params.usbl.vector())
