@@ -118,6 +118,13 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/pass_prediction.py", 148, 18, "Constant: True -> False"):
         "_Fixes is private and never assigned to after construction (nor hashed: it holds arrays), "
         "so frozen=False changes nothing",
+    ("gateway/nav/pass_prediction.py", 66, 11, "Constant: 1 -> 2"):
+        "MAX_BINS doubled: beacons spread far apart with a short reach get narrower bins, never narrower than "
+        "the reach, so every pose still finds every beacon in reach in its own or a neighbouring bin; it costs "
+        "memory",
+    ("gateway/nav/pass_prediction.py", 136, 37, "Constant: 1 -> 2"):
+        "_first_in_reach looking two bins back across instead of one: a superset of the candidates, each "
+        "still tested against the reach, so the same first pose per beacon; it costs time",
     ("gateway/nav/pass_prediction.py", 78, 13, "BinOp: / -> *"):
         "_bins' count along x as the span times the bin width for the span over it: more bins than "
         "beacons' rows (empty ones), each pose still checks its own and the neighbouring bins, so the same "
