@@ -58,6 +58,11 @@ BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
 CountArray = npt.NDArray[np.int16]
 
+# Ping lines painted at once (runs times steps): large enough that numpy's per-call cost fades, small
+# enough that a chunk's work arrays stay in tens of megabytes. One run (the planner's nominal track)
+# paints in chunks of many steps, 500 runs in chunks of about two thousand.
+CHUNK_LINES = 1 << 20
+MIN_CHUNK_STEPS, MAX_CHUNK_STEPS = 256, 32768
 # An index no grid reaches: marks an empty range of scanlines [EMPTY, EMPTY - 1].
 _EMPTY = 1 << 40
 
@@ -106,13 +111,56 @@ def target_grid(target: Polygon | Sequence[tuple[float, float]], cell_size: floa
     min_x, min_y, max_x, max_y = polygon.bounds
     n_x = max(1, int(np.ceil((max_x - min_x) / cell_size)))
     n_y = max(1, int(np.ceil((max_y - min_y) / cell_size)))
-    grid = Grid(min_x + 0.5 * cell_size, min_y + 0.5 * cell_size, cell_size, np.zeros((n_x, n_y), dtype=bool))
-    gx, gy = grid.centres()
-    return Grid(grid.x0, grid.y0, cell_size, np.asarray(shapely.contains_xy(polygon, gx, gy), dtype=bool))
+    x0, y0 = min_x + 0.5 * cell_size, min_y + 0.5 * cell_size
+    return Grid(x0, y0, cell_size, _inside_centres(polygon, x0, y0, cell_size, n_x, n_y))
+
+
+def _inside_centres(polygon: Polygon, x0: float, y0: float, cell: float, n_x: int, n_y: int) -> BoolArray:
+    """Which cell centres lie inside ``polygon`` (on its boundary: outside), as ``shapely.contains_xy`` says.
+
+    Testing every centre costs a point-in-polygon query each (millions over a large target), so
+    each grid row is filled between its crossings with the polygon's rings instead (even-odd, an
+    edge meeting the row at ``[min, max)`` of its north: a vertex on a row counts once), and only
+    the centres where that could disagree with the exact test are put to it: those within a cell
+    of a crossing, and the rows through a vertex (an edge may lie along them).
+    """
+    xy = [np.asarray(ring.coords) for ring in (polygon.exterior, *polygon.interiors)]
+    a = np.concatenate([ring[:-1] for ring in xy])
+    b = np.concatenate([ring[1:] for ring in xy])
+    lo, hi = np.minimum(a[:, 0], b[:, 0]), np.maximum(a[:, 0], b[:, 0])
+    rows_x = x0 + cell * np.arange(n_x)
+    first = np.searchsorted(rows_x, lo, side="left")  # rows with lo <= x < hi
+    count = np.searchsorted(rows_x, hi, side="left") - first
+    edge = np.repeat(np.arange(len(a)), count)
+    row = np.arange(len(edge)) + np.repeat(first - (np.cumsum(count) - count), count)
+    ea, eb = a[edge], b[edge]
+    y = ea[:, 1] + (rows_x[row] - ea[:, 0]) * (eb[:, 1] - ea[:, 1]) / (eb[:, 0] - ea[:, 0])
+    order = np.lexsort((y, row))
+    row, y = row[order], y[order]
+    # sorted along each row, crossings pair up into the row's runs inside: (0, 1), (2, 3), ...
+    enter, leave = y[0::2], y[1::2]
+    run_row = row[0::2]
+    j0 = np.clip(np.ceil((enter - y0) / cell), 0, n_y).astype(np.int64)
+    j1 = np.clip(np.floor((leave - y0) / cell) + 1, 0, n_y).astype(np.int64)
+    diff = np.zeros((n_x, n_y + 1), dtype=np.int32)
+    np.add.at(diff, (run_row, j0), 1)
+    np.add.at(diff, (run_row, j1), -1)
+    inside = np.cumsum(diff, axis=1)[:, :n_y] > 0
+    # the centres the fill may place wrongly: beside a crossing, or on a row through a vertex
+    doubt = np.zeros((n_x, n_y + 2), dtype=bool)
+    near = np.floor((y - y0) / cell).astype(np.int64)
+    for shift in (0, 1):
+        doubt[row, np.clip(near + shift, -1, n_y) + 1] = True
+    vertex_rows = np.searchsorted(rows_x, a[:, 0])
+    for shift in (0,):
+        doubt[np.clip(vertex_rows + shift, 0, n_x - 1), :] = True
+    ri, rj = np.nonzero(doubt[:, 1:-1])
+    inside[ri, rj] = shapely.contains_xy(polygon, rows_x[ri], y0 + cell * rj)
+    return inside
 
 
 def coverage_counts(grid: Grid, tracks: FloatArray, swath_each_side: float,
-                    sonar_on: BoolArray | None = None, chunk_steps: int = 2048) -> CountArray:
+                    sonar_on: BoolArray | None = None, chunk_steps: int | None = None) -> CountArray:
     """Passes of the sonar over every cell, per run: int16, (R, n_x, n_y).
 
     ``tracks`` is (R, n, 2) of true north, east per pose, or (R, n, 3) with the
@@ -134,6 +182,8 @@ def coverage_counts(grid: Grid, tracks: FloatArray, swath_each_side: float,
     if on.ndim != 2 or on.shape[1] != n or on.shape[0] not in (1, runs):
         raise ValueError(f"sonar_on must be ({n},) or ({runs}, {n}) per pose, got shape {on.shape}")
     heading = tracks[:, :, 2] if tracks.shape[2] == 3 else _travel_heading(tracks)
+    if chunk_steps is None:  # a chunk's work arrays hold about CHUNK_LINES ping lines, whatever the runs
+        chunk_steps = min(max(CHUNK_LINES // runs, MIN_CHUNK_STEPS), MAX_CHUNK_STEPS)
     if chunk_steps < 1:
         raise ValueError(f"chunk_steps must be at least 1, got {chunk_steps}")
     # One difference array per scan axis: along each row (a scanline running

@@ -167,23 +167,31 @@ def coverage_geometry(route: list[tuple[float, float, str]], lanes: list[Lane], 
     n = normal[lane_of]
     step = np.clip(np.round((starts[lane_of] + along) / step_len).astype(np.int64), 0, n_steps)
 
-    # candidate lanes for a sample's ray by bounding boxes, in the sweep's frame where lanes and rays
-    # run along the axes and their boxes are thin (a superset: the exact test below decides)
+    # candidate lanes for a sample's ray: the lanes whose bounding box, in the sweep's frame (where lanes
+    # and rays run along the axes and boxes are thin), meets its own lane's box grown by the ray's reach.
+    # A superset of the lanes any of its rays can meet; the exact test below decides.
     c, s_ = math.cos(direction), math.sin(direction)
     turn = np.array([[c, -s_], [s_, c]])  # row vectors times this: turned by -direction
     ar, br = a @ turn, b @ turn
-    lane_tree = shapely.STRtree(shapely.box(np.minimum(ar[:, 0], br[:, 0]), np.minimum(ar[:, 1], br[:, 1]),
-                                            np.maximum(ar[:, 0], br[:, 0]), np.maximum(ar[:, 1], br[:, 1])))
+    lo_r, hi_r = np.minimum(ar, br), np.maximum(ar, br)
     reach = LOOK_ACROSS * spacing
-    pad = 1e-6 * max(spacing, 1.0)
-    pr = p @ turn
+    grow = reach + 1e-6 * max(spacing, 1.0)
+    lane_tree = shapely.STRtree(shapely.box(lo_r[:, 0], lo_r[:, 1], hi_r[:, 0], hi_r[:, 1]))
+    near_of, near = lane_tree.query(shapely.box(lo_r[:, 0] - grow, lo_r[:, 1] - grow,
+                                                hi_r[:, 0] + grow, hi_r[:, 1] + grow))
+    keep = near_of != near  # a lane is not its own neighbour
+    by_lane = np.argsort(near_of[keep], kind="stable")
+    near_of, near = near_of[keep][by_lane], near[keep][by_lane]
+    # every (sample, candidate) pair: each sample of lane i against each lane near i
+    first = np.searchsorted(near_of, lane_of, side="left")
+    reps = np.searchsorted(near_of, lane_of, side="right") - first
+    cand_s = np.repeat(np.arange(len(lane_of)), reps)
+    cand_j = near[np.arange(len(cand_s)) + np.repeat(first - (np.cumsum(reps) - reps), reps)]
 
     def neighbour(sign: float) -> tuple[FloatArray, IntArray, FloatArray]:
         """Distance across to the nearest other lane on the ``sign * n`` side, that lane, where on it."""
         d = sign * n  # (S, 2) ray directions
-        tip = pr + reach * (d @ turn)
-        lo, hi = np.minimum(pr, tip) - pad, np.maximum(pr, tip) + pad
-        s, j = lane_tree.query(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
+        s, j = cand_s, cand_j
         # p + t d = a_j + lam v_j  ->  [d, -v_j] [t, lam]^T = a_j - p
         ds, vj = d[s], v[j]
         det = ds[:, 0] * (-vj[:, 1]) - ds[:, 1] * (-vj[:, 0])
@@ -192,8 +200,7 @@ def coverage_geometry(route: list[tuple[float, float, str]], lanes: list[Lane], 
         with np.errstate(divide="ignore", invalid="ignore"):
             t = (rx * (-vj[:, 1]) - ry * (-vj[:, 0])) / det
             lam = (ds[:, 0] * ry - ds[:, 1] * rx) / det
-        ok = (np.abs(det) > 1e-9) & (lam >= 0.0) & (lam <= 1.0) & (t > _MIN_ACROSS * spacing) \
-            & (t <= reach) & (j != lane_of[s])
+        ok = (np.abs(det) > 1e-9) & (lam >= 0.0) & (lam <= 1.0) & (t > _MIN_ACROSS * spacing) & (t <= reach)
         s, j, t, lam = s[ok], j[ok], t[ok], lam[ok]
         # per sample the nearest, ties to the lower lane index
         order = np.lexsort((j, t, s))
@@ -233,21 +240,17 @@ def coverage_geometry(route: list[tuple[float, float, str]], lanes: list[Lane], 
     er = np.concatenate(edge_rows) if edge_rows else np.zeros(0, dtype=np.int64)
 
     # lane ends on the boundary: a lane's first start and last end (not a chain's joints)
-    end_steps, end_along, end_width, end_margin = [], [], [], []
-    inside = shapely.prepared.prep(target)
-    for m, lane in enumerate(lanes):
-        chained_before = m > 0 and math.dist(lanes[m - 1].end, lane.start) < 1e-6
-        chained_after = m + 1 < len(lanes) and math.dist(lane.end, lanes[m + 1].start) < 1e-6
-        for point, k, at_end, chained in ((lane.start, starts[m], False, chained_before),
-                                          (lane.end, starts[m] + length[m], True, chained_after)):
-            if chained or boundary.distance(shapely.Point(point)) > swath:
-                continue
-            end_steps.append(int(np.clip(round(k / step_len), 0, n_steps)))
-            inward = u[m] * (-1.0 if at_end else 1.0)
-            end_along.append(inward)
-            end_width.append(spacing)
-            end_margin.append(_target_begins(inside, boundary, np.asarray(point), inward, normal[m], spacing,
-                                             float(length[m])))
+    chained = np.hypot(*(a[1:] - b[:-1]).T) < 1e-6  # lane m + 1 starts where lane m ends
+    # in visiting order: lane m's start (2 m) unless lane m - 1 chains into it, its end (2 m + 1) unless it chains on
+    end_id = np.flatnonzero(np.column_stack([~np.r_[False, chained], ~np.r_[chained, False]]).ravel())
+    end_lane, at_end = end_id // 2, end_id % 2 == 1
+    point = np.where(at_end[:, None], b[end_lane], a[end_lane])
+    on_boundary = shapely.distance(boundary, shapely.points(point)) <= swath
+    end_lane, at_end, point = end_lane[on_boundary], at_end[on_boundary], point[on_boundary]
+    end_distance = starts[end_lane] + np.where(at_end, length[end_lane], 0.0)
+    end_steps = np.clip(np.round(end_distance / step_len), 0, n_steps).astype(np.int64)
+    end_along = u[end_lane] * np.where(at_end, -1.0, 1.0)[:, None]  # inward
+    end_margin = _target_begins(target, boundary, point, end_along, normal[end_lane], spacing, length[end_lane])
 
     grid = target_grid(target, cell_m)
     sonar = nominal_sonar(route, path, speed, step_s)
@@ -262,26 +265,27 @@ def coverage_geometry(route: list[tuple[float, float, str]], lanes: list[Lane], 
         edge_margin=swath - (np.concatenate(edge_dist) if edge_dist else np.zeros(0)),
         edge_length=piece[lane_of[er]] if er.size else np.zeros(0),
         edge_group=np.concatenate(edge_group) if edge_group else np.zeros(0, dtype=np.int64),
-        end_steps=np.array(end_steps, dtype=np.int64), end_along=np.array(end_along).reshape(-1, 2),
-        end_width=np.array(end_width, dtype=np.float64),
-        end_margin=np.array(end_margin, dtype=np.float64).reshape(-1, END_OFFSETS),
+        end_steps=end_steps, end_along=end_along, end_width=np.full(len(end_steps), spacing),
+        end_margin=end_margin,
         target_area_m2=float(inside.sum()) * cell_m * cell_m, planned_fraction=planned_fraction)
 
 
-def _target_begins(inside: shapely.prepared.PreparedGeometry, boundary: shapely.LinearRing, end: FloatArray,
-                   inward: FloatArray, normal: FloatArray, width: float, reach: float) -> list[float]:
-    """At ``END_OFFSETS`` offsets across a lane's width at one of its ends: how far in from the end
-    (along ``inward``) the target begins: 0 where the target reaches the end, ``reach`` (the lane's
-    length) where the lane misses it there."""
-    out = []
-    for k in range(END_OFFSETS):
-        q = end + ((k + 0.5) / END_OFFSETS - 0.5) * width * normal
-        if inside.contains(shapely.Point(q)):
-            out.append(0.0)
-            continue
-        hits = shapely.intersection(shapely.LineString([q, q + reach * inward]), boundary)
-        out.append(float(shapely.distance(shapely.Point(q), hits)) if not hits.is_empty else reach)
-    return out
+def _target_begins(target: Polygon, boundary: shapely.LinearRing, end: FloatArray, inward: FloatArray,
+                   normal: FloatArray, width: float, reach: FloatArray) -> FloatArray:
+    """At ``END_OFFSETS`` offsets across the width of each lane end (N, 2) (its lane ``inward`` and
+    ``reach`` long): how far in from the end the target begins: 0 where the target reaches the end,
+    the lane's length where the lane misses it there. (N, END_OFFSETS)."""
+    offsets = ((np.arange(END_OFFSETS) + 0.5) / END_OFFSETS - 0.5) * width
+    q = end[:, None, :] + offsets[None, :, None] * normal[:, None, :]  # (N, END_OFFSETS, 2)
+    tip = q + (reach[:, None] * np.ones(END_OFFSETS))[:, :, None] * inward[:, None, :]
+    flat_q, flat_tip = q.reshape(-1, 2), tip.reshape(-1, 2)
+    out = np.zeros(len(flat_q))
+    outside = np.flatnonzero(~shapely.contains_xy(target, flat_q[:, 0], flat_q[:, 1]))
+    hits = shapely.intersection(shapely.linestrings(np.stack([flat_q[outside], flat_tip[outside]], axis=1)), boundary)
+    missed = shapely.is_empty(hits)
+    out[outside] = np.where(missed, np.repeat(reach, END_OFFSETS)[outside],
+                            shapely.distance(shapely.points(flat_q[outside]), hits))
+    return out.reshape(-1, END_OFFSETS)
 
 
 def expected_excess(sd: FloatArray, threshold: FloatArray) -> tuple[FloatArray, FloatArray]:

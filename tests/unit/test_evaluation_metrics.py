@@ -53,6 +53,33 @@ def test_grid_marks_the_cells_whose_centre_is_in_the_target() -> None:
         target_grid(SQUARE, 0.0)
 
 
+def test_grid_fill_agrees_with_the_exact_test_at_every_centre() -> None:
+    """The row fill against shapely's point test: stars with vertices on the centres' rows and columns
+    (integer metres, 2 m cells), holes, edges along the rows, slanted edges through centres."""
+    rng = np.random.default_rng(4)
+    polygons = [shapely.box(0.0, 0.0, 100.0, 100.0).difference(shapely.box(21.0, 31.0, 61.0, 71.0)),
+                shapely.Polygon([(0.0, 0.0), (41.0, 0.0), (41.0, 1.0), (81.0, 1.0), (20.0, 60.0)])]
+    while len(polygons) < 60:
+        n = int(rng.integers(3, 12))
+        angle = np.sort(rng.uniform(0.0, 2.0 * np.pi, n))
+        radius = rng.uniform(30.0, 300.0, n)
+        star = shapely.Polygon(np.column_stack([radius * np.cos(angle), radius * np.sin(angle)]).round())
+        if star.is_valid and star.area > 0.0:
+            polygons.append(star.difference(shapely.box(-21.0, -21.0, 21.0, 21.0)) if len(polygons) % 3 else star)
+    cases = [(polygon, cell) for polygon in polygons for cell in (2.0, 7.0, 10.0)]
+    # triangles on a lattice of the cells: edges through centres, where a rounded crossing lands
+    # a hair to either side of the centre it passes through
+    while len(cases) < 400:
+        cell = float(rng.choice([0.7, 3.3]))
+        triangle = shapely.Polygon(rng.integers(-30, 30, size=(3, 2)) * cell)
+        if triangle.is_valid and triangle.area > 0.0:
+            cases.append((triangle, cell))
+    for polygon, cell in cases:
+        grid = target_grid(polygon, cell)
+        gx, gy = grid.centres()
+        np.testing.assert_array_equal(grid.inside, shapely.contains_xy(polygon, gx, gy), polygon.wkt)
+
+
 def test_straight_track_covers_exactly_its_strip_once() -> None:
     grid = target_grid(SQUARE, 10.0)
     # Swath 20 m either side of east 52: east 32..72 holds the centres 35, 45, 55, 65 (columns 3..6).
