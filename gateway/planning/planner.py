@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import gc
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -220,6 +222,25 @@ def check_options(scenario: Scenario, d_max: float, direction_deg: float | None,
         raise PlanningError(f"scenario {scenario.name}: sonar.swath_each_side_m and sonar.lane_overlap {problem}")
 
 
+@contextmanager
+def _cycles_uncollected() -> Iterator[None]:
+    """Python's cyclic garbage collector paused (and restored as it was).
+
+    A large plan allocates millions of small objects (geometries, segments, waypoints) and keeps
+    hundreds of thousands alive, so the collector's full passes over them took a tenth of its time;
+    what the planner leaves unreferenced is freed by reference counting all the same, and any
+    cycles it makes are collected at the next pass after it.
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+@_cycles_uncollected()
 def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
               use_beacons: bool = True, direction_deg: float | None = None,
               irregular: bool = True, decoys: int | None = None,
@@ -376,9 +397,9 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
                         for o in scenario.obstacles),
         auv_route=tuple(Waypoint(x, y, *frame.to_geo(x, y), kind) for x, y, kind in route),
         beacons=tuple(beacons), usv_route=usv_wps,
-        predicted_time_s=tuple(float(t) for t in path.time[::keep]),
-        predicted_radius_m=tuple(float(r) for r in radius[::keep]),
-        predicted_radius_no_fix_m=tuple(float(r) for r in radius_no_fix[::keep]),
+        predicted_time_s=tuple(path.time[::keep].tolist()),
+        predicted_radius_m=tuple(radius[::keep].tolist()),
+        predicted_radius_no_fix_m=tuple(radius_no_fix[::keep].tolist()),
         filter_params=asdict(params),
         initial_position_sigma_m=scenario.initial_position_sigma_m,
         initial_heading_sigma_deg=scenario.initial_heading_sigma_deg,

@@ -325,6 +325,25 @@ def test_no_beacons_when_asked() -> None:
     assert plan.predicted_radius_m == plan.predicted_radius_no_fix_m
 
 
+def test_the_cyclic_collector_pauses_while_planning_and_is_restored_after() -> None:
+    """Paused during the plan (the progress lines see it), as it was after, a failed plan too."""
+    import gc
+
+    seen: list[bool] = []
+    assert gc.isenabled()
+    make_plan(load_scenario("quick"), d_max=40.0, progress=lambda line: seen.append(gc.isenabled()))
+    assert seen and not any(seen) and gc.isenabled()
+    with pytest.raises(ValueError):
+        make_plan(load_scenario("quick"), d_max=-1.0)
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        make_plan(load_scenario("quick"), d_max=40.0, use_beacons=False)
+        assert not gc.isenabled()  # a caller's choice stays
+    finally:
+        gc.enable()
+
+
 def test_beacons_bound_the_predicted_error(beacon_plan: Plan) -> None:
     v_max = beacon_plan.eta * beacon_plan.d_max_m
     assert max(beacon_plan.predicted_radius_m) <= v_max + 1e-9
