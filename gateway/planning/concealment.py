@@ -155,31 +155,45 @@ def reconstructed_share(auv_lanes: list[tuple[Point2, Point2]], segments: FloatA
     # a zero-length segment has no direction, so it cannot agree with a lane
     real = seg_len > 1e-9
     a, v, seg_len = a[real], v[real], seg_len[real]
+    lanes = np.asarray(auv_lanes, dtype=np.float64).reshape(-1, 2, 2)
+    found, total = _lane_share(lanes[:, 0], lanes[:, 1] - lanes[:, 0], a, v, seg_len, tolerance, step, cos_max)
+    if total == 0.0:
+        raise ValueError("auv_lanes have no length: the concealment score needs at least one lane")
+    return min(1.0, found / total)
+
+
+@numba.njit(cache=True)
+def _lane_share(start: FloatArray, d: FloatArray, a: FloatArray, v: FloatArray, seg_len: FloatArray,
+                tolerance: float, step: float, cos_max: float) -> tuple[float, float]:
+    """(lane length near a parallel segment, all lane length): each lane ``start + t d`` sampled every
+    ``step`` at most, against the segments ``a + t v`` that run within ``cos_max`` of its direction and
+    whose box grown by ``tolerance`` meets its own (compiled: a plan scores hundreds of lanes six times)."""
     lo = np.minimum(a, a + v) - tolerance
     hi = np.maximum(a, a + v) + tolerance
     total = 0.0
     found = 0.0
-    for start_point, end_point in auv_lanes:
-        start = np.asarray(start_point, dtype=np.float64)
-        d = np.asarray(end_point, dtype=np.float64) - start
-        length = float(np.hypot(d[0], d[1]))
+    for m in range(len(start)):
+        length = math.hypot(d[m, 0], d[m, 1])
         if length == 0.0:
             continue
         total += length
-        u = d / length
-        # cheap filters first: direction, then bounding boxes
-        near = ((np.abs(v @ u) >= cos_max * seg_len)
-                & np.all(lo <= np.maximum(start, start + d), axis=1)
-                & np.all(hi >= np.minimum(start, start + d), axis=1))
+        ux, uy = d[m, 0] / length, d[m, 1] / length
+        x0, x1 = min(start[m, 0], start[m, 0] + d[m, 0]), max(start[m, 0], start[m, 0] + d[m, 0])
+        y0, y1 = min(start[m, 1], start[m, 1] + d[m, 1]), max(start[m, 1], start[m, 1] + d[m, 1])
+        near = np.zeros(len(a), dtype=np.bool_)
+        for k in range(len(a)):
+            near[k] = (abs(v[k, 0] * ux + v[k, 1] * uy) >= cos_max * seg_len[k] and lo[k, 0] <= x1
+                       and lo[k, 1] <= y1 and hi[k, 0] >= x0 and hi[k, 1] >= y0)
         if not near.any():
             continue
         n = max(1, math.ceil(length / step))
         piece = length / n
-        samples = start + np.outer((np.arange(n) + 0.5) * piece, u)
-        found += piece * int(_within(samples, a[near], v[near], tolerance).sum())
-    if total == 0.0:
-        raise ValueError("auv_lanes have no length: the concealment score needs at least one lane")
-    return min(1.0, found / total)
+        samples = np.empty((n, 2))
+        for i in range(n):
+            samples[i, 0] = start[m, 0] + (i + 0.5) * piece * ux
+            samples[i, 1] = start[m, 1] + (i + 0.5) * piece * uy
+        found += piece * _within(samples, a[near], v[near], tolerance).sum()
+    return found, total
 
 
 def fit_lawnmower(stops: FloatArray, lane_spacing: float,
