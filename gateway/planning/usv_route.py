@@ -171,17 +171,16 @@ def _random_order(base: list[int], dist: np.ndarray, deadlines: np.ndarray, spee
                   rng: np.random.Generator, slack_s: float) -> list[int]:
     """A random walk of relocations from ``base`` that stays within the delay and length slacks.
 
-    The moves are drawn first, one ``rng.integers`` call each as always (they
-    never depended on the walk), then walked compiled: the walk estimates
-    thousands of orders of up to a few hundred stops.
+    The moves are drawn first (they never depended on the walk), then walked
+    compiled: the walk estimates thousands of orders of up to a few hundred stops.
     """
     if len(base) < 2:
         return list(base)
     order = np.asarray(base, dtype=np.int64)
     dist, due = np.ascontiguousarray(dist, dtype=np.float64), np.ascontiguousarray(deadlines, dtype=np.float64)
     base_delay, base_length = _estimate(order, dist, due, speed)
-    moves = np.array([rng.integers(len(base), size=2).tolist() for _ in range(MOVES_PER_STOP * len(base))],
-                     dtype=np.int64)
+    # in one call: the same numbers, the generator's state after them the same too, as one call per move gave
+    moves = rng.integers(len(base), size=(MOVES_PER_STOP * len(base), 2), dtype=np.int64)
     return [int(s) for s in _walk(order, moves, dist, due, speed, base_delay + slack_s,
                                   base_length * (1.0 + LENGTH_SLACK))]
 
