@@ -294,14 +294,18 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     target = scenario.coverage_target if use_beacons and not eq4 and scenario.coverage_target > 0.0 else None
     predictor = pass_predictor(geometry, path, params, scenario.initial_covariance())
 
+    deadlines: dict[tuple[CalibrationPoint, ...], list[float]] = {}  # the routed trials' (and so the plan's)
+
     def auv_deadlines(calib: tuple[CalibrationPoint, ...]) -> list[float]:
         """When each beacon must be on the seabed, in the AUV's clock (the USV's is shifted by the delay):
         a margin before the AUV first comes within its reach. Algorithm 1 needs it by the fix it was
         placed for; but the AUV passes within reach earlier, on the lanes before, and a pass before
         the drop hears nothing (at 2000 m that was 0.5 points of coverage, a dozen more beacons)."""
-        first = first_in_reach(path, np.array([(c.x, c.y) for c in calib]).reshape(-1, 2), dz, d_max)
-        return [min(c.time_s, float(path.time[f]) if f >= 0 else math.inf) - scenario.deadline_margin_s
-                for c, f in zip(calib, first, strict=True)]
+        if calib not in deadlines:
+            first = first_in_reach(path, np.array([(c.x, c.y) for c in calib]).reshape(-1, 2), dz, d_max)
+            deadlines[calib] = [min(c.time_s, float(path.time[f]) if f >= 0 else math.inf)
+                                - scenario.deadline_margin_s for c, f in zip(calib, first, strict=True)]
+        return deadlines[calib]
 
     walks: dict[tuple[float, bool, int], ErrorWalk | None] = {}
 
@@ -354,13 +358,13 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     placed_by = ("coverage" if threshold_used < algorithm1 - 1e-9
                  else "max_error" if cap is not None and cap < scenario.eta * d_max else "range")
 
-    deadlines = auv_deadlines(calib)
+    due = auv_deadlines(calib)
     beacons = []
     for k, c in enumerate(calib):
         lat, lon = frame.to_geo(c.x, c.y)
         beacons.append(PlannedBeacon(
             beacon_id=k + 1, x=c.x, y=c.y, lat=lat, lon=lon, depth=scenario.beacon_depth_m,
-            planned_time_s=c.time_s, deadline_s=deadlines[k] + delay, usv_arrival_s=usv.arrival_s[k],
+            planned_time_s=c.time_s, deadline_s=due[k] + delay, usv_arrival_s=usv.arrival_s[k],
             placed_by=placed_by))
     release_at = {idx: k + 1 for k, idx in enumerate(usv.drop_after)}
     usv_wps = tuple(UsvWaypoint(x, y, *frame.to_geo(x, y), release_at.get(i))
