@@ -212,8 +212,11 @@ class Transits:
         to_node[pi[seen], ni[seen]] = np.hypot(*(pts[pi[seen]] - nodes[ni[seen]]).T)
         node_dist = self._node_distances()
         via = np.min(to_node[:, :, None] + node_dist[None], axis=1)  # point -> any node, along the graph
-        graph = np.min(via[:, None, :] + to_node[None, :, :], axis=2)  # ... then from a node to the point
-        out = np.minimum(direct, graph)
+        # ... then from a node to the other point: asked only where the segment is blocked (a path
+        # through nodes is no shorter than the straight segment where that is clear)
+        bi, bj = np.nonzero(np.isinf(direct))
+        out = direct.copy()
+        out[bi, bj] = np.min(via[bi] + to_node[bj], axis=1)
         finer = self._finer() if not np.isfinite(out).all() else None
         if finer is not None:
             out = np.minimum(out, finer.distances(points))
