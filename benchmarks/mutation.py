@@ -191,11 +191,11 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "equivalent in practice: the bound drops repeated vertices (zero-length legs) of a contour chain; "
         "1 or 2 micrometres, both are far above coordinate round-off (1e-12 m) and far below anything a "
         "mission can hold (a waypoint's 1e-7 degree is a centimetre)",
-    ("gateway/evaluation/coverage.py", 192, 25, "Compare: >= -> >"):
+    ("gateway/evaluation/coverage.py", 242, 25, "Compare: >= -> >"):
         "only a step whose mean ping line is at exactly 45 deg to the grid differs (which axis it is scanned "
         "along); the footprint model allows either (module docstring: a centre on such a line may fall to "
         "either side), so a test may not prefer one",
-    ("gateway/evaluation/coverage.py", 193, 79, "Compare: >= -> >"):
+    ("gateway/evaluation/coverage.py", 243, 79, "Compare: >= -> >"):
         "the sign along axis 1 is only used where |smy| > |smx| >= 0 (step_axis, the line above), so smy is "
         "never 0 there and smy >= 0 is smy > 0",
 }
