@@ -51,6 +51,9 @@ def test_grid_marks_the_cells_whose_centre_is_in_the_target() -> None:
     np.testing.assert_array_equal(triangle.inside, i + j < 9)
     with pytest.raises(ValueError, match="cell_size"):
         target_grid(SQUARE, 0.0)
+    assert target_grid(SQUARE).cell == 10.0  # the evaluation's grid unless asked otherwise
+    with pytest.raises(ValueError, match="swath_each_side"):  # a sonar that sees nothing is no sonar
+        coverage_counts(square, lane((0.0, 50.0), (100.0, 50.0))[None], 0.0)
 
 
 def test_grid_fill_agrees_with_the_exact_test_at_every_centre() -> None:
@@ -166,6 +169,13 @@ def test_heading_wobble_and_stops_do_not_add_passes() -> None:
     # A vehicle that stops (repeated poses, no heading given) keeps its heading.
     stopping = np.concatenate([straight[:40, :2], np.repeat(straight[40:41, :2], 5, axis=0), straight[40:, :2]])
     np.testing.assert_array_equal(coverage_counts(grid, stopping[None], 30.0)[0], expected)
+    # One that waits where it starts takes the heading it leaves with (east here, not north).
+    east = lane((150.3, -10.0), (150.3, 110.0), spacing=2.6)[:, :2]
+    waiting = np.concatenate([np.repeat(east[:1], 5, axis=0), east])
+    rows = np.zeros((grid.n_x, grid.n_y))
+    rows[12:18, :] = 1  # north 120.3..180.3 holds rows 12..17
+    np.testing.assert_array_equal(coverage_counts(grid, east[None], 30.0)[0], rows)
+    np.testing.assert_array_equal(coverage_counts(grid, waiting[None], 30.0)[0], rows)
 
 
 def test_track_outside_the_target_or_with_the_sonar_off_covers_nothing() -> None:
