@@ -194,6 +194,12 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/evaluation/coverage.py", 67, 9, "Constant: 1 -> 2"):
         "_EMPTY only needs to lie beyond every grid index (an empty range [_EMPTY, _EMPTY - 1]); 1 << 40 "
         "and 2 << 40 both do",
+    ("gateway/planning/lanes.py", 308, 69, "Compare: > -> >="):
+        "a dark patch of exactly MIN_DARK_M2 (1 m2) to the last bit: areas of shapely differences are never "
+        "that round, and the bound only drops rounding slivers",
+    ("gateway/planning/lanes.py", 235, 43, "Compare: > -> >="):
+        "a contour chain's leg exactly 1e-6 m long to the last bit: the bound drops repeated vertices "
+        "(zero-length legs), and no real leg is within orders of magnitude of it",
     ("gateway/evaluation/coverage.py", 67, 14, "Constant: 40 -> 41"):
         "_EMPTY only needs to lie beyond every grid index; 1 << 40 and 1 << 41 both do",
     ("gateway/evaluation/coverage.py", 145, 32, "Constant: 1 -> 2"):

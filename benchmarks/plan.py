@@ -12,8 +12,8 @@ Cases (each planned `repeats` times, the median time reported):
   (1 x 0.5 and 0.5 x 1 km), 150 m swath, no obstacle margin, no beacons;
 * `concave_alg1`: a 205 km2 concave target with four obstacles, d_max 1000 m,
   Algorithm 1's beacons (about a hundred) and their USV route, and
-  `concave`, the same with the coverage target (planned once: some 160
-  beacons, about ten seconds).
+  `concave`, the same with the coverage target (planned once: some 150
+  beacons, about five seconds).
 
 Per case: planning time, AUV route length and the lanes' share of it, the
 share of the free water (target less keep-outs) the swept chains cover with
