@@ -71,6 +71,7 @@ TESTS: dict[str, list[str]] = {
     "gateway/nav/sensor_time.py": ["tests/unit/test_sensor_time.py"],
     "gateway/planning/lanes.py": ["tests/unit/test_lanes.py", "tests/unit/test_lane_spacing.py",
                                   "tests/unit/test_planner.py", "tests/unit/test_route_length.py"],
+    "gateway/planning/sweep_order.py": ["tests/unit/test_route_length.py"],
     "gateway/evaluation/coverage.py": ["tests/unit/test_evaluation_metrics.py"],
     "gateway/evaluation/metrics.py": ["tests/unit/test_evaluation_metrics.py"],
 }
@@ -194,6 +195,12 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/evaluation/coverage.py", 67, 9, "Constant: 1 -> 2"):
         "_EMPTY only needs to lie beyond every grid index (an empty range [_EMPTY, _EMPTY - 1]); 1 << 40 "
         "and 2 << 40 both do",
+    ("gateway/planning/sweep_order.py", 83, 11, "Compare: < -> <="):
+        "a kicked tour exactly MIN_GAIN_M shorter than the best, to the last bit: kept or not, the two "
+        "differ by a micrometre",
+    ("gateway/planning/sweep_order.py", 126, 11, "Compare: >= -> >"):
+        "a block as long as the whole tour: every slot lies inside it or next to it, so every gain is "
+        "-inf and no move is made, as when the loop stops before it",
     ("gateway/planning/lanes.py", 308, 69, "Compare: > -> >="):
         "a dark patch of exactly MIN_DARK_M2 (1 m2) to the last bit: areas of shapely differences are never "
         "that round, and the bound only drops rounding slivers",

@@ -120,6 +120,18 @@ def test_the_rows_zigzag_sweeps_each_row_the_other_way_along() -> None:
     assert rows_zigzag(cut, 0.0) == [(0, False), (1, True), (2, True)]
 
 
+def test_a_block_moved_the_same_way_round_when_turning_it_would_cost() -> None:
+    """Five parallel lanes of different lengths, scrambled: the shortest tour found needs a lane
+    moved elsewhere without turning it (the block move's unflipped case); a search that only
+    turns the blocks it moves stops 340 m longer."""
+    ends = [824.0, 1192.0, 1037.0, 920.0, 1192.0]
+    points = [(0.0, -100.0), (0.0, 750.0)] + [p for k, e in enumerate(ends) for p in ((0.0, 150.0 * k), (e, 150.0 * k))]
+    xy = np.array(points)
+    dist = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    start = [(3, False), (4, False), (1, False), (2, False), (0, True)]
+    assert tour_length(improve(start, dist), dist) == pytest.approx(1763.857, abs=1e-3)
+
+
 def test_piece_order_matches_brute_force_on_small_random_instances() -> None:
     rng = np.random.default_rng(4)
     for _ in range(5):
