@@ -39,7 +39,7 @@ from shapely.ops import linemerge, unary_union
 
 from gateway.planning.bounds import MAX_CELLS, PlanningError
 from gateway.planning.lane_offsets import lane_offsets
-from gateway.planning.sweep_order import shortest_tour
+from gateway.planning.sweep_order import improve
 from gateway.planning.transit import Transits, circumscribed_keep_out, transit_ring
 
 Point2 = tuple[float, float]
@@ -292,7 +292,7 @@ def plan_lanes(target: Polygon, obstacles: tuple[Polygon, ...], spacing: float, 
         raise PlanningError(f"the free area splits into {len(pieces)} cells, more than the "
                             f"planner's {MAX_CELLS}: simplify the target's outline or the obstacles")
     initial = order_cells(pieces, start, end)
-    return Coverage(best[2], best[3], shortest_order(initial, obstacles, margin, start, end, best[2]))
+    return Coverage(best[2], best[3], shortest_order(initial, obstacles, margin, start, end))
 
 
 def swept(lanes: list[Lane], swath: float) -> BaseGeometry:
@@ -363,19 +363,9 @@ def patch_cells(area: BaseGeometry, blocked: BaseGeometry | None, cells: list[Ce
 
 
 def shortest_order(cells: tuple[tuple[Lane, ...], ...], obstacles: tuple[Polygon, ...], margin: float,
-                   start: Point2, end: Point2, direction: float) -> tuple[tuple[Lane, ...], ...]:
+                   start: Point2, end: Point2) -> tuple[tuple[Lane, ...], ...]:
     """Every piece (lane piece or contour chain) in the order and from the end that make the
-    obstacle-free joins shortest (``sweep_order``), from the cells' order and from the rows' zigzag
-    (pieces by their place across the lanes of ``direction``, each row the other way along)."""
-    pieces = sweep_pieces(cells)
-    points = [start, end] + [p for piece in pieces for p in (piece[0].start, piece[-1].end)]
-    dist = Transits(obstacles, margin).distances(points)
-    order = shortest_tour([[(i, False) for i in range(len(pieces))], rows_zigzag(pieces, direction)], dist)
-    return tuple(_oriented(pieces[i], rev) for i, rev in order)
-
-
-def sweep_pieces(cells: tuple[tuple[Lane, ...], ...]) -> list[tuple[Lane, ...]]:
-    """What is swept whole: each lane of a cell, each contour chain (lanes sharing their ends)."""
+    obstacle-free joins shortest (``sweep_order``), from the cells' order."""
     pieces: list[tuple[Lane, ...]] = []
     for cell in cells:
         chained = [i for i in range(1, len(cell)) if cell[i - 1].end == cell[i].start]
@@ -383,26 +373,10 @@ def sweep_pieces(cells: tuple[tuple[Lane, ...], ...]) -> list[tuple[Lane, ...]]:
             pieces.append(cell)
         else:
             pieces.extend((lane,) for lane in cell)
-    return pieces
-
-
-def rows_zigzag(pieces: list[tuple[Lane, ...]], direction: float) -> list[tuple[int, bool]]:
-    """The pieces row by row across the lanes (a row: the same place across, to the millimetre), along
-    each row one way and the next row back: each lane cut by an obstacle flown round it."""
-    along = np.array([math.cos(direction), math.sin(direction)])  # a lane's direction (x north, y east)
-    across = np.array([-along[1], along[0]])
-    ends = np.array([(piece[0].start, piece[-1].end) for piece in pieces]).reshape(-1, 2, 2)
-    mid = ends.mean(axis=1)
-    row = np.round(mid @ across, 3)
-    rows = np.unique(row)
-    tour: list[tuple[int, bool]] = []
-    for r, y in enumerate(rows):
-        forward = r % 2 == 0
-        members = sorted(np.flatnonzero(row == y), key=lambda i: float(mid[i] @ along), reverse=not forward)
-        for i in members:
-            heading = float((ends[i, 1] - ends[i, 0]) @ along)
-            tour.append((int(i), heading < 0.0 if forward else heading > 0.0))
-    return tour
+    points = [start, end] + [p for piece in pieces for p in (piece[0].start, piece[-1].end)]
+    dist = Transits(obstacles, margin).distances(points)
+    order = improve([(i, False) for i in range(len(pieces))], dist)
+    return tuple(_oriented(pieces[i], rev) for i, rev in order)
 
 
 def _oriented(piece: tuple[Lane, ...], reverse: bool) -> tuple[Lane, ...]:

@@ -14,16 +14,6 @@ round without undoing its turns) and block moves (or-opt:
 one to three consecutive pieces moved elsewhere, either way round), each
 evaluated for every position at once with numpy, until none shortens the
 route. Distances are the visibility graph's (``Transits.distances``).
-
-A local search stops in a local optimum, and which one depends on where it
-starts: on the paper's target (a seamount and a bay, so contour chains
-among the lane pieces) the cells' order ended 0.9 km (1.3 %) above what a
-few kicks find. So ``shortest_tour`` starts from several orders (the cells'
-zigzag and the rows' zigzag), keeps the best, then kicks it a fixed number
-of times (a double bridge: two runs of pieces swapped, the move a local
-search cannot undo) and searches again, keeping a kicked tour that comes
-out shorter. The kicks are drawn from a fixed seed and their number from the
-piece count alone, so a plan is the same whatever the machine's load.
 """
 
 from __future__ import annotations
@@ -40,10 +30,6 @@ FloatArray = npt.NDArray[np.float64]
 MAX_PASSES = 2000
 MIN_GAIN_M = 1e-6
 BLOCK_LENGTHS = (1, 2, 3)
-# Kicks times pieces: a search after a kick costs about its piece count in tens of microseconds, so
-# this keeps the kicks to a few tens of milliseconds whatever the plan's size.
-KICK_BUDGET = 800
-KICK_SEED = 0
 
 
 def tour_length(order: Sequence[tuple[int, bool]], dist: FloatArray) -> float:
@@ -68,21 +54,6 @@ def improve(order: Sequence[tuple[int, bool]], dist: FloatArray) -> list[tuple[i
         if not (_best_reversal(tour, dist) or _best_block_move(tour, dist)):
             break
     return tour
-
-
-def shortest_tour(starts: Sequence[Sequence[tuple[int, bool]]], dist: FloatArray) -> list[tuple[int, bool]]:
-    """The shortest tour found from ``starts`` (orders of the same pieces) by ``improve``, then by
-    ``improve`` after each of ``KICK_BUDGET // pieces`` double-bridge kicks of the best so far."""
-    best = min((improve(start, dist) for start in starts), key=lambda tour: tour_length(tour, dist))
-    length = tour_length(best, dist)
-    rng = np.random.default_rng(KICK_SEED)
-    for _ in range(KICK_BUDGET // max(len(best), 1) if len(best) >= 4 else 0):
-        a, b, c = np.sort(rng.choice(np.arange(1, len(best)), size=3, replace=False))
-        kicked = improve(best[:a] + best[b:c] + best[a:b] + best[c:], dist)
-        kicked_length = tour_length(kicked, dist)
-        if kicked_length < length - MIN_GAIN_M:
-            best, length = kicked, kicked_length
-    return best
 
 
 def _best_reversal(tour: list[tuple[int, bool]], dist: FloatArray) -> bool:

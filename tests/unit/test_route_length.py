@@ -24,7 +24,7 @@ from gateway.planning.lanes import free_area
 from gateway.planning.plan import Plan
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import Scenario, load_scenario, parse_scenario
-from gateway.planning.sweep_order import improve, shortest_tour, tour_length
+from gateway.planning.sweep_order import improve, tour_length
 
 # A generous bound for a loaded 2-core machine; the benchmark holds the strict one (1 s).
 PLAN_TIME_BOUND_S = 10.0
@@ -100,26 +100,6 @@ def test_piece_order_improves_a_bad_start_to_the_zigzag() -> None:
     assert tour_length(best, dist) == pytest.approx(100.0 + 5 * 150.0 + 100.0)
 
 
-def test_the_rows_zigzag_sweeps_each_row_the_other_way_along() -> None:
-    """Six parallel lanes handed over scrambled and some the wrong way round: the rows' zigzag is
-    the zigzag (its joins the five lane changes), a row's pieces in order along it."""
-    from gateway.planning.lanes import Lane, rows_zigzag
-
-    lanes = [((0.0, 150.0 * k), (1000.0, 150.0 * k)) for k in range(6)]
-    scrambled = [3, 0, 5, 1, 4, 2]
-    pieces = [(Lane(*lanes[k]) if k % 2 else Lane(lanes[k][1], lanes[k][0]),) for k in scrambled]
-    points = [(0.0, -100.0), (0.0, 850.0)] + [p for piece in pieces for p in (piece[0].start, piece[-1].end)]
-    xy = np.array(points)
-    dist = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
-    tour = rows_zigzag(pieces, 0.0)
-    assert [scrambled[i] for i, _ in tour] == [0, 1, 2, 3, 4, 5]
-    assert tour_length(tour, dist) == pytest.approx(100.0 + 5 * 150.0 + 100.0)
-    # a row cut in two by an obstacle: both pieces in turn, in the row's direction
-    cut = [(Lane((0.0, 0.0), (400.0, 0.0)),), (Lane((1000.0, 0.0), (600.0, 0.0)),),
-           (Lane((0.0, 150.0), (1000.0, 150.0)),)]
-    assert rows_zigzag(cut, 0.0) == [(0, False), (1, True), (2, True)]
-
-
 def test_a_block_moved_the_same_way_round_when_turning_it_would_cost() -> None:
     """Five parallel lanes of different lengths, scrambled: the shortest tour found needs a lane
     moved elsewhere without turning it (the block move's unflipped case); a search that only
@@ -143,39 +123,6 @@ def test_piece_order_matches_brute_force_on_small_random_instances() -> None:
                     for flips in itertools.product([False, True], repeat=n))
         found = tour_length(improve([(i, False) for i in range(n)], dist), dist)
         assert found <= 1.10 * brute  # a local search: near the optimum, never worse than the start
-        assert tour_length(shortest_tour([[(i, False) for i in range(n)]], dist), dist) <= found + 1e-9
-
-
-def test_the_kicked_search_beats_the_local_optimum_of_the_cells_order_on_the_paper_target(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    """On the paper's target (a seamount and a bay: contour chains among the lane pieces) the local
-    search from the cells' order stops above what the kicks find, and the rows' zigzag as a second
-    start does better still; the plan flies the best, the same every time."""
-    import gateway.planning.lanes as lanes
-    from gateway.planning.transit import Transits
-
-    sc = load_scenario("paper")
-    seen: dict[str, Any] = {}
-    real = lanes.shortest_order
-
-    def spy(cells: Any, obstacles: Any, margin: float, start: Any, end: Any, direction: float) -> Any:
-        seen.update(cells=cells, direction=direction)
-        return real(cells, obstacles, margin, start, end, direction)
-
-    monkeypatch.setattr(lanes, "shortest_order", spy)
-    plan = make_plan(sc, use_beacons=False)
-    pieces = lanes.sweep_pieces(seen["cells"])
-    ends = [sc.start, sc.end] + [p for piece in pieces for p in (piece[0].start, piece[-1].end)]
-    dist = Transits(sc.obstacles, sc.obstacle_margin_m).distances(ends)
-    swept = sum(lane.length for piece in pieces for lane in piece)
-    cells_order = [(i, False) for i in range(len(pieces))]
-    local = tour_length(improve(cells_order, dist), dist)
-    kicked = tour_length(shortest_tour([cells_order], dist), dist)
-    both = tour_length(shortest_tour([cells_order, lanes.rows_zigzag(pieces, seen["direction"])], dist), dist)
-    assert kicked < local - 100.0 and both <= kicked
-    assert plan.path_length_m == pytest.approx(swept + both, abs=1e-3)
-    assert plan.path_length_m < 0.99 * (swept + local)
-    assert make_plan(sc, use_beacons=False).auv_route == plan.auv_route
 
 
 # --------------------------------------------------------------------------
