@@ -209,25 +209,25 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/evaluation/coverage.py", 145, 32, "Constant: 1 -> 2"):
         "the row fill's difference array one column wider: its ends are clipped to n_y, so the extra "
         "column is never written, and the cumulative sum is cut to n_y columns",
-    ("gateway/evaluation/coverage.py", 252, 82, "Constant: 1 -> 2"):
+    ("gateway/evaluation/coverage.py", 250, 82, "Constant: 1 -> 2"):
         "an empty scanline range [_EMPTY, _EMPTY - 2] is as empty as [_EMPTY, _EMPTY - 1]: every use "
         "takes lengths max(hi - lo + 1, 0), and the comparisons that find changed lines see the same "
         "value on both sides",
     ("gateway/evaluation/coverage.py", 144, 52, "Constant: 0 -> 1"):
         "a run's end clipped to column 1 instead of 0 (a run ending west of the grid) fills column 0, "
         "which lies beside that crossing and is put to the exact test, which decides it",
-    ("gateway/evaluation/coverage.py", 219, 57, "UnaryOp: drop unary -"):
+    ("gateway/evaluation/coverage.py", 217, 57, "UnaryOp: drop unary -"):
         "the poses before the vehicle first moves take chord 1's heading (zero, so north) instead of the "
         "first moving one's: they stand on one spot, and a ping line turning on the spot sweeps no cell "
         "(tested: waiting at the start paints what the lane alone does)",
-    ("gateway/evaluation/coverage.py", 270, 24, "Compare: > -> >="):
+    ("gateway/evaluation/coverage.py", 268, 24, "Compare: > -> >="):
         "a ping line whose across-track component is exactly 1e-9 along the scanlines: the bound only keeps "
         "lines parallel to the scanlines (0) from dividing by zero",
-    ("gateway/evaluation/coverage.py", 242, 25, "Compare: >= -> >"):
+    ("gateway/evaluation/coverage.py", 240, 25, "Compare: >= -> >"):
         "only a step whose mean ping line is at exactly 45 deg to the grid differs (which axis it is scanned "
         "along); the footprint model allows either (module docstring: a centre on such a line may fall to "
         "either side), so a test may not prefer one",
-    ("gateway/evaluation/coverage.py", 243, 79, "Compare: >= -> >"):
+    ("gateway/evaluation/coverage.py", 241, 79, "Compare: >= -> >"):
         "the sign along axis 1 is only used where |smy| > |smx| >= 0 (step_axis, the line above), so smy is "
         "never 0 there and smy >= 0 is smy > 0",
 }

@@ -151,9 +151,7 @@ def _inside_centres(polygon: Polygon, x0: float, y0: float, cell: float, n_x: in
     near = np.floor((y - y0) / cell).astype(np.int64)
     for shift in (0, 1):
         doubt[row, np.clip(near + shift, -1, n_y) + 1] = True
-    vertex_rows = np.searchsorted(rows_x, a[:, 0])
-    for shift in (0,):
-        doubt[np.clip(vertex_rows + shift, 0, n_x - 1), :] = True
+    doubt[np.minimum(np.searchsorted(rows_x, a[:, 0]), n_x - 1), :] = True
     ri, rj = np.nonzero(doubt[:, 1:-1])
     inside[ri, rj] = shapely.contains_xy(polygon, rows_x[ri], y0 + cell * rj)
     return inside

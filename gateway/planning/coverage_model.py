@@ -277,7 +277,7 @@ def _target_begins(target: Polygon, boundary: shapely.LinearRing, end: FloatArra
     the lane's length where the lane misses it there. (N, END_OFFSETS)."""
     offsets = ((np.arange(END_OFFSETS) + 0.5) / END_OFFSETS - 0.5) * width
     q = end[:, None, :] + offsets[None, :, None] * normal[:, None, :]  # (N, END_OFFSETS, 2)
-    tip = q + (reach[:, None] * np.ones(END_OFFSETS))[:, :, None] * inward[:, None, :]
+    tip = q + reach[:, None, None] * inward[:, None, :]
     flat_q, flat_tip = q.reshape(-1, 2), tip.reshape(-1, 2)
     out = np.zeros(len(flat_q))
     outside = np.flatnonzero(~shapely.contains_xy(target, flat_q[:, 0], flat_q[:, 1]))
