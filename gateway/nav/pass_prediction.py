@@ -147,12 +147,13 @@ def _first_in_reach(xy: FloatArray, bxy: FloatArray, horizontal2: float) -> IntA
 
 @dataclass(frozen=True, slots=True)
 class _Fixes:
-    """The fixes heard along the path as the kernel takes them, in step order."""
+    """The fixes heard along the path, in step order: what the kernel needs to build each one's
+    ``H`` and ``R`` as it comes (held per fix, they were 112 bytes each: half a gigabyte for a
+    week-long sweep's four million fixes)."""
 
     step: IntArray  # (U,) pose of each fix
-    dim: IntArray  # (U,) 2: slant and azimuth, 1: slant alone (steep)
-    h: FloatArray  # (U, 2, 5) the measurement Jacobian (row 1 unused when dim is 1)
-    r: FloatArray  # (U, 2, 2) its noise
+    beacon: IntArray  # (U,) the beacon it hears
+    scale: FloatArray  # (U,) eq. 9's R inflated by this for the k-th fix of its pass
 
 
 class PassPredictor:
@@ -191,6 +192,9 @@ class PassPredictor:
         self.path, self.params = path, params
         self._p0 = np.ascontiguousarray(p0, dtype=np.float64)
         self._model = StepModel.of(params, path.theta, path.u)
+        self._xy = np.ascontiguousarray(path.xy, dtype=np.float64)
+        self._theta = np.ascontiguousarray(path.theta, dtype=np.float64)
+        self._usbl = params.usbl.vector()
         self._step_order = np.argsort(steps, kind="stable")
         self._steps = steps[self._step_order]
         self._pair_order = np.argsort(pairs[:, 0], kind="stable")
@@ -216,14 +220,17 @@ class PassPredictor:
         if key not in self._cache:
             if len(self._cache) >= self.CACHED:
                 del self._cache[next(iter(self._cache))]
-            self._cache[key] = self._compute(_heard_fixes(self.path, self.params, field, heard))
+            self._cache[key] = self._compute(_heard_fixes(self.path, self.params, field, heard), field)
         return self._cache[key]
 
-    def _compute(self, fixes: _Fixes) -> PassCovariances:
-        m = self._model
-        position, cross = _recursion(m.cos, m.sin, m.distance, m.noise, self.params.sigma_compass**2, self._p0,
-                                     fixes.step, fixes.dim, fixes.h, fixes.r, self._steps, self._event_step,
-                                     self._early_event, self._late_event, self._in_flight_after)
+    def _compute(self, fixes: _Fixes, beacons: BeaconField) -> PassCovariances:
+        m, params = self._model, self.params
+        position, cross = _recursion(m.cos, m.sin, m.distance, m.noise, params.sigma_compass**2, self._p0,
+                                     self._xy, self._theta, fixes.step, fixes.beacon, fixes.scale,
+                                     np.ascontiguousarray(beacons.xy, dtype=np.float64).reshape(-1, 2),
+                                     float(beacons.dz), self._usbl, params.max_bearing_elevation_rad,
+                                     self._steps, self._event_step, self._early_event, self._late_event,
+                                     self._in_flight_after)
         out_position = np.empty_like(position)
         out_position[self._step_order] = position
         out_cross = np.empty_like(cross)
@@ -234,43 +241,39 @@ class PassPredictor:
 
 
 def _heard_fixes(path: NominalPath, params: FilterParams, beacons: BeaconField, heard: IntArray) -> _Fixes:
-    """Per pose with a fix (``heard``: ``heard_beacons``'): ``H`` and ``R`` of the linearised ``[slant,
-    azimuth]`` update at the nominal pose (the slant alone when steep), eq. 9's ``R`` inflated for the
-    k-th fix of its pass."""
+    """Per pose with a fix (``heard``: ``heard_beacons``'): the beacon and eq. 9's inflation for
+    the k-th fix of its pass."""
     poses = np.flatnonzero(heard >= 0) + 1
     which = heard[poses - 1]
-    h, r, slant = _fix_geometry(path.xy, path.theta, poses, which, np.ascontiguousarray(beacons.xy, dtype=np.float64),
-                                float(beacons.dz), params.usbl.vector())
     count = _fix_of_pass(poses, which, len(beacons.xy), PASS_GAP_S / params.step_s)
-    r *= models.pass_inflation(count, params.usbl.random_to_constant)[:, None, None]
-    bearing = models.bearing_usable(slant, beacons.dz, params.max_bearing_elevation_rad)
-    return _Fixes(poses.astype(np.int64), np.where(bearing, 2, 1).astype(np.int64), h, r)
+    return _Fixes(poses.astype(np.int64), which.astype(np.int64),
+                  np.asarray(models.pass_inflation(count, params.usbl.random_to_constant), dtype=np.float64))
 
 
-@numba.njit(cache=True)
-def _fix_geometry(xy: FloatArray, theta: FloatArray, poses: IntArray, which: IntArray, bxy: FloatArray, dz: float,
-                  usbl: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:  # pragma: no cover (compiled)
-    """Per fix (pose ``poses[i]`` hearing beacon ``which[i]``): the Jacobian of ``[slant, azimuth]`` at the
-    nominal pose, eq. 9's noise (``usbl_kernel.polar_noise``), the slant range."""
-    n = poses.shape[0]
-    h = np.zeros((n, 2, _N))
-    r = np.empty((n, 2, 2))
-    slant = np.empty(n)
-    for i in range(n):
-        k, b = poses[i], which[i]
-        dx, dy = bxy[b, 0] - xy[k, 0], bxy[b, 1] - xy[k, 1]
-        horiz2 = max(dx * dx + dy * dy, 1e-6)
-        s = math.sqrt(horiz2 + dz * dz)
-        polar_noise(s, math.atan2(dy, dx) - theta[k], dz, usbl, r[i])
-        h[i, 0, _X], h[i, 0, _Y] = -dx / s, -dy / s
-        h[i, 1, _X], h[i, 1, _Y], h[i, 1, _TH] = dy / horiz2, -dx / horiz2, -1.0
-        slant[i] = s
-    return h, r, slant
+@numba.njit(cache=True, inline="always")
+def _fix_model(x: float, y: float, theta: float, bx: float, by: float, dz: float, usbl: FloatArray, scale: float,
+               max_elevation: float, h: FloatArray, r: FloatArray) -> int:  # pragma: no cover (compiled)
+    """A fix at the nominal pose ``(x, y, theta)`` hearing the beacon at ``(bx, by)``: the Jacobian of
+    ``[slant, azimuth]`` into ``h`` (its position and heading columns), eq. 9's noise times ``scale``
+    into ``r`` (``usbl_kernel.polar_noise``); returns the rows to fuse, 1 where the beacon is too steep
+    for its azimuth (``models.bearing_usable``)."""
+    dx, dy = bx - x, by - y
+    horiz2 = max(dx * dx + dy * dy, 1e-6)
+    s = math.sqrt(horiz2 + dz * dz)
+    polar_noise(s, math.atan2(dy, dx) - theta, dz, usbl, r)
+    for c in range(2):
+        for d in range(2):
+            r[c, d] *= scale
+    h[0, _X], h[0, _Y] = -dx / s, -dy / s
+    h[1, _X], h[1, _Y], h[1, _TH] = dy / horiz2, -dx / horiz2, -1.0
+    horiz = math.sqrt(max(s * s - dz * dz, 1e-6))  # models.horizontal_range of the slant
+    return 2 if math.atan2(abs(dz), horiz) <= max_elevation else 1
 
 
 @numba.njit(cache=True)
 def _recursion(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float,
-               p0: FloatArray, fix_step: IntArray, fix_dim: IntArray, fix_h: FloatArray, fix_r: FloatArray,
+               p0: FloatArray, xy: FloatArray, theta: FloatArray, fix_step: IntArray, fix_beacon: IntArray,
+               fix_scale: FloatArray, bxy: FloatArray, dz: float, usbl: FloatArray, max_elevation: float,
                steps: IntArray, event_step: IntArray, early_event: IntArray, late_event: IntArray,
                in_flight_after: IntArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
     """The recursion of ``PassPredictor.covariances``; ``steps`` sorted; ``event_step`` the sorted steps
@@ -303,11 +306,16 @@ def _recursion(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: Fl
     fp = np.zeros((_N, _N))
     ph = np.zeros(_N)
     work = np.zeros((3, _N, 2))
+    h = np.zeros((2, _N))  # its bias and scale columns stay zero
+    r = np.zeros((2, 2))
     in_flight = False
     started = next_fix = next_step = next_event = 0
     for k in range(n + 1):
         if next_fix < fix_step.shape[0] and fix_step[next_fix] == k:
-            _fuse(p, m, fix_h[next_fix], fix_r[next_fix], fix_dim[next_fix], work)
+            b = fix_beacon[next_fix]
+            dim = _fix_model(xy[k, 0], xy[k, 1], theta[k], bxy[b, 0], bxy[b, 1], dz, usbl, fix_scale[next_fix],
+                             max_elevation, h, r)
+            _fuse(p, m, h, r, dim, work)
             next_fix += 1
         while next_step < steps.shape[0] and steps[next_step] == k:
             position[next_step] = p[:2, :2]

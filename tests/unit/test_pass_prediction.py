@@ -207,7 +207,7 @@ def test_the_compiled_kernels_agree_with_themselves_run_as_python(monkeypatch: p
     pairs = [(150, 190), (0, 300), (170, 170)]  # the last ends before the path does: its loop reads on
     compiled = PassPredictor(path, params, P0, steps, pairs).covariances(field)
     compiled_free = PassPredictor(path, params, P0, steps, pairs).covariances()
-    for name in ("_recursion", "_fuse", "_fix_of_pass", "_nearest_heard", "_fix_geometry"):
+    for name in ("_recursion", "_fuse", "_fix_model", "_fix_of_pass", "_nearest_heard"):
         monkeypatch.setattr(pass_prediction, name, getattr(pass_prediction, name).py_func)
     python = PassPredictor(path, params, P0, steps, pairs).covariances(field)
     python_free = PassPredictor(path, params, P0, steps, pairs).covariances()
