@@ -190,6 +190,10 @@ class AuvSim:
         self.nav_xy: tuple[float, float] | None = None
         self._nav_offset = (0.0, 0.0)
         self.history = TruthHistory(HISTORY_S)
+        # Feeds valid after the newest true pose, until the physics gets there (time, north, east):
+        # a process behind the others (load, or lockstep's window) cannot know their error yet.
+        self._early_feeds: list[tuple[float, float, float]] = []
+        self._stepped = asyncio.Event()  # pulsed each physics step
         self.nav_feeds = 0
         self.beacons: dict[int, tuple[float, float, float]] = {}
         self.pings_published = 0
@@ -204,12 +208,34 @@ class AuvSim:
     def on_message(self, msg: MavMessage) -> None:
         if msg.get_type() == "GPS_INPUT":
             north, east = self.frame.to_local(msg.lat / 1e7, msg.lon / 1e7)
-            # The error of the feed: what it says against where the vehicle truly was at the
-            # feed's time of validity (time_usec), however late it arrives.
-            x, y, _ = self.history.at(msg.time_usec / 1e6, (self.body.x, self.body.y, self.body.theta))
-            self._nav_offset = (north - x, east - y)
-            self.nav_xy = (north, east)
             self.nav_feeds += 1
+            t = msg.time_usec / 1e6
+            if t <= self.history.newest and not self._early_feeds:  # none before it still waits
+                self._take_feed(t, north, east)
+            else:
+                self._early_feeds.append((t, north, east))
+
+    def _take_feed(self, t: float, north: float, east: float) -> None:
+        """The feed's error, what it says against where the vehicle truly was at its time of validity
+        ``t`` (however late it arrived), carried from now on."""
+        x, y, _ = self.history.at(t, (self.body.x, self.body.y, self.body.theta))
+        self._nav_offset = (north - x, east - y)
+        self.nav_xy = (north, east)
+
+    def _record(self, t: float) -> None:
+        """The body's pose as the truth at ``t``: kept, the feeds that waited for it taken, the tasks
+        that did woken."""
+        self.history.append(t, self.body.x, self.body.y, self.body.theta)
+        while self._early_feeds and self._early_feeds[0][0] <= t:
+            self._take_feed(*self._early_feeds.pop(0))
+        self._stepped.set()
+        self._stepped.clear()
+
+    async def _truth_at(self, t: float) -> tuple[float, float, float]:
+        """The true pose at ``t``, once the physics has got there (a task that asks ahead of it waits)."""
+        while self.history.newest < t:
+            await self._stepped.wait()
+        return self.history.at(t, (self.body.x, self.body.y, self.body.theta))
 
     async def run(self, stop: asyncio.Event) -> dict[str, Any]:
         codec = MavlinkCodec(self.c.system_id, 1, signing=self.c.signing)
@@ -271,7 +297,7 @@ class AuvSim:
                 heading = line_of_sight_heading(pos, vehicle.previous_xy(), (target.x, target.y),
                                                 self.c.lookahead_m)
             self.body.step(dt, heading, self.c.speed_mps, math.radians(self.c.max_turn_rate_dps))
-            self.history.append(t, self.body.x, self.body.y, self.body.theta)
+            self._record(t)
             for name, rate in rates.items():
                 while due[name] / rate <= t + 1e-9:
                     self._sample(name, due[name] / rate, can_port, zenoh_port)
@@ -307,12 +333,12 @@ class AuvSim:
                 continue
             north, east = self.frame.to_local(tx.lat, tx.lon)
             beacon = (north, east, tx.depth)
-            # Heard where the AUV was when the wave reached it (truth history: this task may
-            # run before or after the physics got there), not where it is now.
-            now = (self.body.x, self.body.y, self.body.theta)
-            x, y, _ = self.history.at(tx.tx_time, now)
+            # Heard where the AUV truly was when the wave reached it: not where it is now, nor the
+            # newest pose when the transmission is ahead of the physics (then the pose depended on
+            # how far behind the machine's load had left it).
+            x, y, _ = await self._truth_at(tx.tx_time)
             arrival = tx.tx_time + math.dist(beacon, (x, y, self.c.depth_m)) / self.c.usbl.sound_speed
-            x, y, theta = self.history.at(arrival, now)
+            x, y, theta = await self._truth_at(arrival)
             arrival = tx.tx_time + math.dist(beacon, (x, y, self.c.depth_m)) / self.c.usbl.sound_speed
             ping = self.usbl.hear(tx, beacon, (x, y, self.c.depth_m, theta))
             if ping is None:

@@ -83,6 +83,11 @@ class TruthHistory:
             self._t.popleft()
             self._pose.popleft()
 
+    @property
+    def newest(self) -> float:
+        """The time of the newest pose (-inf before the first)."""
+        return self._t[-1] if self._t else -math.inf
+
     def at(self, t: float, default: tuple[float, float, float]) -> tuple[float, float, float]:
         if not self._t:
             return default

@@ -1,0 +1,82 @@
+"""The simulated AUV pairs each navigation feed and each beacon's wave with the true pose at its own
+time, even when it arrives ahead of the physics (a process left behind by the machine's load, or by
+lockstep's window): the error it carries, and the geometry a ping is heard from, do not depend on
+how far behind the physics was."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+
+from links.clock import ClockConfig
+from protocols.geodesy import LocalFrame
+from protocols.mavlink_codec import mavlink
+from sim_vehicle.__main__ import AuvSim, AuvSimConfig
+
+ORIGIN = (43.2, 5.3)
+
+
+def _sim(tmp_path: Path) -> AuvSim:
+    path = tmp_path / "sim_auv.toml"
+    path.write_text('version = 1\nmavlink_url = "udpin:127.0.0.1:14550"\n'
+                    f"origin = [{ORIGIN[0]}, {ORIGIN[1]}]\ndepth_m = 30.0\n[usbl]\nd_max_m = 120.0\n")
+    return AuvSim(AuvSimConfig.read(path), ClockConfig(t0=0.0))
+
+
+def _feed(t: float, north: float, east: float) -> mavlink.MAVLink_gps_input_message:
+    lat, lon = LocalFrame(*ORIGIN).to_geo(north, east)
+    return mavlink.MAVLink_gps_input_message(round(t * 1e6), 0, 0, 0, 0, 3, round(lat * 1e7), round(lon * 1e7),
+                                             0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0, 0)
+
+
+def _move_to(sim: AuvSim, t: float, x: float, y: float) -> None:
+    sim.body.x, sim.body.y = x, y
+    sim._record(t)
+
+
+def test_a_feed_ahead_of_the_physics_waits_for_the_truth_at_its_time(tmp_path: Path) -> None:
+    sim = _sim(tmp_path)
+    _move_to(sim, 0.0, 0.0, 0.0)
+    sim.on_message(_feed(1.0, 103.0, 4.0))  # valid at 1 s: 3 m north and 4 m east of where the AUV will be
+    assert sim.nav_feeds == 1 and sim.nav_xy is None  # not taken against the truth at 0 s
+    _move_to(sim, 0.5, 50.0, 0.0)
+    assert sim.nav_xy is None
+    _move_to(sim, 1.0, 100.0, 0.0)
+    _move_to(sim, 1.5, 150.0, 0.0)
+    assert sim.autopilot_position() == pytest.approx((153.0, 4.0), abs=0.02)
+    # a late feed is taken at once, against the truth at its own time (between two poses)
+    sim.on_message(_feed(0.25, 20.0, 0.0))
+    assert sim.autopilot_position() == pytest.approx((150.0 - 5.0, 0.0), abs=0.02)
+
+
+def test_a_feed_behind_one_still_waiting_waits_too(tmp_path: Path) -> None:
+    """Feeds are taken in the order they came: a late one never overtakes an earlier one that waits."""
+    sim = _sim(tmp_path)
+    _move_to(sim, 0.0, 0.0, 0.0)
+    sim.on_message(_feed(1.0, 110.0, 0.0))  # waits for 1 s
+    sim.on_message(_feed(0.0, 1.0, 0.0))  # valid now, but behind it
+    assert sim.nav_xy is None
+    _move_to(sim, 1.0, 100.0, 0.0)
+    assert sim.autopilot_position() == pytest.approx((100.0 + 1.0, 0.0), abs=0.02)  # the later came last
+
+
+@pytest.mark.asyncio
+async def test_the_truth_at_a_time_ahead_of_the_physics_is_given_once_the_physics_is_there(tmp_path: Path) -> None:
+    sim = _sim(tmp_path)
+    _move_to(sim, 0.0, 0.0, 0.0)
+    asked = asyncio.create_task(sim._truth_at(1.25))
+    try:
+        for t, x in ((0.5, 50.0), (1.0, 100.0)):
+            await asyncio.sleep(0)  # the task runs up to its wait
+            assert not asked.done()
+            _move_to(sim, t, x, 0.0)
+        await asyncio.sleep(0)
+        assert not asked.done()
+        _move_to(sim, 1.5, 150.0, 0.0)
+        x, y, _ = await asyncio.wait_for(asked, 5.0)
+        assert (x, y) == pytest.approx((125.0, 0.0))  # interpolated, not the newest pose
+    finally:
+        asked.cancel()
+    assert await sim._truth_at(0.5) == pytest.approx((50.0, 0.0, sim.body.theta))
