@@ -64,6 +64,7 @@ import contextlib
 import logging
 import math
 import sys
+from collections import deque
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -96,6 +97,9 @@ log = logging.getLogger("sim_vehicle")
 PHYSICS_HZ = 20.0
 TRUTH_HZ = 2.0
 HISTORY_S = 120.0  # of truth kept: a navigation feed or a beacon's wave is never older than that
+# A feed valid further ahead of the physics than this is refused: no lag explains it (a wrong clock,
+# a corrupt stamp), and the feeds after it would wait behind it for ever.
+MAX_FEED_AHEAD_S = 120.0
 
 
 CONFIG_VERSION = 1
@@ -192,7 +196,8 @@ class AuvSim:
         self.history = TruthHistory(HISTORY_S)
         # Feeds valid after the newest true pose, until the physics gets there (time, north, east):
         # a process behind the others (load, or lockstep's window) cannot know their error yet.
-        self._early_feeds: list[tuple[float, float, float]] = []
+        self._early_feeds: deque[tuple[float, float, float]] = deque()
+        self.nav_feeds_refused = 0
         self._stepped = asyncio.Event()  # pulsed each physics step
         self.nav_feeds = 0
         self.beacons: dict[int, tuple[float, float, float]] = {}
@@ -210,6 +215,12 @@ class AuvSim:
             north, east = self.frame.to_local(msg.lat / 1e7, msg.lon / 1e7)
             self.nav_feeds += 1
             t = msg.time_usec / 1e6
+            newest = self.history.newest if math.isfinite(self.history.newest) else self.clock.now()
+            if t > newest + MAX_FEED_AHEAD_S:
+                self.nav_feeds_refused += 1
+                log.warning("navigation feed refused: valid at %.1f s, %.0f s ahead of the vehicle's time",
+                            t, t - newest)
+                return
             if t <= self.history.newest and not self._early_feeds:  # none before it still waits
                 self._take_feed(t, north, east)
             else:
@@ -227,7 +238,7 @@ class AuvSim:
         that did woken."""
         self.history.append(t, self.body.x, self.body.y, self.body.theta)
         while self._early_feeds and self._early_feeds[0][0] <= t:
-            self._take_feed(*self._early_feeds.pop(0))
+            self._take_feed(*self._early_feeds.popleft())
         self._stepped.set()
         self._stepped.clear()
 
@@ -270,6 +281,7 @@ class AuvSim:
                 "usbl_heard": self.usbl.heard, "usbl_out_of_range": self.usbl.out_of_range,
                 "usbl_pings_published": self.pings_published,
                 "acoustic_transmissions": self.usbl.transmissions, "nav_feeds": self.nav_feeds,
+                "nav_feeds_refused": self.nav_feeds_refused,
                 "can_frames_sent": can_port.sent, "mission_completed": vehicle.completed,
                 "compass_bias_deg": math.degrees(self.sensors.compass_bias),
                 "can_send_errors": can_port.send_errors, "clock": clock.stats(),

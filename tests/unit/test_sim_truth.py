@@ -80,3 +80,16 @@ async def test_the_truth_at_a_time_ahead_of_the_physics_is_given_once_the_physic
     finally:
         asked.cancel()
     assert await sim._truth_at(0.5) == pytest.approx((50.0, 0.0, sim.body.theta))
+
+
+def test_a_feed_from_far_ahead_is_refused_and_blocks_none_after_it(tmp_path: Path) -> None:
+    """A stamp no lag explains (a wrong clock, a corrupt field) is counted and dropped: queued, every
+    later feed would have waited behind it for ever."""
+    sim = _sim(tmp_path)
+    _move_to(sim, 10.0, 0.0, 0.0)
+    sim.on_message(_feed(10.0 + 1000.0, 5.0, 0.0))
+    assert sim.nav_feeds_refused == 1
+    sim.on_message(_feed(10.0, 2.0, 0.0))
+    assert sim.autopilot_position() == pytest.approx((2.0, 0.0), abs=0.02)
+    sim.on_message(_feed(10.0 + 100.0, 3.0, 0.0))  # far ahead, but a lag could explain it: it waits
+    assert sim.nav_feeds_refused == 1 and sim.autopilot_position() == pytest.approx((2.0, 0.0), abs=0.02)
