@@ -199,6 +199,9 @@ class AuvSim:
         self._early_feeds: deque[tuple[float, float, float]] = deque()
         self.nav_feeds_refused = 0
         self._stepped = asyncio.Event()  # pulsed each physics step
+        # What the body turned since the gyro's last sample, and when that was (physics time)
+        self._turned = 0.0
+        self._gyro_t: float | None = None
         self.nav_feeds = 0
         self.beacons: dict[int, tuple[float, float, float]] = {}
         self.pings_published = 0
@@ -233,6 +236,13 @@ class AuvSim:
         self._nav_offset = (north - x, east - y)
         self.nav_xy = (north, east)
 
+    def _advance_body(self, t: float, dt: float, heading: float | None) -> None:
+        """One physics step, to ``t``: the body turned toward ``heading`` and moved, its turn kept for
+        the gyro, its pose recorded."""
+        self.body.step(dt, heading, self.c.speed_mps, math.radians(self.c.max_turn_rate_dps))
+        self._turned += self.body.yaw_rate * dt
+        self._record(t)
+
     def _record(self, t: float) -> None:
         """The body's pose as the truth at ``t``: kept, the feeds that waited for it taken, the tasks
         that did woken."""
@@ -241,6 +251,20 @@ class AuvSim:
             self._take_feed(*self._early_feeds.popleft())
         self._stepped.set()
         self._stepped.clear()
+
+    def _mean_yaw_rate(self) -> float:
+        """The body's mean yaw rate since the gyro's last sample: a rate gyro integrates over its
+        sample interval. Read alone, the rate of the last physics step (at half the physics rate)
+        counted every other step's turn twice and lost the rest; steering that changes between
+        samples (a new navigation feed each second) then made the gyro's heading drift from the
+        compass's, and the filter took the drift for compass bias: the demo's RMSE went from 8 to
+        20 m when the autopilot took each feed a second later, and its 8 m before was the same
+        aliasing, leaning the lucky way."""
+        now = self.history.newest
+        elapsed = now - self._gyro_t if self._gyro_t is not None else 0.0
+        rate = self._turned / elapsed if elapsed > 0.0 else self.body.yaw_rate
+        self._turned, self._gyro_t = 0.0, now
+        return rate
 
     async def _truth_at(self, t: float) -> tuple[float, float, float]:
         """The true pose at ``t``, once the physics has got there (a task that asks ahead of it waits)."""
@@ -308,8 +332,7 @@ class AuvSim:
             if target is not None:
                 heading = line_of_sight_heading(pos, vehicle.previous_xy(), (target.x, target.y),
                                                 self.c.lookahead_m)
-            self.body.step(dt, heading, self.c.speed_mps, math.radians(self.c.max_turn_rate_dps))
-            self._record(t)
+            self._advance_body(t, dt, heading)
             for name, rate in rates.items():
                 while due[name] / rate <= t + 1e-9:
                     self._sample(name, due[name] / rate, can_port, zenoh_port)
@@ -320,7 +343,7 @@ class AuvSim:
         """One sample of a sensor (or of truth) valid at ``t``, from the body's current state."""
         b = self.body
         if name == "imu":
-            can_port.send(*can_frames.encode(self.sensors.imu_rate(t, b.yaw_rate)))
+            can_port.send(*can_frames.encode(self.sensors.imu_rate(t, self._mean_yaw_rate())))
             can_port.send(*can_frames.encode(self.sensors.compass(t, b.theta)))
         elif name == "dvl":
             velocity, status = self.sensors.dvl(t, b.speed)

@@ -6,6 +6,7 @@ how far behind the physics was."""
 from __future__ import annotations
 
 import asyncio
+import math
 from pathlib import Path
 
 import pytest
@@ -93,3 +94,23 @@ def test_a_feed_from_far_ahead_is_refused_and_blocks_none_after_it(tmp_path: Pat
     assert sim.autopilot_position() == pytest.approx((2.0, 0.0), abs=0.02)
     sim.on_message(_feed(10.0 + 100.0, 3.0, 0.0))  # far ahead, but a lag could explain it: it waits
     assert sim.nav_feeds_refused == 1 and sim.autopilot_position() == pytest.approx((2.0, 0.0), abs=0.02)
+
+
+def test_the_gyro_reports_the_mean_rate_over_its_interval_so_no_turn_is_lost(tmp_path: Path) -> None:
+    """The physics steps at 20 Hz, the gyro samples at 10 Hz. Steering that changes every step (a
+    weave, or a new navigation feed each second) must still integrate to the heading the body turned:
+    the last step's rate alone counts every other step twice and loses the rest."""
+    sim = _sim(tmp_path)
+    dt, every = 0.05, 2  # physics step; gyro samples every other step
+    sim._advance_body(0.0, dt, 0.0)
+    sim._mean_yaw_rate()  # the first sample: the turn is counted from here
+    start = sim.body.theta
+    integrated = instantaneous = 0.0
+    for n in range(1, 401):
+        sim._advance_body(n * dt, dt, math.radians(10.0) if n % 2 else math.radians(-10.0))  # a weave
+        if n % every == 0:
+            integrated += sim._mean_yaw_rate() * every * dt
+            instantaneous += sim.body.yaw_rate * every * dt
+    turned = math.remainder(sim.body.theta - start, 2.0 * math.pi)
+    assert integrated == pytest.approx(turned, abs=1e-9)
+    assert abs(instantaneous - turned) > 0.5  # radians: what sampling the last step's rate gave
