@@ -15,10 +15,11 @@ Cases (each planned `repeats` times, the median time reported):
   `concave`, the same with the coverage target (planned once: some 150
   beacons, about five seconds).
 
-Per case: planning time, AUV route length and the lanes' share of it, the
-share of the free water (target less keep-outs) the swept chains cover with
-the sonar's swath turning at their joints (shapely), metres of route inside an obstacle, beacons,
-USV route length, concealment. The no-fix error curve is also timed the
+Per case: planning time (wall, and CPU: the planner's own cost whatever
+else runs), AUV route length and the lanes' share of it, the share of the
+free water (target less keep-outs) the swept chains cover with the sonar's
+swath turning at their joints (shapely), metres of route inside an
+obstacle, beacons, USV route length, concealment. The no-fix error curve is also timed the
 reference way, a filter step at a time in numpy (`ErrorPropagator`), on the
 same path: `error_walk_speedup` is that time over the compiled recursion's
 (`gateway.nav.error_segments`). The command line's own cost (imports,
@@ -63,7 +64,7 @@ PAPER_GOAL_S = 0.3
 ALGORITHM1_ONLY = Override("planner.coverage_target", 0.0, "--coverage-target")
 
 
-def figures(plan: Plan, scenario: Scenario, seconds: float) -> dict[str, Any]:
+def figures(plan: Plan, scenario: Scenario, seconds: tuple[float, float]) -> dict[str, Any]:
     usv = [(w.x, w.y) for w in plan.usv_route]
     legs = [((a.x, a.y), (b.x, b.y)) for a, b in plan.swept_legs()]
     free = free_area(scenario.target, scenario.obstacles, scenario.obstacle_margin_m)
@@ -72,7 +73,8 @@ def figures(plan: Plan, scenario: Scenario, seconds: float) -> dict[str, Any]:
                          for chain in plan.swept_chains()])
     route = LineString([(w.x, w.y) for w in plan.auv_route])
     return {
-        "plan_time_s": round(seconds, 3),
+        "plan_time_s": round(seconds[0], 3),
+        "plan_cpu_s": round(seconds[1], 3),
         "route_km": round(plan.path_length_m / 1000.0, 3),
         "lanes_km": round(sum(math.dist(a, b) for a, b in legs) / 1000.0, 3),
         "free_coverage": round(float(swept.intersection(free).area / free.area), 6),
@@ -85,14 +87,17 @@ def figures(plan: Plan, scenario: Scenario, seconds: float) -> dict[str, Any]:
     }
 
 
-def timed(scenario: Scenario, repeats: int, **kwargs: Any) -> tuple[Plan, float]:
-    times, plan = [], None
+def timed(scenario: Scenario, repeats: int, **kwargs: Any) -> tuple[Plan, tuple[float, float]]:
+    """The plan and the medians of its wall and CPU seconds (the planner runs on one thread, so the CPU
+    time is what it costs whatever else the machine runs; the wall time is what a user waits)."""
+    walls, cpus, plan = [], [], None
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         plan = make_plan(scenario, **kwargs)
-        times.append(time.perf_counter() - start)
+        walls.append(time.perf_counter() - start)
+        cpus.append(time.process_time() - cpu)
     assert plan is not None
-    return plan, statistics.median(times)
+    return plan, (statistics.median(walls), statistics.median(cpus))
 
 
 def error_walk_times(plan: Plan, scenario: Scenario) -> tuple[float, float]:
@@ -180,6 +185,8 @@ def main() -> None:
           f"`auvgw plan paper` {cli['auvgw_plan_paper_wall_s']} s wall")
     planned = [k for k in rows if not k.startswith("baseline")]
     worst = max(rows[k]["plan_time_s"] for k in planned)
+    worst_cpu = max(rows[k]["plan_cpu_s"] for k in planned)
+    paper_worst_cpu = max(rows[f"paper_{d:.0f}"]["plan_cpu_s"] for d in D_MAX_M)
     alg1_worst = max(rows[k]["plan_time_s"] for k in planned if "alg1" in k or k == "square")
     paper_worst = max(rows[f"paper_{d:.0f}"]["plan_time_s"] for d in D_MAX_M)
     paper_alg1_worst = max(rows[f"paper_alg1_{d:.0f}"]["plan_time_s"] for d in D_MAX_M)
@@ -188,11 +195,14 @@ def main() -> None:
     print(f"slowest plan {worst:.2f} s, {alg1_worst:.2f} s with Algorithm 1's beacons alone (goal < {GOAL_S} s); "
           f"slowest paper plan {paper_worst:.2f} s, {paper_alg1_worst:.2f} s with Algorithm 1's alone "
           f"(goal < {PAPER_GOAL_S} s); paper time ratio to the fixed-direction baseline {ratio:.2f}")
+    print(f"in CPU time (what a plan costs however busy the machine): slowest plan {worst_cpu:.2f} s, "
+          f"slowest paper plan {paper_worst_cpu:.2f} s")
     sq = rows["square"]
     print(json.dumps({
         "max_plan_time_s": worst, "max_plan_time_algorithm1_s": alg1_worst, "goal_plan_time_s": GOAL_S,
         "paper_max_plan_time_s": paper_worst, "paper_max_plan_time_algorithm1_s": paper_alg1_worst,
         "goal_paper_plan_time_s": PAPER_GOAL_S,
+        "max_plan_cpu_s": worst_cpu, "paper_max_plan_cpu_s": paper_worst_cpu,
         "paper_time_ratio_to_baseline": round(ratio, 3),
         "route_km": sq["route_km"], "lanes_km": sq["lanes_km"], "free_coverage": sq["free_coverage"],
         "inside_obstacles_m": sq["inside_obstacles_m"], "lane_spacing_m": sq["lane_spacing_m"],

@@ -207,14 +207,14 @@ def fit_lawnmower(stops: FloatArray, lane_spacing: float,
     heading, centre = _refine(stops / lane_spacing, heading, centre, half)
     u = np.array([math.cos(heading), math.sin(heading)])
     normal = np.array([-math.sin(heading), math.cos(heading)])
-    cross = stops @ normal / lane_spacing
+    cross = _along(stops, normal) / lane_spacing
     rel = _wrap(cross - centre)
     inlier = np.abs(rel) <= half
     # the lattice line through the inliers' mean offset, not the band's centre
     offset = centre + float(rel[inlier].mean())
     # the lawnmower spans every stop near its lanes, not only those in the narrow band
     near = inlier | (np.abs(_wrap(cross - offset)) <= max(half, 0.125))
-    along = stops[near] @ u
+    along = _along(stops[near], u)
     lanes = np.round(cross[near] - offset)
     crosses = (offset + np.arange(lanes.min(), lanes.max() + 1)) * lane_spacing
     starts = along.min() * u + crosses[:, None] * normal
@@ -235,7 +235,7 @@ def _best_lattice(points: FloatArray, heading_step_deg: float) -> tuple[float, f
     n = len(points)
     headings = np.radians(np.arange(0.0, 180.0, heading_step_deg))
     normals = np.stack([-np.sin(headings), np.cos(headings)], axis=1)
-    phase = np.mod(points @ normals.T, 1.0)  # (n, headings)
+    phase = np.mod(_along(points, normals), 1.0)  # (n, headings)
     extent = np.ptp(points, axis=0)
     diameter = float(np.hypot(extent[0], extent[1]))  # the bounding box's, within sqrt(2) of the true one
     tests = len(BAND_BINS) + 1
@@ -277,18 +277,28 @@ def _refine(points: FloatArray, heading: float, centre: float, half: float) -> t
     """
     u = np.array([math.cos(heading), math.sin(heading)])
     normal = np.array([-math.sin(heading), math.cos(heading)])
-    rel = _wrap(points @ normal - centre)
+    rel = _wrap(_along(points, normal) - centre)
     inlier = np.abs(rel) <= half
-    along = points[inlier] @ u
+    along = _along(points[inlier], u)
     if np.ptp(along) == 0.0:
         return heading, centre
     slope, intercept = np.polyfit(along, rel[inlier], 1)
     refined = (heading + float(slope), centre + float(intercept))
     normal = np.array([-math.sin(refined[0]), math.cos(refined[0])])
     # keep the refinement only if it loses no point from the band
-    if int((np.abs(_wrap(points @ normal - refined[1])) <= half).sum()) < int(inlier.sum()):
+    if int((np.abs(_wrap(_along(points, normal) - refined[1])) <= half).sum()) < int(inlier.sum()):
         return heading, centre
     return refined
+
+
+def _along(points: FloatArray, directions: FloatArray) -> FloatArray:
+    """``points @ directions.T``: each point's coordinate along each direction, ``(n,)`` or ``(n, m)``.
+
+    Summed by einsum's own loops, not BLAS: OpenBLAS runs a product this size on every core
+    and its threads then spin for a while, taking the second core from whatever else runs
+    (a busy machine, the other workers of a sweep) for no gain with two terms a sum.
+    """
+    return np.asarray(np.einsum("ij,...j->i...", points, directions))
 
 
 def _wrap(phase: FloatArray) -> FloatArray:
