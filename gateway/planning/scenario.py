@@ -173,6 +173,9 @@ def load_scenario(name_or_path: str | Path, overrides: Sequence[Override] = ()) 
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
+        if text.lstrip().startswith("{"):  # the area's GeoJSON given where the scenario belongs
+            raise ScenarioError(f"{source}: a scenario is TOML, this looks like JSON; to plan a GeoJSON area, "
+                                f"name it in a scenario's [area] as geojson = {path.name!r}") from None
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
     data = with_values(data, {o.field: o.value for o in overrides})
     return parse_scenario(data, source, base_dir, {o.field: o.given_as for o in overrides})

@@ -189,6 +189,17 @@ def test_degenerate_geojson_polygons_are_named(ring: list[tuple[float, float]], 
     assert "feature 0 ('zone')" in message and problem in message, message
 
 
+def test_a_geojson_given_as_the_scenario_says_where_it_goes(tmp_path: Path) -> None:
+    path = tmp_path / "zone.geojson"
+    path.write_text(json.dumps(_geojson(QUICK_FRAME, QUICK_BOX)))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert "looks like JSON" in str(info.value) and "geojson = 'zone.geojson'" in str(info.value), info.value
+    path.write_text("name = \n")  # and TOML that is wrong is still called wrong TOML
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(path)
+
+
 # --------------------------------------------------------------------------
 # the plan file
 
