@@ -51,7 +51,7 @@ from tqdm import tqdm
 
 from gateway.nav.prediction import ErrorPropagator, predict_radius, sample_path
 from gateway.planning.export import write_plan_outputs
-from gateway.planning.lanes import count_turns, free_area
+from gateway.planning.lanes import count_turns, free_area, route_lower_bound
 from gateway.planning.plan import Plan
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import Override, Scenario, load_scenario
@@ -76,6 +76,10 @@ def figures(plan: Plan, scenario: Scenario, seconds: tuple[float, float]) -> dic
         "plan_time_s": round(seconds[0], 3),
         "plan_cpu_s": round(seconds[1], 3),
         "route_km": round(plan.path_length_m / 1000.0, 3),
+        # no order of the same swept chains could be shorter than this
+        "route_lower_bound_km": round(route_lower_bound(plan.swept_chains(), scenario.obstacles,
+                                                        scenario.obstacle_margin_m, scenario.start,
+                                                        scenario.end) / 1000.0, 3),
         "lanes_km": round(sum(math.dist(a, b) for a, b in legs) / 1000.0, 3),
         "free_coverage": round(float(swept.intersection(free).area / free.area), 6),
         "inside_obstacles_m": round(sum(route.intersection(o).length for o in scenario.obstacles), 3),
@@ -204,7 +208,8 @@ def main() -> None:
         "goal_paper_plan_time_s": PAPER_GOAL_S,
         "max_plan_cpu_s": worst_cpu, "paper_max_plan_cpu_s": paper_worst_cpu,
         "paper_time_ratio_to_baseline": round(ratio, 3),
-        "route_km": sq["route_km"], "lanes_km": sq["lanes_km"], "free_coverage": sq["free_coverage"],
+        "route_km": sq["route_km"], "route_lower_bound_km": sq["route_lower_bound_km"], "lanes_km": sq["lanes_km"],
+        "free_coverage": sq["free_coverage"],
         "inside_obstacles_m": sq["inside_obstacles_m"], "lane_spacing_m": sq["lane_spacing_m"],
         "error_walk_speedup": {k: round(w["stepped_s"] / w["compiled_s"], 2) for k, w in walks.items()},
         "cli": cli, "repeats": args.repeats, "seed": args.seed, "plans": rows, "error_walk_s": walks}))

@@ -39,7 +39,7 @@ from shapely.ops import linemerge, unary_union
 
 from gateway.planning.bounds import MAX_CELLS, PlanningError
 from gateway.planning.lane_offsets import lane_offsets
-from gateway.planning.sweep_order import improve
+from gateway.planning.sweep_order import improve, joins_lower_bound
 from gateway.planning.transit import Transits, circumscribed_keep_out, transit_ring
 
 Point2 = tuple[float, float]
@@ -377,6 +377,16 @@ def shortest_order(cells: tuple[tuple[Lane, ...], ...], obstacles: tuple[Polygon
     dist = Transits(obstacles, margin).distances(points)
     order = improve([(i, False) for i in range(len(pieces))], dist)
     return tuple(_oriented(pieces[i], rev) for i, rev in order)
+
+
+def route_lower_bound(chains: list[list[Point2]], obstacles: tuple[Polygon, ...], margin: float,
+                      start: Point2, end: Point2) -> float:
+    """The shortest route any order of these swept chains could make (metres): their own length
+    and what no order can join them in less (``sweep_order.joins_lower_bound``), over the same
+    obstacle-free distances ``shortest_order`` orders them by."""
+    points = [start, end] + [p for chain in chains for p in (chain[0], chain[-1])]
+    swept_m = sum(math.dist(a, b) for chain in chains for a, b in itertools.pairwise(chain))
+    return swept_m + joins_lower_bound(Transits(obstacles, margin).distances(points))
 
 
 def _oriented(piece: tuple[Lane, ...], reverse: bool) -> tuple[Lane, ...]:

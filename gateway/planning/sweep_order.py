@@ -40,6 +40,24 @@ def tour_length(order: Sequence[tuple[int, bool]], dist: FloatArray) -> float:
     return float(dist[points[:-1:2], points[1::2]].sum())
 
 
+def joins_lower_bound(dist: FloatArray) -> float:
+    """What no order of the pieces can join them in less than (``dist`` laid out as for ``tour_length``).
+
+    Each piece is swept whole, so each of its two ends meets exactly one join, or the leg from
+    the start or to the end. A join is no shorter than the shortest join either of its ends
+    could have, so it pays at least half of each; the legs pay in full, so they add their least
+    excess over the half an end would otherwise pay. What a route's order leaves above this
+    bound is all an order could still gain.
+    """
+    n = (len(dist) - 2) // 2
+    if n == 1:
+        return float(min(dist[0, 2] + dist[3, 1], dist[0, 3] + dist[2, 1]))
+    owner = np.arange(2 * n) // 2
+    between = np.where(owner[:, None] == owner[None, :], np.inf, dist[2:, 2:])
+    half = 0.5 * between.min(axis=1)
+    return float(half.sum() + (dist[0, 2:] - half).min() + (dist[2:, 1] - half).min())
+
+
 def _ends(order: Sequence[tuple[int, bool]]) -> tuple[IntArray, IntArray]:
     piece = np.array([p for p, _ in order], dtype=np.int64)
     rev = np.array([r for _, r in order], dtype=bool)

@@ -20,11 +20,11 @@ from shapely.geometry import LineString, Point, Polygon, box
 from shapely.ops import unary_union
 
 from gateway.planning.lane_offsets import edge_windows, lane_offsets
-from gateway.planning.lanes import free_area
+from gateway.planning.lanes import free_area, route_lower_bound
 from gateway.planning.plan import Plan
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import Scenario, load_scenario, parse_scenario
-from gateway.planning.sweep_order import improve, tour_length
+from gateway.planning.sweep_order import improve, joins_lower_bound, tour_length
 
 # A generous bound for a loaded 2-core machine; the benchmark holds the strict one (1 s).
 PLAN_TIME_BOUND_S = 10.0
@@ -61,6 +61,16 @@ def test_square_route_covers_all_free_water_and_never_enters_an_obstacle(square:
     assert plan.path_length_m / 1000.0 <= SQUARE_ROUTE_BOUND_KM
     # without the edge windows the lanes would be 149.25 m apart and a sliver stay dark
     assert plan.lane_spacing_m == pytest.approx(150.0)
+
+
+def test_square_route_is_within_a_third_of_a_percent_of_any_order_of_its_pieces(
+        square: tuple[Scenario, Plan]) -> None:
+    """675.31 km is the least any order of these 76 pieces could fly (the README says why fewer or
+    shorter pieces could not cover the square): the order found leaves 2.24 km above it."""
+    sc, plan = square
+    bound = route_lower_bound(plan.swept_chains(), sc.obstacles, sc.obstacle_margin_m, sc.start, sc.end)
+    assert bound == pytest.approx(675_312.0, abs=1.0)
+    assert bound <= plan.path_length_m <= 1.0035 * bound
 
 
 def test_square_needs_no_contour_pass_and_reports_the_spacing_it_used(square: tuple[Scenario, Plan]) -> None:
@@ -123,6 +133,13 @@ def test_piece_order_matches_brute_force_on_small_random_instances() -> None:
                     for flips in itertools.product([False, True], repeat=n))
         found = tour_length(improve([(i, False) for i in range(n)], dist), dist)
         assert found <= 1.10 * brute  # a local search: near the optimum, never worse than the start
+        assert 0.5 * brute < joins_lower_bound(dist) <= brute + 1e-9
+
+
+def test_the_joins_bound_of_one_piece_is_its_shorter_way_round() -> None:
+    xy = np.array([(0.0, 0.0), (0.0, 100.0), (0.0, 10.0), (500.0, 10.0)])  # start, end, the piece's ends
+    dist = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    assert joins_lower_bound(dist) == pytest.approx(tour_length([(0, False)], dist))
 
 
 # --------------------------------------------------------------------------
