@@ -29,3 +29,14 @@ def test_every_relative_link_resolves_inside_the_repository(document: Path) -> N
 def test_nothing_links_to_an_outside_address() -> None:
     outside = [(d.name, t) for d in DOCUMENTS for t in LINK.findall(d.read_text()) if re.match(r"[a-z]+://", t)]
     assert outside == []
+
+
+def test_the_architecture_tree_names_every_module() -> None:
+    """docs/architecture.md's folder tree shows the architecture: a module left out of it is hidden."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    tree = text.split("```", 2)[1]
+    packages = ("protocols", "drivers", "links", "gateway", "sim_vehicle", "sim_usv")
+    modules = [p for package in packages for p in sorted((ROOT / package).rglob("*.py"))
+               if p.name not in ("__init__.py", "__main__.py")]
+    missing = [str(p.relative_to(ROOT)) for p in modules if f" {p.name} " not in tree]
+    assert missing == []
