@@ -195,7 +195,7 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/evaluation/coverage.py", 67, 9, "Constant: 1 -> 2"):
         "_EMPTY only needs to lie beyond every grid index (an empty range [_EMPTY, _EMPTY - 1]); 1 << 40 "
         "and 2 << 40 both do",
-    ("gateway/planning/sweep_order.py", 97, 11, "Compare: >= -> >"):
+    ("gateway/planning/sweep_order.py", 115, 11, "Compare: >= -> >"):
         "a block as long as the whole tour: every slot lies inside it or next to it, so every gain is "
         "-inf and no move is made, as when the loop stops before it",
     ("gateway/planning/lanes.py", 308, 69, "Compare: > -> >="):
