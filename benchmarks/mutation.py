@@ -195,6 +195,9 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/evaluation/coverage.py", 67, 9, "Constant: 1 -> 2"):
         "_EMPTY only needs to lie beyond every grid index (an empty range [_EMPTY, _EMPTY - 1]); 1 << 40 "
         "and 2 << 40 both do",
+    ("gateway/planning/sweep_order.py", 52, 8, "BinOp: // -> /"):
+        "joins_lower_bound's piece count as a float: len(dist) is even, so n is the same whole number, "
+        "n == 1 reads it alike and arange(2 n) // 2 gives each end the same owner",
     ("gateway/planning/sweep_order.py", 115, 11, "Compare: >= -> >"):
         "a block as long as the whole tour: every slot lies inside it or next to it, so every gain is "
         "-inf and no move is made, as when the loop stops before it",

@@ -136,10 +136,30 @@ def test_piece_order_matches_brute_force_on_small_random_instances() -> None:
         assert 0.5 * brute < joins_lower_bound(dist) <= brute + 1e-9
 
 
-def test_the_joins_bound_of_one_piece_is_its_shorter_way_round() -> None:
-    xy = np.array([(0.0, 0.0), (0.0, 100.0), (0.0, 10.0), (500.0, 10.0)])  # start, end, the piece's ends
-    dist = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
-    assert joins_lower_bound(dist) == pytest.approx(tour_length([(0, False)], dist))
+def _euclidean(xy: list[tuple[float, float]]) -> Any:
+    a = np.array(xy)
+    return np.hypot(*(a[:, None, :] - a[None, :, :]).transpose(2, 0, 1))
+
+
+@pytest.mark.parametrize("reverse", [False, True])
+def test_the_joins_bound_of_one_piece_is_its_shorter_way_round(reverse: bool) -> None:
+    ends = [(0.0, 10.0), (500.0, 10.0)]
+    dist = _euclidean([(0.0, 0.0), (0.0, 100.0), *(ends[::-1] if reverse else ends)])  # start, end, the piece
+    assert joins_lower_bound(dist) == pytest.approx(tour_length([(0, reverse)], dist))
+
+
+@pytest.mark.parametrize("lane_m", [40.0, 1000.0])
+def test_the_joins_bound_of_a_lawnmower_is_its_zigzag(lane_m: float) -> None:
+    """Parallel lanes 100 m apart, the start at the first one's foot, the end where the zigzag leaves the
+    last: every end's nearest other end is its neighbour's, so the bound is the zigzag's joins exactly,
+    however short the lanes (a lane's own other end is no join)."""
+    n = 5
+    lanes = [((100.0 * i, 0.0), (100.0 * i, lane_m)) for i in range(n)]
+    end = lanes[-1][1] if n % 2 else lanes[-1][0]
+    dist = _euclidean([lanes[0][0], end, *(p for lane in lanes for p in lane)])
+    zigzag = [(i, i % 2 == 1) for i in range(n)]
+    assert tour_length(zigzag, dist) == pytest.approx(100.0 * (n - 1))
+    assert joins_lower_bound(dist) == pytest.approx(100.0 * (n - 1))
 
 
 # --------------------------------------------------------------------------
