@@ -15,8 +15,8 @@ Cases (each planned `repeats` times, the median time reported):
   `concave`, the same with the coverage target (planned once: some 150
   beacons, about five seconds).
 
-Per case: planning time (wall, and CPU: the planner's own cost whatever
-else runs), AUV route length and the lanes' share of it, the share of the
+Per case: planning time (wall, and CPU: the planner's own cost however
+many processes share the cores), AUV route length and the lanes' share of it, the share of the
 free water (target less keep-outs) the swept chains cover with the sonar's
 swath turning at their joints (shapely), metres of route inside an
 obstacle, beacons, USV route length, concealment. The no-fix error curve is also timed the
@@ -92,8 +92,9 @@ def figures(plan: Plan, scenario: Scenario, seconds: tuple[float, float]) -> dic
 
 
 def timed(scenario: Scenario, repeats: int, **kwargs: Any) -> tuple[Plan, tuple[float, float]]:
-    """The plan and the medians of its wall and CPU seconds (the planner runs on one thread, so the CPU
-    time is what it costs whatever else the machine runs; the wall time is what a user waits)."""
+    """The plan and the medians of its wall and CPU seconds: the wall time is what a user waits, the CPU
+    time (the planner runs on one thread) what it costs however many other processes share the cores;
+    neither hides a slower host (a virtual machine's neighbours slow its every instruction)."""
     walls, cpus, plan = [], [], None
     for _ in range(repeats):
         start, cpu = time.perf_counter(), time.process_time()
@@ -199,7 +200,7 @@ def main() -> None:
     print(f"slowest plan {worst:.2f} s, {alg1_worst:.2f} s with Algorithm 1's beacons alone (goal < {GOAL_S} s); "
           f"slowest paper plan {paper_worst:.2f} s, {paper_alg1_worst:.2f} s with Algorithm 1's alone "
           f"(goal < {PAPER_GOAL_S} s); paper time ratio to the fixed-direction baseline {ratio:.2f}")
-    print(f"in CPU time (what a plan costs however busy the machine): slowest plan {worst_cpu:.2f} s, "
+    print(f"in CPU time (what a plan costs however many processes share the cores): slowest plan {worst_cpu:.2f} s, "
           f"slowest paper plan {paper_worst_cpu:.2f} s")
     sq = rows["square"]
     print(json.dumps({
