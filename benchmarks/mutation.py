@@ -198,6 +198,22 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/planning/sweep_order.py", 52, 8, "BinOp: // -> /"):
         "joins_lower_bound's piece count as a float: len(dist) is even, so n is the same whole number, "
         "n == 1 reads it alike and arange(2 n) // 2 gives each end the same owner",
+    ("gateway/planning/sweep_order.py", 30, 13, "Constant: 2000 -> 2001"):
+        "MAX_PASSES only stops a search that has not converged; on any tour a test (or a plan) orders, "
+        "improve finds no shorter move within tens of passes",
+    ("gateway/planning/sweep_order.py", 31, 13, "Constant: 1e-06 -> 2e-06"):
+        "MIN_GAIN_M: a move that shortens the route by one to two micrometres, which no distance in a "
+        "plan resolves",
+    ("gateway/planning/sweep_order.py", 100, 7, "Compare: <= -> <"):
+        "the best gain exactly MIN_GAIN_M (a float equal to 1e-6 m): never met by sums of distances",
+    ("gateway/planning/sweep_order.py", 135, 15, "Compare: > -> >="):
+        "the best gain exactly MIN_GAIN_M (a float equal to 1e-6 m): never met by sums of distances",
+    ("gateway/planning/sweep_order.py", 102, 7, "Compare: >= -> >"):
+        "a reversal and a mirror of exactly equal gain: either is the best move, as specified",
+    ("gateway/planning/sweep_order.py", 135, 64, "Compare: > -> >="):
+        "two block moves of exactly equal gain: either is the best move, as specified",
+    ("gateway/planning/sweep_order.py", 144, 17, "Compare: < -> <="):
+        "slot == s lies inside the block, masked to -inf, so it is never the chosen slot",
     ("gateway/planning/sweep_order.py", 115, 11, "Compare: >= -> >"):
         "a block as long as the whole tour: every slot lies inside it or next to it, so every gain is "
         "-inf and no move is made, as when the loop stops before it",

@@ -19,6 +19,7 @@ from shapely import affinity
 from shapely.geometry import LineString, Point, Polygon, box
 from shapely.ops import unary_union
 
+from gateway.planning import sweep_order
 from gateway.planning.lane_offsets import edge_windows, lane_offsets
 from gateway.planning.lanes import free_area, route_lower_bound
 from gateway.planning.plan import Plan
@@ -146,6 +147,68 @@ def test_the_joins_bound_of_one_piece_is_its_shorter_way_round(reverse: bool) ->
     ends = [(0.0, 10.0), (500.0, 10.0)]
     dist = _euclidean([(0.0, 0.0), (0.0, 100.0), *(ends[::-1] if reverse else ends)])  # start, end, the piece
     assert joins_lower_bound(dist) == pytest.approx(tour_length([(0, reverse)], dist))
+
+
+def _reversals(tour: list[tuple[int, bool]]) -> Any:
+    """Every tour one of ``_best_reversal``'s moves away, written out plainly: a run reversed (each piece
+    from its other end), or mirrored (reversed order, each piece the same way round)."""
+    n = len(tour)
+    for i in range(n):
+        for j in range(i, n):
+            yield tour[:i] + [(p, not r) for p, r in reversed(tour[i:j + 1])] + tour[j + 1:]
+            if j > i:
+                yield tour[:i] + list(reversed(tour[i:j + 1])) + tour[j + 1:]
+
+
+def _block_moves(tour: list[tuple[int, bool]]) -> Any:
+    """Every tour one of ``_best_block_move``'s moves away: one to three consecutive pieces put
+    anywhere else, either way round (turning a block where it stands is a reversal)."""
+    for length in (1, 2, 3):
+        for s in range(len(tour) - length + 1):
+            block, rest = tour[s:s + length], tour[:s] + tour[s + length:]
+            for at in range(len(rest) + 1):
+                if at != s:
+                    for moved in (block, [(p, not r) for p, r in reversed(block)]):
+                        yield rest[:at] + moved + rest[at:]
+
+
+def _random_instance(rng: np.random.Generator, n: int) -> tuple[Any, list[tuple[int, bool]]]:
+    dist = _euclidean([tuple(p) for p in rng.uniform(0.0, 1000.0, (2 + 2 * n, 2))])
+    return dist, [(int(i), bool(r)) for i, r in zip(rng.permutation(n), rng.integers(0, 2, n), strict=True)]
+
+
+@pytest.mark.parametrize("move, moves", [(sweep_order._best_reversal, _reversals),
+                                         (sweep_order._best_block_move, _block_moves)])
+def test_each_move_is_the_best_of_its_kind(move: Any, moves: Any) -> None:
+    """Each kind of move's gains are computed for every position at once in numpy; the move made is the
+    one the plain enumeration of its kind finds shortest, and none is made when none shortens the tour."""
+    rng = np.random.default_rng(5)
+    made = 0
+    for _ in range(30):
+        dist, tour = _random_instance(rng, 7)
+        best = min(tour_length(t, dist) for t in moves(tour))
+        before = tour_length(tour, dist)
+        after = list(tour)
+        if move(after, dist):
+            made += 1
+            assert tour_length(after, dist) == pytest.approx(best, abs=1e-6)
+        else:
+            assert after == tour and best >= before - 1e-6
+        optimum = improve(tour, dist)  # where no move of any kind shortens it: none is made
+        assert not move(list(optimum), dist)
+    assert made >= 20  # random tours are far from optimal: the comparison ran
+
+
+def test_the_improved_order_has_no_shorter_neighbour() -> None:
+    """What improve returns is a local optimum of its moves: none of them shortens it."""
+    rng = np.random.default_rng(11)
+    for _ in range(6):
+        dist, start = _random_instance(rng, 8)
+        found = improve(start, dist)
+        assert sorted(p for p, _ in found) == list(range(8))
+        length = tour_length(found, dist)
+        assert length <= tour_length(start, dist)
+        assert min(tour_length(t, dist) for t in (*_reversals(found), *_block_moves(found))) >= length - 1e-6
 
 
 @pytest.mark.parametrize("lane_m", [40.0, 1000.0])
