@@ -98,13 +98,17 @@ def test_lane_offsets_put_swath_edges_on_the_edges_along_the_lanes() -> None:
     assert len(ys) == math.ceil(1000.0 / 150.0)  # and no more lanes than even spacing needs
 
 
+def _euclidean(xy: Any) -> Any:
+    """The straight-line distances between all points (a tour's ``dist`` where nothing is in the way)."""
+    a = np.asarray(xy, dtype=np.float64)
+    return np.hypot(*(a[:, None, :] - a[None, :, :]).transpose(2, 0, 1))
+
+
 def test_piece_order_improves_a_bad_start_to_the_zigzag() -> None:
     """Six parallel lanes given in a scrambled order, all the same way round: the local search
     finds the zigzag, whose joins are the five lane changes."""
     lanes = [((0.0, 150.0 * k), (1000.0, 150.0 * k)) for k in range(6)]
-    points = [(0.0, -100.0), (0.0, 850.0)] + [p for lane in lanes for p in lane]
-    xy = np.array(points)
-    dist = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    dist = _euclidean([(0.0, -100.0), (0.0, 850.0)] + [p for lane in lanes for p in lane])
     start = [(3, False), (0, False), (5, False), (1, False), (4, False), (2, False)]
     best = improve(start, dist)
     assert tour_length(best, dist) < tour_length(start, dist)
@@ -117,8 +121,7 @@ def test_a_block_moved_the_same_way_round_when_turning_it_would_cost() -> None:
     turns the blocks it moves stops 340 m longer."""
     ends = [824.0, 1192.0, 1037.0, 920.0, 1192.0]
     points = [(0.0, -100.0), (0.0, 750.0)] + [p for k, e in enumerate(ends) for p in ((0.0, 150.0 * k), (e, 150.0 * k))]
-    xy = np.array(points)
-    dist = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    dist = _euclidean(points)
     start = [(3, False), (4, False), (1, False), (2, False), (0, True)]
     assert tour_length(improve(start, dist), dist) == pytest.approx(1763.857, abs=1e-3)
 
@@ -127,19 +130,13 @@ def test_piece_order_matches_brute_force_on_small_random_instances() -> None:
     rng = np.random.default_rng(4)
     for _ in range(5):
         n = 5
-        xy = rng.uniform(0.0, 1000.0, (2 + 2 * n, 2))
-        dist = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+        dist = _euclidean(rng.uniform(0.0, 1000.0, (2 + 2 * n, 2)))
         brute = min(tour_length(list(zip(perm, flips, strict=True)), dist)
                     for perm in itertools.permutations(range(n))
                     for flips in itertools.product([False, True], repeat=n))
         found = tour_length(improve([(i, False) for i in range(n)], dist), dist)
         assert found <= 1.10 * brute  # a local search: near the optimum, never worse than the start
         assert 0.5 * brute < joins_lower_bound(dist) <= brute + 1e-9
-
-
-def _euclidean(xy: list[tuple[float, float]]) -> Any:
-    a = np.array(xy)
-    return np.hypot(*(a[:, None, :] - a[None, :, :]).transpose(2, 0, 1))
 
 
 @pytest.mark.parametrize("reverse", [False, True])
@@ -173,7 +170,7 @@ def _block_moves(tour: list[tuple[int, bool]]) -> Any:
 
 
 def _random_instance(rng: np.random.Generator, n: int) -> tuple[Any, list[tuple[int, bool]]]:
-    dist = _euclidean([tuple(p) for p in rng.uniform(0.0, 1000.0, (2 + 2 * n, 2))])
+    dist = _euclidean(rng.uniform(0.0, 1000.0, (2 + 2 * n, 2)))
     return dist, [(int(i), bool(r)) for i, r in zip(rng.permutation(n), rng.integers(0, 2, n), strict=True)]
 
 
