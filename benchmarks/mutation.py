@@ -204,17 +204,17 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/planning/sweep_order.py", 31, 13, "Constant: 1e-06 -> 2e-06"):
         "MIN_GAIN_M: a move that shortens the route by one to two micrometres, which no distance in a "
         "plan resolves",
-    ("gateway/planning/sweep_order.py", 100, 7, "Compare: <= -> <"):
+    ("gateway/planning/sweep_order.py", 102, 7, "Compare: <= -> <"):
         "the best gain exactly MIN_GAIN_M (a float equal to 1e-6 m): never met by sums of distances",
-    ("gateway/planning/sweep_order.py", 135, 15, "Compare: > -> >="):
+    ("gateway/planning/sweep_order.py", 137, 15, "Compare: > -> >="):
         "the best gain exactly MIN_GAIN_M (a float equal to 1e-6 m): never met by sums of distances",
-    ("gateway/planning/sweep_order.py", 102, 7, "Compare: >= -> >"):
+    ("gateway/planning/sweep_order.py", 104, 7, "Compare: >= -> >"):
         "a reversal and a mirror of exactly equal gain: either is the best move, as specified",
-    ("gateway/planning/sweep_order.py", 135, 64, "Compare: > -> >="):
+    ("gateway/planning/sweep_order.py", 137, 64, "Compare: > -> >="):
         "two block moves of exactly equal gain: either is the best move, as specified",
-    ("gateway/planning/sweep_order.py", 144, 17, "Compare: < -> <="):
+    ("gateway/planning/sweep_order.py", 146, 17, "Compare: < -> <="):
         "slot == s lies inside the block, masked to -inf, so it is never the chosen slot",
-    ("gateway/planning/sweep_order.py", 115, 11, "Compare: >= -> >"):
+    ("gateway/planning/sweep_order.py", 117, 11, "Compare: >= -> >"):
         "a block as long as the whole tour: every slot lies inside it or next to it, so every gain is "
         "-inf and no move is made, as when the loop stops before it",
     ("gateway/planning/lanes.py", 308, 69, "Compare: > -> >="):

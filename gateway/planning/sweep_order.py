@@ -50,6 +50,8 @@ def joins_lower_bound(dist: FloatArray) -> float:
     bound is all an order could still gain.
     """
     n = (len(dist) - 2) // 2
+    if n == 0:
+        return float(dist[0, 1])
     if n == 1:
         return float(min(dist[0, 2] + dist[3, 1], dist[0, 3] + dist[2, 1]))
     owner = np.arange(2 * n) // 2

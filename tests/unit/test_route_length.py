@@ -139,6 +139,10 @@ def test_piece_order_matches_brute_force_on_small_random_instances() -> None:
         assert 0.5 * brute < joins_lower_bound(dist) <= brute + 1e-9
 
 
+def test_the_joins_bound_of_no_piece_is_the_way_from_start_to_end() -> None:
+    assert joins_lower_bound(_euclidean([(0.0, 0.0), (300.0, 400.0)])) == pytest.approx(500.0)
+
+
 @pytest.mark.parametrize("reverse", [False, True])
 def test_the_joins_bound_of_one_piece_is_its_shorter_way_round(reverse: bool) -> None:
     ends = [(0.0, 10.0), (500.0, 10.0)]
