@@ -27,7 +27,11 @@ from gateway.planning.planner import make_plan
 from gateway.planning.scenario import Scenario, load_scenario, parse_scenario
 from gateway.planning.sweep_order import improve, joins_lower_bound, tour_length
 
-# A generous bound for a loaded 2-core machine; the benchmark holds the strict one (1 s).
+# Issue 14's second, as what a generated plan costs its thread in CPU time once the process has loaded
+# the compiled code: the planner runs on the calling thread alone, so that does not grow with whatever
+# else the machine runs (these plans take 0.1 to 0.25 s of it). The wall clock is bounded only against
+# a hang: on a loaded machine it is not the planner's to keep.
+PLAN_CPU_BOUND_S = 1.0
 PLAN_TIME_BOUND_S = 10.0
 # The best route this planner finds on the square (the issue asks 675 km: see the README).
 SQUARE_ROUTE_BOUND_KM = 678.0
@@ -274,17 +278,18 @@ def _scenario(target: Polygon, obstacles: tuple[Polygon, ...], margin: float) ->
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(_concave_areas(), st.integers(0, 2**16))
 def test_generated_concave_areas_are_covered_completely_clear_of_every_margin_and_quickly(
-        area: tuple[Polygon, tuple[Polygon, ...], float], seed: int) -> None:
+        square: tuple[Scenario, Plan], area: tuple[Polygon, tuple[Polygon, ...], float], seed: int) -> None:
+    """``square`` is asked for as the process's first plan (the compiled code loaded once)."""
     target, obstacles, margin = area
     assume(target.is_valid and target.geom_type == "Polygon")
     sc = _scenario(target, obstacles, margin)
     free = free_area(sc.target, sc.obstacles, margin)
     assume(free.area >= 0.3 * sc.target.area and free.geom_type in ("Polygon", "MultiPolygon"))
     assume(not any(o.buffer(margin).contains(Point(1000.0, 1000.0)) for o in obstacles))
-    began = time.perf_counter()
+    began, cpu = time.perf_counter(), time.thread_time()
     plan = make_plan(sc, seed=seed, d_max=500.0)
-    elapsed = time.perf_counter() - began
-    assert elapsed < PLAN_TIME_BOUND_S
+    assert time.thread_time() - cpu < PLAN_CPU_BOUND_S
+    assert time.perf_counter() - began < PLAN_TIME_BOUND_S
     dark = free.difference(_swept(plan, sc.swath_each_side_m))
     assert dark.area <= DARK_SHARE * free.area, (dark.area, sc.target.wkt, [o.wkt for o in sc.obstacles], margin)
     route = LineString([(w.x, w.y) for w in plan.auv_route])
