@@ -21,8 +21,9 @@ the same swept chains could fly (`route_lower_bound_km`) and the lanes'
 share of the route, the share of the free water (target less keep-outs)
 the swept chains cover with the sonar's swath turning at their joints
 (shapely), metres of route inside an obstacle, beacons, USV route length,
-concealment. The no-fix error curve is also timed the reference way, a filter step at a time in numpy (`ErrorPropagator`), on the
-same path: `error_walk_speedup` is that time over the compiled recursion's
+concealment. The no-fix error curve is also timed the reference way, a
+filter step at a time in numpy (`ErrorPropagator`), on the same path:
+`error_walk_speedup` is that time over the compiled recursion's
 (`gateway.nav.error_segments`). The command line's own cost (imports,
 writing plan.json, the exports and the PNG) is timed apart, on the paper
 plan. The first plan of the run is a warm-up (numba loads its compiled
