@@ -18,8 +18,9 @@ module, pytest-gremlins mutates whatever the collected tests import. Here the
 unit of work is "this module against these test files", which is forty lines
 of ``ast`` and a subprocess; the operators are the classic ones (Offutt's
 sufficient set: relational, arithmetic, logical connector, unary, constant).
-Mutations inside log calls, messages (f-strings), docstrings and annotations
-are not generated: they change no behaviour a unit test should pin.
+Mutations inside log calls, messages (f-strings), docstrings, annotations and
+numba's ``cache=`` switches are not generated: they change no behaviour a unit
+test should pin.
 
 Equivalent mutants (no test could kill them: the program behaves the same)
 are excluded by hand in ``EQUIVALENT``, each with its reason; the share is
@@ -116,6 +117,13 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "CHECKPOINT_STEPS one more: a run keeps its covariance every 65 steps instead of 64, and state(i) "
         "runs again from the checkpoint before i; the same recursion from the same state, so the same "
         "numbers (it costs memory and time, which no unit test measures)",
+    ("gateway/nav/error_segments.py", 244, 23, "BinOp: + -> -"):
+        "_mirror from b = a - 1 instead of a + 1: p[a - 1, a] = p[a, a - 1], which the step before had just "
+        "set from p[a - 1, a], and p[a, a] = p[a, a]; the same matrix",
+    ("gateway/nav/error_segments.py", 258, 27, "Constant: 1 -> 2"):
+        "compass_update's upper triangle one row deeper: the entry below the diagonal it also updates is "
+        "overwritten by _mirror from the one above (and at b = 4 it writes one element past the matrix, "
+        "which numba does not check and nothing reads)",
     ("gateway/nav/pass_prediction.py", 148, 18, "Constant: True -> False"):
         "_Fixes is private and never assigned to after construction (nor hashed: it holds arrays), "
         "so frozen=False changes nothing",
@@ -272,7 +280,7 @@ class Mutant:
 
 
 def _skipped_nodes(tree: ast.AST) -> set[int]:
-    """ids of nodes inside annotations, docstrings, f-strings and log calls."""
+    """ids of nodes inside annotations, docstrings, f-strings, log calls and compile-cache switches."""
     skip: set[int] = set()
 
     def mark(node: ast.AST | None) -> None:
@@ -284,6 +292,11 @@ def _skipped_nodes(tree: ast.AST) -> set[int]:
             mark(node.annotation)
         if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
             mark(node.returns)
+            for decorator in node.decorator_list:  # @numba.njit(cache=...): where the machine code is kept
+                if isinstance(decorator, ast.Call):
+                    for keyword in decorator.keywords:
+                        if keyword.arg == "cache":
+                            mark(keyword)
         if isinstance(node, ast.JoinedStr):
             mark(node)
         if isinstance(node, ast.keyword) and node.arg == "slots":

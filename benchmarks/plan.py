@@ -13,7 +13,7 @@ Cases (each planned `repeats` times, the median time reported):
 * `concave_alg1`: a 205 km2 concave target with four obstacles, d_max 1000 m,
   Algorithm 1's beacons (about a hundred) and their USV route, and
   `concave`, the same with the coverage target (planned once: some 150
-  beacons, about five seconds).
+  beacons, about four seconds).
 
 Per case: planning time (wall, and CPU: the planner's own cost however
 many processes share the cores), AUV route length, the least any order of

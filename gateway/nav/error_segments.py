@@ -57,7 +57,7 @@ def radius_of(ppp: FloatArray, bias: FloatArray) -> FloatArray:
 
 @dataclass(frozen=True, slots=True)
 class StepModel:
-    """What the filter's ``F`` and ``Q`` of each step of a nominal path come from (``step_matrix``):
+    """What the filter's ``F`` and ``Q`` of each step of a nominal path come from (``predict_step``):
     the nominal states are known in advance, so a compiled recursion builds them as it goes
     instead of holding two 5x5 matrices a step (100 MB for a week-long sweep)."""
 
@@ -161,9 +161,6 @@ def _run(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: FloatArr
     bias = np.empty((steps + 1, 2))
     radius = np.empty(steps + 1)
     p = p0.copy()
-    f = np.empty((_N, _N))
-    q = np.empty((_N, _N))
-    fp = np.empty((_N, _N))
     ph = np.empty(_N)
     p_out[0] = p
     bias[0, 0], bias[0, 1] = bias_x, bias_y
@@ -171,8 +168,7 @@ def _run(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: FloatArr
     done = steps
     for i in range(steps):
         k = start + i
-        step_matrix(cos[k], sin[k], distance[k], noise, f, q)
-        predict_step(f, q, p, fp)
+        predict_step(cos[k], sin[k], distance[k], noise, p)
         if use_compass:
             compass_update(p, ph, r_compass)
             heading_var = p[_TH, _TH]
@@ -202,61 +198,66 @@ def _cos_sin(heading: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma: n
 
 
 @numba.njit(cache=True)
-def step_matrix(c: float, sn: float, d: float, noise: FloatArray, f: FloatArray,
-                q: FloatArray) -> None:  # pragma: no cover (compiled)
-    """``F`` and ``Q`` of one step at the nominal state (heading cosine ``c``, sine ``sn``, distance ``d``),
-    into ``f`` and ``q``: ``models.motion_jacobians`` with no scale error, and
-    ``Q = G diag(sigma_d^2, sigma_w^2) G^T`` plus the bias's process noise."""
+def predict_step(c: float, sn: float, d: float, noise: FloatArray, p: FloatArray) -> None:  # pragma: no cover
+    """``p = F p F^T + Q`` in place for one step at the nominal state (heading cosine ``c``, sine ``sn``,
+    distance ``d``): ``models.motion_jacobians`` with no scale error, and ``Q = G diag(sigma_d^2,
+    sigma_w^2) G^T`` plus the bias's process noise.
+
+    ``F`` is the identity but for the position rows' heading and scale columns and the bias's decay,
+    so only those terms are summed; and ``p`` is symmetric, so its upper triangle is computed from
+    its upper triangle and mirrored. That is a quarter of a full product's work, and the only part
+    of a step the planner repeats millions of times a plan (a full product also left ``p``
+    asymmetric in its last bits, which nothing wanted).
+    """
     decay, sd2, so2, bias_q = noise[0], noise[1], noise[2], noise[3]
-    f[:, :] = 0.0
-    for a in range(_N):
-        f[a, a] = 1.0
-    f[_BIAS, _BIAS] = decay
-    f[_X, _TH], f[_Y, _TH] = -d * sn, d * c
-    f[_X, _SCALE], f[_Y, _SCALE] = d * c, d * sn
-    q[:, :] = 0.0
+    xt, yt, xs, ys = -d * sn, d * c, d * c, d * sn  # F's position rows: heading and scale columns
+    # (F p)'s position rows, from p's upper triangle; its heading and scale rows are p's, its bias
+    # row p's times the decay
+    x_x = (p[_X, _X] + xt * p[_X, _TH]) + xs * p[_X, _SCALE]
+    x_y = (p[_X, _Y] + xt * p[_Y, _TH]) + xs * p[_Y, _SCALE]
+    x_th = (p[_X, _TH] + xt * p[_TH, _TH]) + xs * p[_TH, _SCALE]
+    x_bias = (p[_X, _BIAS] + xt * p[_TH, _BIAS]) + xs * p[_BIAS, _SCALE]
+    x_scale = (p[_X, _SCALE] + xt * p[_TH, _SCALE]) + xs * p[_SCALE, _SCALE]
+    y_y = (p[_Y, _Y] + yt * p[_Y, _TH]) + ys * p[_Y, _SCALE]
+    y_th = (p[_Y, _TH] + yt * p[_TH, _TH]) + ys * p[_TH, _SCALE]
+    y_bias = (p[_Y, _BIAS] + yt * p[_TH, _BIAS]) + ys * p[_BIAS, _SCALE]
+    y_scale = (p[_Y, _SCALE] + yt * p[_TH, _SCALE]) + ys * p[_SCALE, _SCALE]
     # G's columns: the distance noise along the heading, the turn noise across it (and on the heading)
-    q[_X, _X] = sd2 * c * c + so2 * d * d * sn * sn
-    q[_Y, _Y] = sd2 * sn * sn + so2 * d * d * c * c
-    q[_X, _Y] = q[_Y, _X] = (sd2 - so2 * d * d) * c * sn
-    q[_X, _TH] = q[_TH, _X] = -so2 * d * sn
-    q[_Y, _TH] = q[_TH, _Y] = so2 * d * c
-    q[_TH, _TH] = so2
-    q[_BIAS, _BIAS] = bias_q
+    turn = so2 * d * d
+    p[_X, _X] = ((sd2 * c * c + turn * sn * sn + x_x) + x_th * xt) + x_scale * xs
+    p[_X, _Y] = (((sd2 - turn) * c * sn + x_y) + x_th * yt) + x_scale * ys
+    p[_Y, _Y] = ((sd2 * sn * sn + turn * c * c + y_y) + y_th * yt) + y_scale * ys
+    p[_X, _TH] = -so2 * d * sn + x_th
+    p[_Y, _TH] = so2 * d * c + y_th
+    p[_X, _BIAS], p[_Y, _BIAS] = x_bias * decay, y_bias * decay
+    p[_X, _SCALE], p[_Y, _SCALE] = x_scale, y_scale
+    p[_TH, _TH] += so2
+    p[_TH, _BIAS] *= decay
+    p[_BIAS, _BIAS] = bias_q + (decay * p[_BIAS, _BIAS]) * decay
+    p[_BIAS, _SCALE] *= decay
+    _mirror(p)
 
 
-@numba.njit(cache=True)
-def predict_step(f: FloatArray, q: FloatArray, p: FloatArray, fp: FloatArray) -> None:  # pragma: no cover
-    """``p = f p f^T + q`` in place (``fp`` a 5x5 scratch) for ``f`` of ``step_matrix``'s form: the
-    identity but for the position rows' heading and scale columns and the bias's decay. Only
-    those terms are summed, in the order a full product sums them (a zero term adds nothing,
-    a unit one is exact), so the result is a full product's to the bit at a fifth of its work."""
-    xt, xs, yt, ys, decay = f[_X, _TH], f[_X, _SCALE], f[_Y, _TH], f[_Y, _SCALE], f[_BIAS, _BIAS]
-    for b in range(_N):
-        fp[_X, b] = (p[_X, b] + xt * p[_TH, b]) + xs * p[_SCALE, b]
-        fp[_Y, b] = (p[_Y, b] + yt * p[_TH, b]) + ys * p[_SCALE, b]
-        fp[_TH, b] = p[_TH, b]
-        fp[_BIAS, b] = decay * p[_BIAS, b]
-        fp[_SCALE, b] = p[_SCALE, b]
+@numba.njit(cache=True, inline="always")
+def _mirror(p: FloatArray) -> None:  # pragma: no cover (compiled)
     for a in range(_N):
-        p[a, _X] = ((q[a, _X] + fp[a, _X]) + fp[a, _TH] * xt) + fp[a, _SCALE] * xs
-        p[a, _Y] = ((q[a, _Y] + fp[a, _Y]) + fp[a, _TH] * yt) + fp[a, _SCALE] * ys
-        p[a, _TH] = q[a, _TH] + fp[a, _TH]
-        p[a, _BIAS] = q[a, _BIAS] + fp[a, _BIAS] * decay
-        p[a, _SCALE] = q[a, _SCALE] + fp[a, _SCALE]
+        for b in range(a + 1, _N):
+            p[b, a] = p[a, b]
 
 
 @numba.njit(cache=True)
 def compass_update(p: FloatArray, ph: FloatArray, r_compass: float) -> float:  # pragma: no cover (compiled)
-    """The compass's scalar update of ``p`` in place (``h = e_theta + e_bias``); leaves ``P h`` (before
-    the update) in ``ph`` and returns the innovation variance, from which the caller has the gain."""
+    """The compass's scalar update of ``p`` (symmetric) in place (``h = e_theta + e_bias``); leaves
+    ``P h`` (before the update) in ``ph`` and returns the innovation variance, from which the
+    caller has the gain. The upper triangle is updated and mirrored."""
     for a in range(_N):
         ph[a] = p[a, _TH] + p[a, _BIAS]
     s = ph[_TH] + ph[_BIAS] + r_compass
     for b in range(_N):
         gain = ph[b] / s
-        for a in range(_N):
+        for a in range(b + 1):
             p[a, b] -= ph[a] * gain
+    _mirror(p)
     return float(s)
 
 

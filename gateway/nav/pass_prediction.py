@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gateway.nav import models
-from gateway.nav.error_segments import StepModel, compass_update, predict_step, step_matrix
+from gateway.nav.error_segments import StepModel, compass_update, predict_step
 from gateway.nav.filter import FilterParams
 from gateway.nav.fusion import PASS_GAP_S
 from gateway.nav.models import FloatArray
@@ -254,19 +254,19 @@ def _heard_fixes(path: NominalPath, params: FilterParams, beacons: BeaconField, 
 def _fix_model(x: float, y: float, theta: float, bx: float, by: float, dz: float, usbl: FloatArray, scale: float,
                max_elevation: float, h: FloatArray, r: FloatArray) -> int:  # pragma: no cover (compiled)
     """A fix at the nominal pose ``(x, y, theta)`` hearing the beacon at ``(bx, by)``: the Jacobian of
-    ``[slant, azimuth]`` into ``h`` (its position and heading columns), eq. 9's noise times ``scale``
+    ``[slant, azimuth]`` into ``h`` (its position columns, and the azimuth's heading one: the slant
+    does not depend on the heading), eq. 9's noise times ``scale``
     into ``r`` (``usbl_kernel.polar_noise``); returns the rows to fuse, 1 where the beacon is too steep
     for its azimuth (``models.bearing_usable``)."""
     dx, dy = bx - x, by - y
     horiz2 = max(dx * dx + dy * dy, 1e-6)
     s = math.sqrt(horiz2 + dz * dz)
-    polar_noise(s, math.atan2(dy, dx) - theta, dz, usbl, r)
+    horiz = polar_noise(s, math.atan2(dy, dx) - theta, dz, usbl, r)  # models.horizontal_range of the slant
     for c in range(2):
         for d in range(2):
             r[c, d] *= scale
     h[0, _X], h[0, _Y] = -dx / s, -dy / s
     h[1, _X], h[1, _Y], h[1, _TH] = dy / horiz2, -dx / horiz2, -1.0
-    horiz = math.sqrt(max(s * s - dz * dz, 1e-6))  # models.horizontal_range of the slant
     return 2 if math.atan2(abs(dz), horiz) <= max_elevation else 1
 
 
@@ -301,12 +301,9 @@ def _recursion(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: Fl
     early_p = np.zeros((pairs, _N, 2))
     p = p0.copy()
     m = np.eye(_N)
-    f = np.zeros((_N, _N))
-    q = np.zeros((_N, _N))
-    fp = np.zeros((_N, _N))
     ph = np.zeros(_N)
-    work = np.zeros((3, _N, 2))
-    h = np.zeros((2, _N))  # its bias and scale columns stay zero
+    work = np.zeros((2, _N, 2))
+    h = np.zeros((2, _N))  # its bias and scale columns, and the slant's heading term, stay zero
     r = np.zeros((2, 2))
     in_flight = False
     started = next_fix = next_step = next_event = 0
@@ -332,11 +329,10 @@ def _recursion(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: Fl
             next_event += 1
         if k == n:
             break
-        step_matrix(cos[k], sin[k], distance[k], noise, f, q)
-        predict_step(f, q, p, fp)
+        predict_step(cos[k], sin[k], distance[k], noise, p)
         s = compass_update(p, ph, r_compass)
         if in_flight:  # outside every pair the dynamics are never asked for
-            _carry(f, ph, s, m)
+            _carry(cos[k], sin[k], distance[k], noise[0], ph, s, m)
     for node in range(size - 1, 0, -1):
         _product(tree[2 * node + 1], tree[2 * node], tree[node])
     cross = np.zeros((pairs, 2, 2))
@@ -382,21 +378,24 @@ def _apply(a: FloatArray, v: FloatArray) -> None:  # pragma: no cover (compiled)
 
 
 @numba.njit(cache=True)
-def _carry(f: FloatArray, ph: FloatArray, s: float, m: FloatArray) -> None:  # pragma: no cover (compiled)
+def _carry(c: float, sn: float, d: float, decay: float, ph: FloatArray, s: float,
+           m: FloatArray) -> None:  # pragma: no cover (compiled)
     """``m = A m`` in place, for one step's error dynamics ``A = F - g (e_theta + e_bias)^T F`` with the
-    compass gain ``g = ph / s`` and ``F`` of ``step_matrix``'s form.
+    compass gain ``g = ph / s`` and ``F`` of ``error_segments.predict_step``'s step (heading cosine
+    ``c``, sine ``sn``, distance ``d``, the bias's ``decay``): the identity but for the position rows'
+    heading and scale columns, ``-d sn``, ``d c`` and ``d c``, ``d sn``, and the decay.
 
     ``(e_theta + e_bias)^T F`` is ``[0, 0, 1, decay, 0]``, so each row of ``A`` has at most four
     terms besides zeros; they are summed in the order a full product sums them (a zero term
     adds nothing, a unit one is exact), so ``m`` is a full product's to the bit.
     """
-    xs, ys, decay = f[_X, _SCALE], f[_Y, _SCALE], f[_BIAS, _BIAS]
+    xt, yt, xs, ys = -d * sn, d * c, d * c, d * sn
     # A's heading and bias columns, row by row
-    th_x, bias_x = f[_X, _TH] - ph[_X] / s, f[_X, _BIAS] - ph[_X] / s * decay
-    th_y, bias_y = f[_Y, _TH] - ph[_Y] / s, f[_Y, _BIAS] - ph[_Y] / s * decay
-    th_th, bias_th = f[_TH, _TH] - ph[_TH] / s, f[_TH, _BIAS] - ph[_TH] / s * decay
-    th_b, bias_b = f[_BIAS, _TH] - ph[_BIAS] / s, f[_BIAS, _BIAS] - ph[_BIAS] / s * decay
-    th_s, bias_s = f[_SCALE, _TH] - ph[_SCALE] / s, f[_SCALE, _BIAS] - ph[_SCALE] / s * decay
+    th_x, bias_x = xt - ph[_X] / s, 0.0 - ph[_X] / s * decay
+    th_y, bias_y = yt - ph[_Y] / s, 0.0 - ph[_Y] / s * decay
+    th_th, bias_th = 1.0 - ph[_TH] / s, 0.0 - ph[_TH] / s * decay
+    th_b, bias_b = 0.0 - ph[_BIAS] / s, decay - ph[_BIAS] / s * decay
+    th_s, bias_s = 0.0 - ph[_SCALE] / s, 0.0 - ph[_SCALE] / s * decay
     for j in range(_N):
         m_x, m_y, m_th, m_bias, m_scale = m[_X, j], m[_Y, j], m[_TH, j], m[_BIAS, j], m[_SCALE, j]
         m[_X, j] = ((m_x + th_x * m_th) + bias_x * m_bias) + xs * m_scale
@@ -409,50 +408,44 @@ def _carry(f: FloatArray, ph: FloatArray, s: float, m: FloatArray) -> None:  # p
 @numba.njit(cache=True)
 def _fuse(p: FloatArray, m: FloatArray, h: FloatArray, r: FloatArray, dim: int,
           work: FloatArray) -> None:  # pragma: no cover (compiled)
-    """One fix's Kalman update of ``p`` (5x5) and of the carried dynamics ``m``, in place:
-    ``K = P H^T S^-1``, ``P -= K H P`` (symmetrised), ``m -= K H m``; ``dim`` rows of ``h`` and ``r``;
-    ``work`` a (3, 5, 2) scratch (allocated per fix it cost 6 % of the recursion).
+    """One fix's Kalman update of ``p`` (5x5, symmetric) and of the carried dynamics ``m``, in place:
+    ``K = P H^T S^-1``, ``P -= K H P`` (its upper triangle, mirrored), ``m -= K H m``; ``dim`` rows
+    of ``h`` and ``r``; ``work`` a (2, 5, 2) scratch (allocated per fix it cost 6 % of the recursion).
 
-    A fix sees the position and the heading: ``h``'s bias and scale columns are zero, and the
-    products skip them (adding a zero term changes no sum)."""
-    ph, gain, hm = work[0], work[1], work[2]  # hm transposed: hm[j, c] = (H m)[c, j]
+    A fix sees the position and the heading: ``h``'s bias and scale columns are zero, and so is
+    the slant range's heading term (``_fix_model``), and the products skip them. This runs at
+    nearly every step of a plan's trial (470 000 times in the concave benchmark), so ``h``'s
+    entries and each column of ``m`` are read once into locals."""
+    ph, gain = work[0], work[1]  # P H^T and K
+    hx0, hy0 = h[0, _X], h[0, _Y]
+    hx1, hy1, ht1 = h[1, _X], h[1, _Y], h[1, _TH]
     for i in range(_N):
-        for c in range(dim):
-            ph[i, c] = (p[i, _X] * h[c, _X] + p[i, _Y] * h[c, _Y]) + p[i, _TH] * h[c, _TH]
-
-    def innovation(c: int, d: int) -> float:
-        return float(((r[c, d] + h[c, _X] * ph[_X, d]) + h[c, _Y] * ph[_Y, d]) + h[c, _TH] * ph[_TH, d])
-
-    if dim == 2:  # the sums over the two rows written out (most fixes have both)
-        s00, s01, s10, s11 = innovation(0, 0), innovation(0, 1), innovation(1, 0), innovation(1, 1)
-        det = s00 * s11 - s01 * s10
-        i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+        ph[i, 0] = p[i, _X] * hx0 + p[i, _Y] * hy0
+        ph[i, 1] = (p[i, _X] * hx1 + p[i, _Y] * hy1) + p[i, _TH] * ht1
+    s00 = (r[0, 0] + hx0 * ph[_X, 0]) + hy0 * ph[_Y, 0]
+    if dim == 2:
+        s01 = (r[0, 1] + hx0 * ph[_X, 1]) + hy0 * ph[_Y, 1]
+        s10 = ((r[1, 0] + hx1 * ph[_X, 0]) + hy1 * ph[_Y, 0]) + ht1 * ph[_TH, 0]
+        s11 = ((r[1, 1] + hx1 * ph[_X, 1]) + hy1 * ph[_Y, 1]) + ht1 * ph[_TH, 1]
+        inverse = 1.0 / (s00 * s11 - s01 * s10)
+        i00, i01, i10, i11 = s11 * inverse, -s01 * inverse, -s10 * inverse, s00 * inverse
         for i in range(_N):
             gain[i, 0] = ph[i, 0] * i00 + ph[i, 1] * i10
             gain[i, 1] = ph[i, 0] * i01 + ph[i, 1] * i11
+    else:  # range alone: the second row's terms vanish
         for i in range(_N):
-            for j in range(_N):
-                p[i, j] -= gain[i, 0] * ph[j, 0] + gain[i, 1] * ph[j, 1]
-    else:
-        i00 = 1.0 / innovation(0, 0)
-        for i in range(_N):
-            gain[i, 0] = ph[i, 0] * i00
-        for i in range(_N):
-            for j in range(_N):
-                p[i, j] -= gain[i, 0] * ph[j, 0]
+            gain[i, 0], gain[i, 1] = ph[i, 0] / s00, 0.0
     for i in range(_N):
-        for j in range(i + 1, _N):
-            mean = 0.5 * (p[i, j] + p[j, i])
-            p[i, j] = p[j, i] = mean
-    for c in range(dim):
-        for j in range(_N):
-            hm[j, c] = (h[c, _X] * m[_X, j] + h[c, _Y] * m[_Y, j]) + h[c, _TH] * m[_TH, j]
-    for i in range(_N):
-        for j in range(_N):
-            if dim == 2:
-                m[i, j] -= gain[i, 0] * hm[j, 0] + gain[i, 1] * hm[j, 1]
-            else:
-                m[i, j] -= gain[i, 0] * hm[j, 0]
+        g0, g1 = gain[i, 0], gain[i, 1]
+        for j in range(i, _N):
+            p[i, j] -= g0 * ph[j, 0] + g1 * ph[j, 1]
+            p[j, i] = p[i, j]
+    for j in range(_N):
+        m_x, m_y, m_th = m[_X, j], m[_Y, j], m[_TH, j]
+        hm0 = hx0 * m_x + hy0 * m_y
+        hm1 = (hx1 * m_x + hy1 * m_y) + ht1 * m_th
+        for i in range(_N):
+            m[i, j] -= gain[i, 0] * hm0 + gain[i, 1] * hm1
 
 
 @numba.njit(cache=True)

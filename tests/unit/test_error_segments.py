@@ -85,8 +85,11 @@ def test_compiled_run_from_a_fix_with_cross_correlations() -> None:
     fast = SegmentPredictor(params, path.theta, path.u)
     steps = len(path.u) - 1500
     seg = fast.segment(ErrorState(fixed, bias, 0), 1500, steps)
-    radius, _ = _stepped(params, fixed, path, 1500, steps, bias)
+    radius, p_end = _stepped(params, fixed, path, 1500, steps, bias)
     assert seg.radius == pytest.approx(radius, rel=1e-8)
+    assert seg.last == pytest.approx(p_end, rel=1e-7, abs=1e-12)
+    # the upper triangle is computed and mirrored: symmetric to the bit, as the reference is only nearly
+    assert np.array_equal(seg.last, seg.last.T) and np.array_equal(seg.state(steps // 2).p, seg.state(steps // 2).p.T)
 
 
 def test_compiled_run_without_compass_equals_the_recursion() -> None:

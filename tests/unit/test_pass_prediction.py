@@ -183,6 +183,7 @@ def test_fixes_along_two_lanes_match_a_stepped_reference() -> None:
     scale = np.max(np.abs(ref_position))
     assert np.allclose(out.position[::-1], ref_position, rtol=1e-6, atol=1e-9 * scale)
     assert np.allclose(out.cross, ref_cross, rtol=1e-6, atol=1e-9 * scale)
+    assert np.array_equal(out.position, out.position.transpose(0, 2, 1))  # upper triangles, mirrored
     # and the fixes matter: the same predictor without beacons drifts far more
     free = PassPredictor(path, params, P0, [n], []).covariances()
     assert free.position[0][1, 1] > 4.0 * out.position[0][1, 1]
