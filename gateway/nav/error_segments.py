@@ -205,9 +205,8 @@ def predict_step(c: float, sn: float, d: float, noise: FloatArray, p: FloatArray
 
     ``F`` is the identity but for the position rows' heading and scale columns and the bias's decay,
     so only those terms are summed; and ``p`` is symmetric, so its upper triangle is computed from
-    its upper triangle and mirrored. That is a quarter of a full product's work, and the only part
-    of a step the planner repeats millions of times a plan (a full product also left ``p``
-    asymmetric in its last bits, which nothing wanted).
+    its upper triangle and mirrored: a small part of a full product's work, for a step the planner
+    takes millions of times a plan (a full product also left ``p`` asymmetric in its last bits).
     """
     decay, sd2, so2, bias_q = noise[0], noise[1], noise[2], noise[3]
     xt, yt, xs, ys = -d * sn, d * c, d * c, d * sn  # F's position rows: heading and scale columns
@@ -240,6 +239,7 @@ def predict_step(c: float, sn: float, d: float, noise: FloatArray, p: FloatArray
 
 @numba.njit(cache=True, inline="always")
 def _mirror(p: FloatArray) -> None:  # pragma: no cover (compiled)
+    """``p``'s upper triangle copied below its diagonal."""
     for a in range(_N):
         for b in range(a + 1, _N):
             p[b, a] = p[a, b]
