@@ -124,6 +124,9 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "compass_update's upper triangle one row deeper: the entry below the diagonal it also updates is "
         "overwritten by _mirror from the one above (and at b = 4 it writes one element past the matrix, "
         "which numba does not check and nothing reads)",
+    ("gateway/nav/pass_prediction.py", 424, 55, "BinOp: * -> /"):
+        "_fuse's azimuth row times its heading term, which _fix_model always sets to -1: times -1 and "
+        "over -1 are the same number to the bit",
     ("gateway/nav/pass_prediction.py", 148, 18, "Constant: True -> False"):
         "_Fixes is private and never assigned to after construction (nor hashed: it holds arrays), "
         "so frozen=False changes nothing",
