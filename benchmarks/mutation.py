@@ -113,18 +113,18 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/nav/fusion.py", 621, 16, "BinOp: - -> +"):
         "dead branch: k is None only if no step of the compass run is in the history, but the run's last "
         "step is the one just closed, appended to the history before _after_compass runs",
-    ("gateway/nav/error_segments.py", 114, 19, "Constant: 64 -> 65"):
+    ("gateway/nav/error_segments.py", 115, 19, "Constant: 64 -> 65"):
         "CHECKPOINT_STEPS one more: a run keeps its covariance every 65 steps instead of 64, and state(i) "
         "runs again from the checkpoint before i; the same recursion from the same state, so the same "
         "numbers (it costs memory and time, which no unit test measures)",
-    ("gateway/nav/error_segments.py", 244, 23, "BinOp: + -> -"):
+    ("gateway/nav/error_segments.py", 247, 23, "BinOp: + -> -"):
         "_mirror from b = a - 1 instead of a + 1: p[a - 1, a] = p[a, a - 1], which the step before had just "
         "set from p[a - 1, a], and p[a, a] = p[a, a]; the same matrix",
-    ("gateway/nav/error_segments.py", 258, 27, "Constant: 1 -> 2"):
+    ("gateway/nav/error_segments.py", 261, 27, "Constant: 1 -> 2"):
         "compass_update's upper triangle one row deeper: the entry below the diagonal it also updates is "
         "overwritten by _mirror from the one above (and at b = 4 it writes one element past the matrix, "
         "which numba does not check and nothing reads)",
-    ("gateway/nav/pass_prediction.py", 424, 55, "BinOp: * -> /"):
+    ("gateway/nav/pass_prediction.py", 447, 55, "BinOp: * -> /"):
         "_fuse's azimuth row times its heading term, which _fix_model always sets to -1: times -1 and "
         "over -1 are the same number to the bit",
     ("gateway/nav/pass_prediction.py", 148, 18, "Constant: True -> False"):

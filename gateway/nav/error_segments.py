@@ -33,6 +33,7 @@ import numpy as np
 from gateway.nav import models
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
+from gateway.nav.usbl_kernel import polar_noise
 
 # Radius containing 95 % of a 2-D Gaussian, in units of its largest sigma
 # (sqrt of the chi-square 95 % quantile with 2 degrees of freedom).
@@ -71,7 +72,7 @@ class StepModel:
     @staticmethod
     def of(params: FilterParams, theta: FloatArray, u: FloatArray) -> StepModel:
         heading = np.ascontiguousarray(theta[:-1] + u[:, 1])
-        return StepModel(*_cos_sin(heading), np.ascontiguousarray(u[:, 0], dtype=np.float64),
+        return StepModel(*cos_sin(heading), np.ascontiguousarray(u[:, 0], dtype=np.float64),
                          np.array([params.bias_decay, params.sigma_d**2, params.sigma_omega**2,
                                    params.bias_process_var]))
 
@@ -119,12 +120,14 @@ class SegmentPredictor:
 
     ``use_compass=False`` leaves the compass out: the heading error then grows
     as a random walk, and the eq. 4 bias uses ``i sigma_w^2`` for the
-    heading variance ``i`` steps after the last fix.
+    heading variance ``i`` steps after the last fix. ``model`` is the path's ``StepModel``
+    when the caller has it (a planner walks one path a dozen times).
     """
 
-    def __init__(self, params: FilterParams, theta: FloatArray, u: FloatArray, use_compass: bool = True) -> None:
+    def __init__(self, params: FilterParams, theta: FloatArray, u: FloatArray, use_compass: bool = True,
+                 model: StepModel | None = None) -> None:
         self.n = len(u)
-        self._steps = StepModel.of(params, theta, u)
+        self._steps = StepModel.of(params, theta, u) if model is None else model
         self._r_compass = params.sigma_compass**2
         self._sigma_omega2 = params.sigma_omega**2
         self._use_compass = use_compass
@@ -188,7 +191,7 @@ def _run(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: FloatArr
 
 
 @numba.njit(cache=True)
-def _cos_sin(heading: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
+def cos_sin(heading: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
     """The cosine and sine of each heading, by the compiled code's own ``math.cos`` (numpy's may differ
     in the last bit: the recursions stay what they were when they took them step by step)."""
     c, s = np.empty_like(heading), np.empty_like(heading)
@@ -259,6 +262,47 @@ def compass_update(p: FloatArray, ph: FloatArray, r_compass: float) -> float:  #
             p[a, b] -= ph[a] * gain
     _mirror(p)
     return float(s)
+
+
+def fix_reset(p: FloatArray, slant: float, dz: float, d_max: float, params: FilterParams) -> FloatArray:
+    """What a beacon pass at ``slant`` range leaves of ``p``: ``prediction.after_fix`` of
+    ``fix_covariance`` and ``pass_heading_variance`` (the numpy reference), compiled. Algorithm 1
+    takes one at every beacon it places, and the reference's small numpy calls were a quarter
+    of its walk."""
+    chord = max(2.0 * models.horizontal_reach(d_max, dz), 2.0)
+    return _fix_reset(np.ascontiguousarray(p, dtype=np.float64), float(slant), float(dz), chord,
+                      params.usbl.vector())
+
+
+@numba.njit(cache=True)
+def _fix_reset(p: FloatArray, slant: float, dz: float, chord: float,
+               usbl: FloatArray) -> FloatArray:  # pragma: no cover (compiled)
+    """``P - P H^T (H P H^T + R)^-1 H P`` with ``H`` the position and heading rows and ``R`` the fix's
+    worst-axis variance on both position axes (``prediction.fix_covariance``: eq. 9 at azimuth 0) and
+    the pass's heading variance; ``H P H^T + R`` factored as ``L D L^T``, so the update is a sum of
+    three symmetric rank-one terms."""
+    r = np.empty((2, 2))
+    horiz = polar_noise(slant, 0.0, dz, usbl, r)
+    var = max(r[0, 0], r[1, 1] * horiz * horiz)
+    heading_var = 2.0 * var / (chord * chord)
+    s00, s10, s20 = p[_X, _X] + var, p[_Y, _X], p[_TH, _X]
+    s11, s21, s22 = p[_Y, _Y] + var, p[_TH, _Y], p[_TH, _TH] + heading_var
+    d0 = s00
+    l10, l20 = s10 / d0, s20 / d0
+    d1 = s11 - l10 * s10
+    l21 = (s21 - l20 * s10) / d1
+    d2 = s22 - l20 * s20 - l21 * (s21 - l20 * s10)
+    w = np.empty((3, _N))  # L^-1 H P
+    for j in range(_N):
+        w[0, j] = p[_X, j]
+        w[1, j] = p[_Y, j] - l10 * w[0, j]
+        w[2, j] = p[_TH, j] - l20 * w[0, j] - l21 * w[1, j]
+    out = np.empty((_N, _N))
+    for i in range(_N):
+        for j in range(i, _N):
+            out[i, j] = p[i, j] - (w[0, i] * w[0, j] / d0 + w[1, i] * w[1, j] / d1 + w[2, i] * w[2, j] / d2)
+    _mirror(out)
+    return out
 
 
 @numba.njit(cache=True)

@@ -19,12 +19,12 @@ import numpy as np
 import numpy.typing as npt
 
 from gateway.nav import models
-from gateway.nav.error_segments import StepModel, compass_update, predict_step
+from gateway.nav.error_segments import StepModel, compass_update, cos_sin, predict_step
 from gateway.nav.filter import FilterParams
 from gateway.nav.fusion import PASS_GAP_S
 from gateway.nav.models import FloatArray
 from gateway.nav.prediction import NominalPath
-from gateway.nav.usbl_kernel import polar_noise
+from gateway.nav.usbl_kernel import polar_noise_cs
 
 IntArray = npt.NDArray[np.int64]
 _X, _Y, _TH, _BIAS, _SCALE, _N = models.X, models.Y, models.THETA, models.BIAS, models.SCALE, models.STATE_DIM
@@ -181,7 +181,7 @@ class PassPredictor:
     CACHED = 16  # a plan's unrouted trials (planner: 1 + TARGET_TRIALS + OTHER_DRAWS = 15) and the no-fix case
 
     def __init__(self, path: NominalPath, params: FilterParams, p0: FloatArray, steps: npt.ArrayLike,
-                 pairs: npt.ArrayLike) -> None:
+                 pairs: npt.ArrayLike, model: StepModel | None = None) -> None:
         steps = np.asarray(steps, dtype=np.int64).reshape(-1)
         pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
         n = len(path.u)
@@ -191,9 +191,9 @@ class PassPredictor:
             raise ValueError(f"steps and pairs must lie on the path, in [0, {n}]")
         self.path, self.params = path, params
         self._p0 = np.ascontiguousarray(p0, dtype=np.float64)
-        self._model = StepModel.of(params, path.theta, path.u)
+        self._model = StepModel.of(params, path.theta, path.u) if model is None else model
         self._xy = np.ascontiguousarray(path.xy, dtype=np.float64)
-        self._theta = np.ascontiguousarray(path.theta, dtype=np.float64)
+        self._cos_theta, self._sin_theta = cos_sin(np.ascontiguousarray(path.theta, dtype=np.float64))
         self._usbl = params.usbl.vector()
         self._step_order = np.argsort(steps, kind="stable")
         self._steps = steps[self._step_order]
@@ -226,9 +226,10 @@ class PassPredictor:
     def _compute(self, fixes: _Fixes, beacons: BeaconField) -> PassCovariances:
         m, params = self._model, self.params
         position, cross = _recursion(m.cos, m.sin, m.distance, m.noise, params.sigma_compass**2, self._p0,
-                                     self._xy, self._theta, fixes.step, fixes.beacon, fixes.scale,
-                                     np.ascontiguousarray(beacons.xy, dtype=np.float64).reshape(-1, 2),
-                                     float(beacons.dz), self._usbl, params.max_bearing_elevation_rad,
+                                     self._xy, self._cos_theta, self._sin_theta, fixes.step, fixes.beacon,
+                                     fixes.scale, np.ascontiguousarray(beacons.xy, dtype=np.float64).reshape(-1, 2),
+                                     float(beacons.dz), self._usbl,
+                                     _steep_below(float(beacons.dz), params.max_bearing_elevation_rad),
                                      self._steps, self._event_step, self._early_event, self._late_event,
                                      self._in_flight_after)
         out_position = np.empty_like(position)
@@ -251,29 +252,51 @@ def _heard_fixes(path: NominalPath, params: FilterParams, beacons: BeaconField, 
 
 
 @numba.njit(cache=True, inline="always")
-def _fix_model(x: float, y: float, theta: float, bx: float, by: float, dz: float, usbl: FloatArray, scale: float,
-               max_elevation: float, h: FloatArray, r: FloatArray) -> int:  # pragma: no cover (compiled)
-    """A fix at the nominal pose ``(x, y, theta)`` hearing the beacon at ``(bx, by)``: the Jacobian of
-    ``[slant, azimuth]`` into ``h`` (its position columns, and the azimuth's heading one: the slant
-    does not depend on the heading), eq. 9's noise times ``scale``
-    into ``r`` (``usbl_kernel.polar_noise``); returns the rows to fuse, 1 where the beacon is too steep
-    for its azimuth (``models.bearing_usable``)."""
+def _fix_model(x: float, y: float, cos_theta: float, sin_theta: float, bx: float, by: float, dz: float,
+               usbl: FloatArray, scale: float, steep_below: float, h: FloatArray,
+               r: FloatArray) -> int:  # pragma: no cover (compiled)
+    """A fix at the nominal pose ``(x, y)``, heading cosine and sine ``cos_theta``, ``sin_theta``, hearing
+    the beacon at ``(bx, by)``: the Jacobian of ``[slant, azimuth]`` into ``h`` (its position columns,
+    and the azimuth's heading one: the slant does not depend on the heading), eq. 9's noise times
+    ``scale`` into ``r`` (``usbl_kernel.polar_noise``); returns the rows to fuse, 1 where the beacon is
+    too steep for its azimuth: nearer in horizontal range than ``steep_below`` (``_steep_below``).
+
+    The azimuth's cosine and sine come from the line of sight and the heading's by the angle
+    difference identities: this runs at nearly every step of a trial, and the angle itself, its
+    cosine and sine, and the elevation's angle were half of a fix's cost."""
     dx, dy = bx - x, by - y
-    horiz2 = max(dx * dx + dy * dy, 1e-6)
+    flat2 = dx * dx + dy * dy
+    horiz2 = max(flat2, 1e-6)
     s = math.sqrt(horiz2 + dz * dz)
-    horiz = polar_noise(s, math.atan2(dy, dx) - theta, dz, usbl, r)  # models.horizontal_range of the slant
+    if flat2 == 0.0:  # straight overhead: atan2's zero direction, as the angle was taken
+        cos_az, sin_az = cos_theta, -sin_theta
+    else:
+        flat = math.sqrt(flat2)
+        cos_az = (dx * cos_theta + dy * sin_theta) / flat
+        sin_az = (dy * cos_theta - dx * sin_theta) / flat
+    horiz = polar_noise_cs(s, cos_az, sin_az, dz, usbl, r)  # models.horizontal_range of the slant
     for c in range(2):
         for d in range(2):
             r[c, d] *= scale
     h[0, _X], h[0, _Y] = -dx / s, -dy / s
     h[1, _X], h[1, _Y], h[1, _TH] = dy / horiz2, -dx / horiz2, -1.0
-    return 2 if math.atan2(abs(dz), horiz) <= max_elevation else 1
+    return 2 if horiz >= steep_below else 1
+
+
+def _steep_below(dz: float, max_elevation: float) -> float:
+    """The horizontal range below which a beacon ``dz`` below is steeper than ``max_elevation`` (in
+    [0, pi/2]) and its azimuth is not fused: ``models.bearing_usable``'s ``atan2(|dz|, horiz) <= max``
+    as ``horiz >= |dz| / tan(max)``."""
+    if dz == 0.0:
+        return 0.0
+    return math.inf if max_elevation <= 0.0 else abs(dz) / math.tan(max_elevation)
 
 
 @numba.njit(cache=True)
 def _recursion(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: FloatArray, r_compass: float,
-               p0: FloatArray, xy: FloatArray, theta: FloatArray, fix_step: IntArray, fix_beacon: IntArray,
-               fix_scale: FloatArray, bxy: FloatArray, dz: float, usbl: FloatArray, max_elevation: float,
+               p0: FloatArray, xy: FloatArray, cos_theta: FloatArray, sin_theta: FloatArray, fix_step: IntArray,
+               fix_beacon: IntArray, fix_scale: FloatArray, bxy: FloatArray, dz: float, usbl: FloatArray,
+               steep_below: float,
                steps: IntArray, event_step: IntArray, early_event: IntArray, late_event: IntArray,
                in_flight_after: IntArray) -> tuple[FloatArray, FloatArray]:  # pragma: no cover (compiled)
     """The recursion of ``PassPredictor.covariances``; ``steps`` sorted; ``event_step`` the sorted steps
@@ -310,8 +333,8 @@ def _recursion(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: Fl
     for k in range(n + 1):
         if next_fix < fix_step.shape[0] and fix_step[next_fix] == k:
             b = fix_beacon[next_fix]
-            dim = _fix_model(xy[k, 0], xy[k, 1], theta[k], bxy[b, 0], bxy[b, 1], dz, usbl, fix_scale[next_fix],
-                             max_elevation, h, r)
+            dim = _fix_model(xy[k, 0], xy[k, 1], cos_theta[k], sin_theta[k], bxy[b, 0], bxy[b, 1], dz, usbl,
+                             fix_scale[next_fix], steep_below, h, r)
             _fuse(p, m, h, r, dim, work)
             next_fix += 1
         while next_step < steps.shape[0] and steps[next_step] == k:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gateway.nav import models
-from gateway.nav.error_segments import CONFIDENCE_95_2D, ErrorState, SegmentPredictor
+from gateway.nav.error_segments import CONFIDENCE_95_2D, ErrorState, SegmentPredictor, StepModel
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 
@@ -181,9 +181,11 @@ def predict_error(path: NominalPath, params: FilterParams, p0: FloatArray,
     return PredictedError(bias=seg.bias, covariance=seg.covariance, radius=seg.radius)
 
 
-def predict_radius(path: NominalPath, params: FilterParams, p0: FloatArray) -> FloatArray:
-    """The error radius alone at every step, without fixes (with compass updates)."""
-    return SegmentPredictor(params, path.theta, path.u).segment(
+def predict_radius(path: NominalPath, params: FilterParams, p0: FloatArray,
+                   model: StepModel | None = None) -> FloatArray:
+    """The error radius alone at every step, without fixes (with compass updates); ``model`` the
+    path's ``StepModel``, when the caller has it."""
+    return SegmentPredictor(params, path.theta, path.u, model=model).segment(
         ErrorState(np.asarray(p0, dtype=np.float64), (0.0, 0.0), 0), 0, len(path.u)).radius
 
 

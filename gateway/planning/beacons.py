@@ -43,16 +43,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from gateway.nav import models
-from gateway.nav.error_segments import ErrorState, Segment, SegmentPredictor, radius_of
+from gateway.nav.error_segments import ErrorState, Segment, SegmentPredictor, StepModel, fix_reset, radius_of
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
-from gateway.nav.prediction import (
-    NominalPath,
-    after_fix,
-    eq4_radius,
-    fix_covariance,
-    pass_heading_variance,
-)
+from gateway.nav.prediction import NominalPath, eq4_radius
 from gateway.planning.bounds import PlanningError
 from gateway.planning.scenario import PREDICTIONS
 
@@ -90,16 +84,18 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
                              rng: np.random.Generator | None = None,
                              allowed: Callable[[float, float], bool] | None = None,
                              max_advance: float = MAX_ADVANCE, max_error: float | None = None,
-                             max_points: int | None = None, prediction: str = "filter") -> ErrorWalk:
+                             max_points: int | None = None, prediction: str = "filter",
+                             model: StepModel | None = None) -> ErrorWalk:
     """The walk; more than ``max_points`` fixes raise ``PlanningError`` as soon as they are due (a
     threshold below what a fix leaves asks for one at every step, and the USV route for as many).
-    ``prediction`` is ``"filter"`` or ``"eq4"`` (the module's docstring); ``"eq4"`` ignores ``max_error``."""
+    ``prediction`` is ``"filter"`` or ``"eq4"`` (the module's docstring); ``"eq4"`` ignores ``max_error``.
+    ``model`` is the path's ``StepModel`` (``SegmentPredictor``'s), when the caller walks it again and again."""
     if prediction not in PREDICTIONS:
         raise ValueError(f"prediction is {prediction!r}, must be one of {', '.join(map(repr, PREDICTIONS))}")
     streams = None if rng is None else _BeaconStreams(int(rng.integers(2**63)))
     if prediction == "eq4":
         return _eq4_walk(path, params, d_max, eta, dz, streams, allowed, max_advance, max_points)
-    fast = SegmentPredictor(params, path.theta, path.u, use_compass)
+    fast = SegmentPredictor(params, path.theta, path.u, use_compass, model)
     v_max = calibration_threshold(d_max, eta, max_error)
     reach = models.horizontal_reach(d_max, dz)
     n = len(path.u)
@@ -129,10 +125,9 @@ def place_calibration_points(path: NominalPath, params: FilterParams, p0: FloatA
                                          max_advance)
         run = next(s for s in reversed(since_fix) if s.start <= j)
         at_j = run.state(j - run.start)
-        reset = fix_covariance(params, math.hypot(offset, dz), dz)
         points.append(CalibrationPoint(j, x, y, float(path.time[j]), float(radius[j]), due, offset))
         _check_count(points, max_points, path, v_max)
-        state = ErrorState(after_fix(at_j.p, reset, pass_heading_variance(reset, d_max, dz)), (0.0, 0.0), 0)
+        state = ErrorState(fix_reset(at_j.p, math.hypot(offset, dz), dz, d_max, params), (0.0, 0.0), 0)
         radius[j] = _radius(state)
         # the next fix is due about as far on as this one was: compute a little more than that
         chunk = max(FIRST_RUN_STEPS // 8, math.ceil(1.25 * (due - last_fix)))

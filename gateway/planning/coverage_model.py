@@ -55,6 +55,7 @@ from scipy.special import ndtr
 from shapely.geometry import Polygon
 
 from gateway.evaluation.coverage import BoolArray, coverage_counts, target_grid
+from gateway.nav.error_segments import StepModel
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 from gateway.nav.pass_prediction import PassCovariances, PassPredictor
@@ -310,9 +311,11 @@ def sample_steps(geom: CoverageGeometry) -> tuple[IntArray, IntArray]:
     return np.concatenate([s_steps[:, 0], s_steps[:, 1], geom.edge_steps, geom.end_steps]), s_steps
 
 
-def pass_predictor(geom: CoverageGeometry, path: NominalPath, params: FilterParams, p0: FloatArray) -> PassPredictor:
-    """The error prediction at the steps and pairs the model reads, for any set of beacons."""
-    return PassPredictor(path, params, p0, *sample_steps(geom))
+def pass_predictor(geom: CoverageGeometry, path: NominalPath, params: FilterParams, p0: FloatArray,
+                   model: StepModel | None = None) -> PassPredictor:
+    """The error prediction at the steps and pairs the model reads, for any set of beacons (``model``:
+    the path's ``StepModel``, when the caller has it)."""
+    return PassPredictor(path, params, p0, *sample_steps(geom), model)
 
 
 def predict_coverage(geom: CoverageGeometry, cov: PassCovariances, delta: float = 0.1) -> CoveragePrediction:

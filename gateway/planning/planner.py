@@ -12,6 +12,7 @@ import numpy as np
 from shapely.geometry import Point
 from shapely.prepared import prep
 
+from gateway.nav.error_segments import StepModel
 from gateway.nav.pass_prediction import BeaconField, first_in_reach
 from gateway.nav.prediction import eq4_radius, predict_radius, sample_path
 from gateway.planning.beacons import CalibrationPoint, ErrorWalk, calibration_threshold, place_calibration_points
@@ -292,7 +293,8 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
     eq4 = scenario.prediction == "eq4"
     cap = None if eq4 else scenario.max_error_m
     target = scenario.coverage_target if use_beacons and not eq4 and scenario.coverage_target > 0.0 else None
-    predictor = pass_predictor(geometry, path, params, scenario.initial_covariance())
+    model = StepModel.of(params, path.theta, path.u)  # once: every walk and recursion of the path steps by it
+    predictor = pass_predictor(geometry, path, params, scenario.initial_covariance(), model)
 
     deadlines: dict[tuple[CalibrationPoint, ...], list[float]] = {}  # the routed trials' (and so the plan's)
 
@@ -315,7 +317,7 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
                 path, params, scenario.initial_covariance(), d_max, scenario.eta, dz,
                 rng=np.random.default_rng([seed, 0] if draw == 0 else [seed, 0, draw]) if irregular else None,
                 allowed=allowed_for(roomy), max_error=threshold, max_points=MAX_BEACONS,
-                prediction=scenario.prediction) if use_beacons else None
+                prediction=scenario.prediction, model=model) if use_beacons else None
         return walks[(threshold, roomy, draw)]
 
     def usv_route_for(calib: tuple[CalibrationPoint, ...]) -> UsvRoute:
@@ -380,7 +382,7 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
 
     keep = max(round(PREDICTION_STORE_EVERY_S / scenario.filter_step_s), 1)
     radius_no_fix = (eq4_radius(path, params.sigma_omega) if eq4
-                     else predict_radius(path, params, scenario.initial_covariance()))
+                     else predict_radius(path, params, scenario.initial_covariance(), model))
     radius = walk.radius if walk is not None else radius_no_fix
     return Plan(
         scenario=scenario.name, origin=(frame.lat0, frame.lon0), seed=seed, d_max_m=d_max,

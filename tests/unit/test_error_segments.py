@@ -11,7 +11,7 @@ from shapely.geometry import Point
 from test_prediction import lawnmower_10km
 
 from gateway.nav import models
-from gateway.nav.error_segments import ErrorState, SegmentPredictor
+from gateway.nav.error_segments import ErrorState, SegmentPredictor, fix_reset
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 from gateway.nav.prediction import (
@@ -90,6 +90,30 @@ def test_compiled_run_from_a_fix_with_cross_correlations() -> None:
     assert seg.last == pytest.approx(p_end, rel=1e-7, abs=1e-12)
     # the upper triangle is computed and mirrored: symmetric to the bit, as the reference is only nearly
     assert np.array_equal(seg.last, seg.last.T) and np.array_equal(seg.state(steps // 2).p, seg.state(steps // 2).p.T)
+
+
+@pytest.mark.parametrize(("slant", "dz", "d_max"), [(150.0, 100.0, 500.0), (2000.0, 10.0, 2000.0),
+                                                   (100.0, 100.0, 300.0), (40.0, -30.0, 100.0)])
+def test_compiled_fix_reset_equals_the_reference(slant: float, dz: float, d_max: float) -> None:
+    """The walk's compiled reset against ``after_fix`` of ``fix_covariance`` and ``pass_heading_variance``,
+    from a covariance with every cross-correlation (a run after an earlier fix): far and near beacons,
+    one straight below, one above."""
+    scenario = load_scenario("paper")
+    params = scenario.filter_params()
+    path = lawnmower_10km()
+    prop = ErrorPropagator(params, scenario.initial_covariance(), path)
+    for k in range(1500):
+        prop.step(k)
+    prop.p = after_fix(prop.p, fix_covariance(params, 150.0, 100.0), 1e-4)
+    for k in range(1500, 2500):
+        prop.step(k)
+    reset = fix_covariance(params, slant, dz)
+    reference = after_fix(prop.p, reset, pass_heading_variance(reset, d_max, dz))
+    compiled = fix_reset(prop.p, slant, dz, d_max, params)
+    assert compiled == pytest.approx(reference, rel=1e-9, abs=1e-15)
+    assert np.array_equal(compiled, compiled.T)
+    # the fix does pull the position to it: the comparison is not of an unchanged covariance
+    assert compiled[0, 0] < 0.9 * prop.p[0, 0] and abs(compiled[2, 4]) > 0.0
 
 
 def test_compiled_run_without_compass_equals_the_recursion() -> None:

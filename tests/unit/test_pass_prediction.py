@@ -198,6 +198,37 @@ def test_a_fix_leaves_the_covariance_symmetric_to_the_bit() -> None:
     assert np.all(out.position[:, 0, 1] == out.position[:, 1, 0])
 
 
+@pytest.mark.parametrize("max_elevation_deg", [0.0, 30.0, 60.0, 90.0])
+@pytest.mark.parametrize("dz", [30.0, -30.0, 0.0])
+def test_a_fix_model_by_the_angle_identities_is_the_one_by_the_angles(max_elevation_deg: float, dz: float) -> None:
+    """``_fix_model`` takes the azimuth's cosine and sine by the angle difference identities and the
+    steepness by a horizontal range: against the angle itself (``atan2``, ``usbl_kernel.polar_noise``)
+    and ``models.bearing_usable``, all round a pose, near and far, straight overhead, at every
+    permitted elevation limit."""
+    from gateway.nav.usbl_kernel import polar_noise
+
+    params = FilterParams()
+    usbl, max_elevation = params.usbl.vector(), math.radians(max_elevation_deg)
+    steep = pass_prediction._steep_below(dz, max_elevation)
+    theta = math.radians(-118.0)
+    dims = set()
+    for bx, by in [(0.0, 0.0), (3.0, -4.0), (-17.0, 52.0), (400.0, 1.0), (-0.5, -900.0), (30.0, 30.0 * math.sqrt(3))]:
+        h, r = np.zeros((2, models.STATE_DIM)), np.zeros((2, 2))
+        dim = pass_prediction._fix_model.py_func(10.0, 20.0, math.cos(theta), math.sin(theta), 10.0 + bx, 20.0 + by,
+                                                 dz, usbl, 1.5, steep, h, r)
+        slant = math.sqrt(max(bx * bx + by * by, 1e-6) + dz * dz)
+        expected = np.zeros((2, 2))
+        polar_noise(slant, math.atan2(by, bx) - theta, dz, usbl, expected)
+        assert r == pytest.approx(1.5 * expected, rel=1e-12, abs=1e-15)
+        usable = bool(models.bearing_usable(slant, dz, max_elevation))
+        if not math.isclose(math.atan2(abs(dz), math.hypot(bx, by)), max_elevation, rel_tol=1e-9):  # not on the edge
+            assert dim == (2 if usable else 1)
+        dims.add(dim)
+        assert h[0, :2] == pytest.approx([-bx / slant, -by / slant], rel=1e-12)
+    if dz != 0.0 and 0.0 < max_elevation_deg < 90.0:
+        assert dims == {1, 2}  # the cases reach both sides of the limit
+
+
 def test_the_compiled_kernels_agree_with_themselves_run_as_python(monkeypatch: pytest.MonkeyPatch) -> None:
     """numba does not check indices: a loop that reads one element past an array's end reads whatever
     memory follows (and may take it for a fix or a pair's step). Run as Python, where numpy checks every
