@@ -117,10 +117,10 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "CHECKPOINT_STEPS one more: a run keeps its covariance every 65 steps instead of 64, and state(i) "
         "runs again from the checkpoint before i; the same recursion from the same state, so the same "
         "numbers (it costs memory and time, which no unit test measures)",
-    ("gateway/nav/error_segments.py", 247, 23, "BinOp: + -> -"):
+    ("gateway/nav/error_segments.py", 254, 23, "BinOp: + -> -"):
         "_mirror from b = a - 1 instead of a + 1: p[a - 1, a] = p[a, a - 1], which the step before had just "
         "set from p[a - 1, a], and p[a, a] = p[a, a]; the same matrix",
-    ("gateway/nav/error_segments.py", 261, 27, "Constant: 1 -> 2"):
+    ("gateway/nav/error_segments.py", 268, 27, "Constant: 1 -> 2"):
         "compass_update's upper triangle one row deeper: the entry below the diagonal it also updates is "
         "overwritten by _mirror from the one above (and at b = 4 it writes one element past the matrix, "
         "which numba does not check and nothing reads)",

@@ -200,6 +200,13 @@ def cos_sin(heading: FloatArray) -> tuple[FloatArray, FloatArray]:  # pragma: no
     return c, s
 
 
+@numba.njit(cache=True, inline="always")
+def position_terms(c: float, sn: float, d: float) -> tuple[float, float, float, float]:  # pragma: no cover
+    """``F``'s position rows' heading and scale terms for a step of distance ``d`` along heading cosine
+    ``c``, sine ``sn``: ``(x, theta)``, ``(y, theta)``, ``(x, scale)``, ``(y, scale)``."""
+    return -d * sn, d * c, d * c, d * sn
+
+
 @numba.njit(cache=True)
 def predict_step(c: float, sn: float, d: float, noise: FloatArray, p: FloatArray) -> None:  # pragma: no cover
     """``p = F p F^T + Q`` in place for one step at the nominal state (heading cosine ``c``, sine ``sn``,
@@ -212,7 +219,7 @@ def predict_step(c: float, sn: float, d: float, noise: FloatArray, p: FloatArray
     takes millions of times a plan (a full product also left ``p`` asymmetric in its last bits).
     """
     decay, sd2, so2, bias_q = noise[0], noise[1], noise[2], noise[3]
-    xt, yt, xs, ys = -d * sn, d * c, d * c, d * sn  # F's position rows: heading and scale columns
+    xt, yt, xs, ys = position_terms(c, sn, d)
     # (F p)'s position rows, from p's upper triangle; its heading and scale rows are p's, its bias
     # row p's times the decay
     x_x = (p[_X, _X] + xt * p[_X, _TH]) + xs * p[_X, _SCALE]

@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gateway.nav import models
-from gateway.nav.error_segments import StepModel, compass_update, cos_sin, predict_step
+from gateway.nav.error_segments import StepModel, compass_update, cos_sin, position_terms, predict_step
 from gateway.nav.filter import FilterParams
 from gateway.nav.fusion import PASS_GAP_S
 from gateway.nav.models import FloatArray
@@ -412,7 +412,7 @@ def _carry(c: float, sn: float, d: float, decay: float, ph: FloatArray, s: float
     terms besides zeros; they are summed in the order a full product sums them (a zero term
     adds nothing, a unit one is exact), so ``m`` is a full product's to the bit.
     """
-    xt, yt, xs, ys = -d * sn, d * c, d * c, d * sn
+    xt, yt, xs, ys = position_terms(c, sn, d)
     # A's heading and bias columns, row by row
     th_x, bias_x = xt - ph[_X] / s, 0.0 - ph[_X] / s * decay
     th_y, bias_y = yt - ph[_Y] / s, 0.0 - ph[_Y] / s * decay
