@@ -315,5 +315,6 @@ def _fix_reset(p: FloatArray, slant: float, dz: float, chord: float,
 @numba.njit(cache=True)
 def _radius(p: FloatArray, bias_x: float, bias_y: float) -> float:  # pragma: no cover (compiled)
     a, b, c = p[0, 0], p[0, 1], p[1, 1]
-    lam = 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)
-    return math.hypot(bias_x, bias_y) + CONFIDENCE_95_2D * math.sqrt(max(lam, 0.0))
+    half = 0.5 * (a - c)
+    lam = 0.5 * (a + c) + math.sqrt(half * half + b * b)
+    return math.sqrt(bias_x * bias_x + bias_y * bias_y) + CONFIDENCE_95_2D * math.sqrt(max(lam, 0.0))
