@@ -17,12 +17,13 @@ in four steps.
    delay, ``max(0, max_k(arrival_k - deadline_k))``, stays within
    ``slack_s`` of the reference's and its length within ``LENGTH_SLACK``
    of the reference's. Where the deadlines leave room the order is well
-   mixed; where they are tight it stays close to the deadline order. Both
-   orders are then built as smoothed routes; if the random one needs more
-   than ``slack_s`` of extra delay on the smoothed route, the deadline
-   order is used instead, so the returned route never costs the AUV more
-   than ``slack_s`` beyond the deadline order's delay (``inf`` when only
-   the random order could be smoothed).
+   mixed; where they are tight it stays close to the deadline order. The
+   random order is then built as a smoothed route, and the deadline order
+   too unless the random one delays the AUV by ``slack_s`` at most; if the
+   random one needs more than ``slack_s`` of extra delay on the smoothed
+   route, the deadline order is used instead, so the returned route never
+   costs the AUV more than ``slack_s`` beyond the deadline order's delay
+   (``inf`` when only the random order could be smoothed).
 3. **Legs.** Consecutive stops are joined by ``shortest_path`` on the
    visibility graph of the obstacles buffered by the leg margin, ``margin``
    grown so that a corner cut keeps ``margin`` and fits the buffer's short
@@ -64,7 +65,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numba
@@ -105,7 +106,9 @@ class UsvRoute:
     segments: tuple[Segment, ...]  # the smoothed route, lines and cubic Beziers end to end
     length_m: float  # length of the points' polyline
     delay_s: float  # AUV start delay this route needs: max(0, max_k(arrival_s[k] - deadline_k))
-    deadline_order_delay_s: float  # the same for the deadline-ordered route with the same decoys
+    # the same for the deadline-ordered route with the same decoys; None where it was not built: the
+    # random order's delay was within the slack of any
+    deadline_order_delay_s: float | None
 
 
 @functools.lru_cache(maxsize=32)
@@ -276,6 +279,34 @@ def _delay(built: _Built, deadlines: Sequence[float]) -> float:
     return max([0.0] + [built.arrival_s[k] - d for k, d in enumerate(deadlines)])
 
 
+def _choose_order(base: list[int], shuffled: list[int], build: Callable[[list[int]], _Built],
+                  deadlines: Sequence[float], slack_s: float) -> tuple[list[int], _Built, float | None]:
+    """The random order's route where its delay is within ``slack_s`` of the deadline order's (or the
+    deadline order's cannot be built), else the deadline order's; and the deadline order's delay
+    (None where it was not built). Smoothing a route was half of a large plan's USV route, so the
+    deadline order is built only when it is needed: a random order delaying the AUV by no more
+    than the slack is within it of any."""
+    if shuffled == base:
+        built = build(base)
+        return base, built, _delay(built, deadlines)
+    try:
+        candidate: _Built | None = build(shuffled)
+    except UsvRouteError:
+        candidate = None  # the deadline order may not squeeze through the same place
+    if candidate is not None and _delay(candidate, deadlines) <= slack_s:
+        return shuffled, candidate, None
+    try:
+        reference = build(base)
+    except UsvRouteError:
+        if candidate is None:
+            raise
+        return shuffled, candidate, math.inf
+    reference_delay = _delay(reference, deadlines)
+    if candidate is not None and _delay(candidate, deadlines) <= reference_delay + slack_s:
+        return shuffled, candidate, reference_delay
+    return base, reference, reference_delay
+
+
 def plan_usv_route(start: Point2, drops: list[Point2], deadlines_s: list[float],
                    obstacles: tuple[Polygon, ...], margin: float, speed: float,
                    turn_radius: float, rng: np.random.Generator, decoys: int | None = None,
@@ -314,23 +345,7 @@ def plan_usv_route(start: Point2, drops: list[Point2], deadlines_s: list[float],
 
     base = _deadline_order(len(drops), len(stops), deadlines, dist)
     shuffled = _random_order(base, dist, deadlines, speed, rng, slack_s)
-    try:
-        reference: _Built | None = build(base)
-    except UsvRouteError:
-        if shuffled == base:
-            raise
-        reference = None  # the other order may not squeeze through the same place
-    reference_delay = math.inf if reference is None else _delay(reference, deadlines_s)
-    visit, built = base, reference
-    if shuffled != base:
-        try:
-            candidate = build(shuffled)
-            if _delay(candidate, deadlines_s) <= reference_delay + slack_s:
-                visit, built = shuffled, candidate
-        except UsvRouteError:
-            if reference is None:
-                raise
-    assert built is not None
+    visit, built, reference_delay = _choose_order(base, shuffled, build, deadlines_s, slack_s)
     decoy_ids = [s for s in visit if s > len(drops)]
     points = np.asarray(built.points)
     return UsvRoute(

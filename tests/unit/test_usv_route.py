@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LineString, MultiPoint, Point, Polygon, box
 
+from gateway.planning import usv_route
 from gateway.planning.planner import make_plan
 from gateway.planning.scenario import load_scenario
 from gateway.planning.transit import Point2, Transits
@@ -84,7 +85,10 @@ def check_route(route: UsvRoute, start: Point2, drops: list[Point2], deadlines: 
     assert route.delay_s == pytest.approx(max([0.0] + [a - d for a, d in zip(route.arrival_s, deadlines,
                                                                               strict=True)]))
     assert all(a <= d + route.delay_s + 1e-9 for a, d in zip(route.arrival_s, deadlines, strict=True))
-    assert route.delay_s <= route.deadline_order_delay_s + DELAY_SLACK_S + 1e-9
+    if route.deadline_order_delay_s is None:  # the deadline order was not built: the random one was within the slack
+        assert route.delay_s <= DELAY_SLACK_S
+    else:
+        assert route.delay_s <= route.deadline_order_delay_s + DELAY_SLACK_S + 1e-9
     assert route.length_m == pytest.approx(_polyline_length(route.points))
 
     if not route.segments:
@@ -528,3 +532,43 @@ def test_waypoint_samples_are_each_cubics_own() -> None:
         n = max(2, math.ceil(segment_length(cubic) / 7.5))
         assert points == [(float(x), float(y)) for x, y in even_points(cubic, n)]
     assert even_samples([], 7.5) == []
+
+
+@pytest.mark.parametrize(("random_delay", "deadline_delay", "chosen", "reported", "built"), [
+    (30.0, 500.0, "random", None, ["random"]),  # within the slack of any: the deadline order is not built
+    (400.0, 380.0, "random", 380.0, ["random", "deadline"]),  # within the slack of the deadline order's
+    (500.0, 380.0, "deadline", 380.0, ["random", "deadline"]),  # beyond it
+    (None, 380.0, "deadline", 380.0, ["random", "deadline"]),  # the random order cannot be smoothed
+    (400.0, None, "random", math.inf, ["random", "deadline"]),  # nor the deadline order
+])
+def test_the_order_is_chosen_by_the_delays_of_the_orders_built(random_delay: float | None,
+                                                               deadline_delay: float | None, chosen: str,
+                                                               reported: float | None, built: list[str]) -> None:
+    """``_choose_order`` on stand-in routes (one stop, deadline 0, the slack 60 s): which order is
+    flown, the deadline order's delay reported, which orders were built (each costs a smoothing)."""
+    base, shuffled = [1, 2], [2, 1]
+    delays = {"deadline": deadline_delay, "random": random_delay}
+    asked: list[str] = []
+
+    def build(seq: list[int]) -> usv_route._Built:
+        name = "deadline" if seq == base else "random"
+        asked.append(name)
+        if delays[name] is None:
+            raise UsvRouteError(f"the {name} order squeezes against an obstacle")
+        return usv_route._Built([], [], [0], [float(delays[name])])  # type: ignore[arg-type]
+
+    visit, route, deadline_order_delay = usv_route._choose_order(base, shuffled, build, [0.0], 60.0)
+    assert visit == (base if chosen == "deadline" else shuffled)
+    assert route.arrival_s == [delays[chosen]]
+    assert deadline_order_delay == reported
+    assert asked == built
+
+
+def test_the_order_fails_only_when_neither_can_be_built() -> None:
+    def build(seq: list[int]) -> usv_route._Built:
+        raise UsvRouteError(f"order {seq} squeezes against an obstacle")
+
+    with pytest.raises(UsvRouteError, match=r"order \[1, 2\]"):
+        usv_route._choose_order([1, 2], [2, 1], build, [0.0], 60.0)
+    with pytest.raises(UsvRouteError, match=r"order \[1, 2\]"):  # one order: built once
+        usv_route._choose_order([1, 2], [1, 2], build, [0.0], 60.0)
