@@ -124,6 +124,19 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "compass_update's upper triangle one row deeper: the entry below the diagonal it also updates is "
         "overwritten by _mirror from the one above (and at b = 4 it writes one element past the matrix, "
         "which numba does not check and nothing reads)",
+    ("gateway/nav/error_segments.py", 291, 18, "Constant: 2 -> 3"):
+        "_fix_reset's 2x2 scratch for the fix's noise made 3x2: polar_noise writes and _fix_reset reads "
+        "only its upper-left 2x2, the same numbers",
+    ("gateway/nav/error_segments.py", 291, 21, "Constant: 2 -> 3"):
+        "_fix_reset's 2x2 scratch for the fix's noise made 2x3: polar_noise writes and _fix_reset reads "
+        "only its upper-left 2x2, the same numbers",
+    ("gateway/nav/error_segments.py", 302, 18, "Constant: 3 -> 4"):
+        "_fix_reset's scratch L^-1 H P given a fourth row that nothing writes or reads",
+    **{("gateway/nav/error_segments.py", 293, column, "Constant: 1 -> 2"):
+       "the azimuth's variance in metres (r[1, 1] horiz^2) is never the larger at azimuth 0: it is the "
+       "angle floor's scale * floor^2 alone, which the range's variance holds too, plus eq. 9's relative "
+       "errors; so max() takes r[0, 0] whatever the second term reads (prediction.fix_covariance's max, "
+       "kept alike)" for column in (25, 28)},
     ("gateway/nav/pass_prediction.py", 447, 55, "BinOp: * -> /"):
         "_fuse's azimuth row times its heading term, which _fix_model always sets to -1: times -1 and "
         "over -1 are the same number to the bit",

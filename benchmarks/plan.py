@@ -12,8 +12,8 @@ Cases (each planned `repeats` times, the median time reported):
   (1 x 0.5 and 0.5 x 1 km), 150 m swath, no obstacle margin, no beacons;
 * `concave_alg1`: a 205 km2 concave target with four obstacles, d_max 1000 m,
   Algorithm 1's beacons (about a hundred) and their USV route, and
-  `concave`, the same with the coverage target (planned once: some 150
-  beacons, about four seconds).
+  `concave`, the same with the coverage target (some 150 beacons, about
+  four seconds a plan).
 
 Per case: planning time (wall, and CPU: the planner's own cost however
 many processes share the cores), AUV route length, the least any order of
@@ -175,7 +175,7 @@ def main() -> None:
         plan, seconds = timed(concave, args.repeats, seed=args.seed, d_max=CONCAVE_D_MAX_M)
         rows["concave_alg1"] = figures(plan, concave, seconds)
         with_target = load_scenario(CONCAVE)
-        targeted, targeted_s = timed(with_target, 1, seed=args.seed, d_max=CONCAVE_D_MAX_M)
+        targeted, targeted_s = timed(with_target, args.repeats, seed=args.seed, d_max=CONCAVE_D_MAX_M)
         rows["concave"] = figures(targeted, with_target, targeted_s)
         fast, slow = error_walk_times(plan, concave)
         walks["concave"] = {"compiled_s": round(fast, 3), "stepped_s": round(slow, 3)}

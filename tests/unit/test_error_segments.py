@@ -11,7 +11,7 @@ from shapely.geometry import Point
 from test_prediction import lawnmower_10km
 
 from gateway.nav import models
-from gateway.nav.error_segments import ErrorState, SegmentPredictor, fix_reset
+from gateway.nav.error_segments import CONFIDENCE_95_2D, ErrorState, SegmentPredictor, fix_reset
 from gateway.nav.filter import FilterParams
 from gateway.nav.models import FloatArray
 from gateway.nav.prediction import (
@@ -92,12 +92,14 @@ def test_compiled_run_from_a_fix_with_cross_correlations() -> None:
     assert np.array_equal(seg.last, seg.last.T) and np.array_equal(seg.state(steps // 2).p, seg.state(steps // 2).p.T)
 
 
-@pytest.mark.parametrize(("slant", "dz", "d_max"), [(150.0, 100.0, 500.0), (2000.0, 10.0, 2000.0),
-                                                   (100.0, 100.0, 300.0), (40.0, -30.0, 100.0)])
+@pytest.mark.parametrize(("slant", "dz", "d_max"), [
+    (150.0, 100.0, 500.0), (2000.0, 10.0, 2000.0), (100.0, 100.0, 300.0), (40.0, -30.0, 100.0),
+    (100.0, 100.0, 100.0),  # heard from overhead only: the chord's 2 m floor
+])
 def test_compiled_fix_reset_equals_the_reference(slant: float, dz: float, d_max: float) -> None:
     """The walk's compiled reset against ``after_fix`` of ``fix_covariance`` and ``pass_heading_variance``,
     from a covariance with every cross-correlation (a run after an earlier fix): far and near beacons,
-    one straight below, one above."""
+    one straight below, one above, one heard only from overhead."""
     scenario = load_scenario("paper")
     params = scenario.filter_params()
     path = lawnmower_10km()
@@ -114,6 +116,19 @@ def test_compiled_fix_reset_equals_the_reference(slant: float, dz: float, d_max:
     assert np.array_equal(compiled, compiled.T)
     # the fix does pull the position to it: the comparison is not of an unchanged covariance
     assert compiled[0, 0] < 0.9 * prop.p[0, 0] and abs(compiled[2, 4]) > 0.0
+
+
+def test_the_radius_of_a_small_covariance_equals_the_reference() -> None:
+    """Below a square metre of position variance (a fix from a good array, close by), the radius is
+    still the largest sigma's 95 %: no floor of a metre."""
+    scenario = load_scenario("paper")
+    params = scenario.filter_params()
+    path = lawnmower_10km()
+    p0 = np.diag([0.04, 0.01, 1e-6, 1e-6, 1e-6])
+    seg = SegmentPredictor(params, path.theta, path.u).segment(ErrorState(p0, (0.0, 0.0), 0), 0, 5)
+    radius, _ = _stepped(params, p0, path, 0, 5)
+    assert seg.radius == pytest.approx(radius, rel=1e-8)
+    assert seg.radius[0] == pytest.approx(CONFIDENCE_95_2D * 0.2, rel=1e-12)
 
 
 def test_compiled_run_without_compass_equals_the_recursion() -> None:

@@ -220,13 +220,24 @@ def test_a_fix_model_by_the_angle_identities_is_the_one_by_the_angles(max_elevat
         expected = np.zeros((2, 2))
         polar_noise(slant, math.atan2(by, bx) - theta, dz, usbl, expected)
         assert r == pytest.approx(1.5 * expected, rel=1e-12, abs=1e-15)
-        usable = bool(models.bearing_usable(slant, dz, max_elevation))
-        if not math.isclose(math.atan2(abs(dz), math.hypot(bx, by)), max_elevation, rel_tol=1e-9):  # not on the edge
-            assert dim == (2 if usable else 1)
+        assert dim == (2 if models.bearing_usable(slant, dz, max_elevation) else 1)
         dims.add(dim)
         assert h[0, :2] == pytest.approx([-bx / slant, -by / slant], rel=1e-12)
     if dz != 0.0 and 0.0 < max_elevation_deg < 90.0:
         assert dims == {1, 2}  # the cases reach both sides of the limit
+
+
+def test_a_beacon_exactly_at_the_elevation_limit_gives_its_azimuth() -> None:
+    """``atan2(|dz|, horiz) <= max``: at the limit itself the azimuth is fused, as the filter does (a
+    3-4-5 triangle, where every number on the way is exact)."""
+    params = FilterParams()
+    max_elevation = math.atan2(30.0, 40.0)
+    steep = pass_prediction._steep_below(30.0, max_elevation)
+    assert steep == 40.0
+    h, r = np.zeros((2, models.STATE_DIM)), np.zeros((2, 2))
+    dim = pass_prediction._fix_model.py_func(0.0, 0.0, 1.0, 0.0, 40.0, 0.0, 30.0, params.usbl.vector(), 1.0, steep,
+                                             h, r)
+    assert bool(models.bearing_usable(50.0, 30.0, max_elevation)) and dim == 2
 
 
 def test_the_compiled_kernels_agree_with_themselves_run_as_python(monkeypatch: pytest.MonkeyPatch) -> None:
