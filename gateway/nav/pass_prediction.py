@@ -263,7 +263,7 @@ def _fix_model(x: float, y: float, cos_theta: float, sin_theta: float, bx: float
 
     The azimuth's cosine and sine come from the line of sight and the heading's by the angle
     difference identities: this runs at nearly every step of a trial, and the angle itself, its
-    cosine and sine, and the elevation's angle were half of a fix's cost."""
+    cosine and sine, and the elevation's angle were a quarter of a fix's cost."""
     dx, dy = bx - x, by - y
     flat2 = dx * dx + dy * dy
     horiz2 = max(flat2, 1e-6)
