@@ -70,16 +70,24 @@ def test_compiled_run_equals_the_recursion_along_a_lawnmower(name: str) -> None:
         seg.first.steps_since_fix = 3  # type: ignore[misc]
 
 
-def test_compiled_run_from_a_fix_with_cross_correlations() -> None:
-    """A run that starts after a fix (position, heading, bias and scale errors correlated),
-    mid-path, with a dead-reckoning bias already built up."""
+def _after_a_fix() -> tuple[FilterParams, NominalPath, ErrorPropagator]:
+    """The reference 1500 steps along the lawnmower from the paper's start, then a fix: position,
+    heading, bias and scale errors correlated."""
     scenario = load_scenario("paper")
     params = scenario.filter_params()
     path = lawnmower_10km()
     prop = ErrorPropagator(params, scenario.initial_covariance(), path)
     for k in range(1500):
         prop.step(k)
-    fixed = after_fix(prop.p, fix_covariance(params, 150.0, 100.0), 1e-4)
+    prop.p = after_fix(prop.p, fix_covariance(params, 150.0, 100.0), 1e-4)
+    return params, path, prop
+
+
+def test_compiled_run_from_a_fix_with_cross_correlations() -> None:
+    """A run that starts after a fix (position, heading, bias and scale errors correlated),
+    mid-path, with a dead-reckoning bias already built up."""
+    params, path, prop = _after_a_fix()
+    fixed = prop.p
     assert abs(fixed[0, 4]) > 1e-9 and abs(fixed[2, 4]) > 1e-12  # correlations with the scale error
     bias = (3.0, -2.0)
     fast = SegmentPredictor(params, path.theta, path.u)
@@ -100,13 +108,7 @@ def test_compiled_fix_reset_equals_the_reference(slant: float, dz: float, d_max:
     """The walk's compiled reset against ``after_fix`` of ``fix_covariance`` and ``pass_heading_variance``,
     from a covariance with every cross-correlation (a run after an earlier fix): far and near beacons,
     one straight below, one above, one heard only from overhead."""
-    scenario = load_scenario("paper")
-    params = scenario.filter_params()
-    path = lawnmower_10km()
-    prop = ErrorPropagator(params, scenario.initial_covariance(), path)
-    for k in range(1500):
-        prop.step(k)
-    prop.p = after_fix(prop.p, fix_covariance(params, 150.0, 100.0), 1e-4)
+    params, _, prop = _after_a_fix()
     for k in range(1500, 2500):
         prop.step(k)
     reset = fix_covariance(params, slant, dz)
