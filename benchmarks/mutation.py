@@ -89,28 +89,28 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     **{("gateway/nav/filter.py", line, column, "Constant: False -> True"):
        f"the open-lower-bound flag of an int field ({name}): Reader.dataclass reads int fields with "
        "Reader.integer, whose bounds are always closed, and ignores the flag"
-       for line, column, name in ((106, 41, "heading_reset_after"), (107, 90, "converged_after"),
-                                  (110, 43, "position_reset_after"), (111, 33, "nis_window"))},
+       for line, column, name in ((103, 41, "heading_reset_after"), (104, 90, "converged_after"),
+                                  (107, 43, "position_reset_after"), (108, 33, "nis_window"))},
     ("gateway/nav/sensor_time.py", 682, 19, "Constant: True -> False"):
         "_consistent with an empty run: False sends _reject to its 'start a new run' branch, which sets the "
         "run to [_Candidate(raw, raw or count, arrival)], the very candidate the 'consistent' branch would "
         "append to the empty run (and one frame never reaches resync_frames >= 2)",
-    ("gateway/nav/fusion.py", 221, 18, "Constant: True -> False"):
+    ("gateway/nav/fusion.py", 220, 18, "Constant: True -> False"):
         "_ImpliedFix is private and never assigned to after construction (nor hashed: it holds arrays), "
         "so frozen=False changes nothing",
-    ("gateway/nav/fusion.py", 251, 75, "Constant: True -> False"):
+    ("gateway/nav/fusion.py", 252, 75, "Constant: True -> False"):
         "zip(weights, run, strict=...): weights is built from run, one per entry, so they never differ in length",
-    ("gateway/nav/fusion.py", 252, 103, "Constant: True -> False"):
+    ("gateway/nav/fusion.py", 253, 103, "Constant: True -> False"):
         "zip(weights, run, strict=...): weights is built from run, one per entry, so they never differ in length",
-    ("gateway/nav/fusion.py", 387, 58, "Constant: 0 -> 1"):
+    ("gateway/nav/fusion.py", 388, 58, "Constant: 0 -> 1"):
         "the fix count of a beacon never heard (_passes.get's default (0, -inf)): its last time -inf makes "
         "rx_time - last > PASS_GAP_S true for every rx_time (a NaN one is stale and dropped, and max(-inf, "
         "nan) keeps -inf), so the count is set to 1 and the default's 0 is never read",
-    ("gateway/nav/fusion.py", 252, 24, "BinOp: - -> +"):
+    ("gateway/nav/fusion.py", 253, 24, "BinOp: - -> +"):
         "_weighted_mean's spread with (o + m)^T W (o - m) for (o - m)^T W (o - m): the two sums differ by "
         "2 m^T sum_e W_e (o_e - m), which is zero because m = (sum W_e)^-1 sum W_e o_e is the weighted mean "
         "(the same spread to round-off)",
-    ("gateway/nav/fusion.py", 621, 16, "BinOp: - -> +"):
+    ("gateway/nav/fusion.py", 622, 16, "BinOp: - -> +"):
         "dead branch: k is None only if no step of the compass run is in the history, but the run's last "
         "step is the one just closed, appended to the history before _after_compass runs",
     ("gateway/nav/error_segments.py", 115, 19, "Constant: 64 -> 65"):
@@ -172,14 +172,14 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/evaluation/metrics.py", 194, 58, "Constant: 0 -> 1"):
         "calibration_success with no runs: np.zeros(1) instead of np.zeros(0) as the fixes gives a near matrix "
         "of one row, but np.add.at adds it at no index (run_of_fix is empty): the (0, m) result is the same",
-    ("gateway/nav/fusion.py", 524, 11, "Compare: <= -> <"):
+    ("gateway/nav/fusion.py", 525, 11, "Compare: <= -> <"):
         "_predict at time == filter.time: a fix's time is strictly after its record's start, so this only "
         "happens after an earlier _predict of the same record to the same time, which already capped the "
         "heading (same var_w) and whose frac - done is now 0 (inflate by 0); the updates in between only "
         "lower the heading variance, and NavFilter.predict ignores dt = 0",
     # A float boundary between two computed irrational quantities: only an input built to hit the
     # equality exactly could tell > from >= (equivalent in practice, not in principle).
-    ("gateway/nav/fusion.py", 680, 31, "Compare: > -> >="):
+    ("gateway/nav/fusion.py", 681, 31, "Compare: > -> >="):
         "equivalent in practice: the run's chi-square spread equal to its quantile chi2.ppf(p, 2 (n - 1)) to "
         "the last bit",
     ("protocols/mission.py", 432, 22, "Constant: 0 -> 1"):

@@ -20,9 +20,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.linalg
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
-from scipy.stats import chi2
 
 from gateway.nav import models
 from gateway.nav.models import STATE_DIM, FloatArray, UsblConstants
@@ -150,6 +147,13 @@ class UpdateResult:
 
 class NavFilter:
     def __init__(self, x0: FloatArray, p0: FloatArray, params: FilterParams, time: float = 0.0) -> None:
+        # filterpy and scipy's stats and linalg take 0.75 s to import: the planner and the command line,
+        # which read FilterParams from here, do not run the filter
+        from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+        from scipy.linalg import cholesky
+        from scipy.stats import chi2
+
+        self._cholesky = cholesky
         self.params = params
         self.time = time
         self.cholesky_recoveries = 0
@@ -169,10 +173,10 @@ class NavFilter:
         """Upper Cholesky factor (filterpy's convention), repairing a covariance that lost
         positive definiteness to round-off instead of letting the filter die."""
         try:
-            return np.asarray(scipy.linalg.cholesky(a))
+            return np.asarray(self._cholesky(a))
         except np.linalg.LinAlgError:
             self.cholesky_recoveries += 1
-            return np.asarray(scipy.linalg.cholesky(nearest_positive_definite(a)))
+            return np.asarray(self._cholesky(nearest_positive_definite(a)))
 
     @staticmethod
     def _fx(s: FloatArray, dt: float, u: FloatArray, decay: float) -> FloatArray:

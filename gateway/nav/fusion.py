@@ -140,7 +140,6 @@ from collections import Counter, deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.stats import chi2
 
 from gateway.nav import models
 from gateway.nav.filter import FilterParams, NavFilter, NavState, UpdateResult
@@ -230,6 +229,8 @@ class _ImpliedFix:
 
 @functools.lru_cache(maxsize=256)
 def _chi2_bound(probability: float, dof: int) -> float:
+    from scipy.stats import chi2  # 0.5 s to import: the planner reads this module's constants only
+
     return float(chi2.ppf(probability, dof))
 
 

@@ -56,7 +56,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import numpy.typing as npt
-from scipy.stats import binom
+from scipy.special import betainc
 
 from gateway.nav.models import FloatArray
 from gateway.planning.transit import Point2
@@ -226,6 +226,14 @@ def fit_lawnmower(stops: FloatArray, lane_spacing: float,
                         np.stack([starts, ends], axis=1))
 
 
+def _log_binomial_tail(k: FloatArray, n: int, p: float) -> FloatArray:
+    """``log P(X >= k)`` for ``X ~ Binomial(n, p)``, ``1 <= k <= n``: the regularised incomplete beta
+    ``I_p(k, n - k + 1)``, as ``scipy.stats.binom.logsf(k - 1, n, p)`` takes it (both boost's ``ibeta``:
+    the same bits), without importing scipy.stats (0.5 s, a seventh of a paper plan's command line)."""
+    with np.errstate(divide="ignore"):  # a tail below the smallest float: log 0, as binom.logsf gives
+        return np.asarray(np.log(betainc(k, n - k + 1, p)), dtype=np.float64)
+
+
 def _best_lattice(points: FloatArray, heading_step_deg: float) -> tuple[float, float, float, float]:
     """The lattice (unit spacing) that ``points`` fit least likely by chance.
 
@@ -256,7 +264,7 @@ def _best_lattice(points: FloatArray, heading_step_deg: float) -> tuple[float, f
         k = counts.max(axis=1)
         first = counts.argmax(axis=1)
         band = width / PHASE_BINS
-        log_fa = np.asarray(binom.logsf(k - 1, n, band), dtype=np.float64) + log_tries(band, PHASE_BINS / width)
+        log_fa = _log_binomial_tail(k, n, band) + log_tries(band, PHASE_BINS / width)
         h = int(np.argmin(log_fa))
         candidates.append((float(log_fa[h]), float(headings[h]), (first[h] + width / 2) / PHASE_BINS, band / 2))
     # Rayleigh's test (tail ~ exp(-n R^2)) finds points spread about the lanes, too loosely for any band.

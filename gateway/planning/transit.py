@@ -5,7 +5,6 @@ from __future__ import annotations
 import copy
 import math
 
-import networkx as nx
 import numpy as np
 import numpy.typing as npt
 import shapely
@@ -117,14 +116,14 @@ class Transits:
         self.nodes: list[Point2] = [p for p, ok in zip(ring_nodes, usable.tolist(), strict=True) if ok]
         self._node_dist: npt.NDArray[np.float64] | None = None
         self._node_pred: npt.NDArray[np.int32] | None = None
-        self.graph = nx.Graph()
-        self.graph.add_nodes_from(range(len(self.nodes)))
+        # the visibility graph's edges between the nodes: (i, j, length), i < j
+        self.edges: list[tuple[int, int, float]] = []
         if self.nodes:
             nodes = np.asarray(self.nodes)
             ii, jj = np.triu_indices(len(nodes), 1)
             seen = self.visible_many(nodes[ii], nodes[jj])
-            for i, j in zip(ii[seen].tolist(), jj[seen].tolist(), strict=True):
-                self.graph.add_edge(i, j, weight=math.dist(self.nodes[i], self.nodes[j]))
+            self.edges = [(i, j, math.dist(self.nodes[i], self.nodes[j]))
+                          for i, j in zip(ii[seen].tolist(), jj[seen].tolist(), strict=True)]
 
     def visible(self, a: Point2, b: Point2) -> bool:
         lo_x, hi_x, lo_y, hi_y = min(a[0], b[0]), max(a[0], b[0]), min(a[1], b[1]), max(a[1], b[1])
@@ -177,7 +176,7 @@ class Transits:
         if self._node_dist is None or self._node_pred is None:
             n = len(self.nodes)
             weights = np.zeros((n, n))
-            for i, j, w in self.graph.edges(data="weight"):
+            for i, j, w in self.edges:
                 weights[i, j] = weights[j, i] = w
             dist, pred = all_pairs_shortest_paths(csr_matrix(weights), method="D", directed=False,
                                                   return_predecessors=True)

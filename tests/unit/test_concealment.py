@@ -176,3 +176,20 @@ def test_bad_inputs_say_what_is_wrong() -> None:
     with pytest.raises(ValueError, match="no length"):
         concealment_score([((0.0, 0.0), (0.0, 0.0))], np.zeros((0, 2)), auv_track(), SPACING)
 
+
+
+def test_the_binomial_tail_is_scipy_stats_own() -> None:
+    """``_log_binomial_tail`` (scipy.special's incomplete beta) against ``scipy.stats.binom.logsf``, which
+    the score used before: the same numbers for every count the lattice search can see, far into the tail."""
+    from scipy.stats import binom
+
+    from gateway.planning.concealment import _log_binomial_tail
+
+    for n in (2, 3, 17, 120, 800):
+        k = np.arange(1, n + 1, dtype=np.float64)
+        for p in (1 / 64, 0.125, 0.25, 0.5):
+            with np.errstate(divide="ignore"):
+                expected = binom.logsf(k - 1, n, p)
+            got = _log_binomial_tail(k, n, p)
+            np.testing.assert_allclose(got, expected, rtol=1e-12, atol=0.0)  # -inf where the tail underflows, both
+            assert got[0] == pytest.approx(np.log1p(-(1 - p) ** n), rel=1e-12)  # at least one: 1 - (1 - p)^n
