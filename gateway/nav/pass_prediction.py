@@ -258,7 +258,7 @@ def _fix_model(x: float, y: float, cos_theta: float, sin_theta: float, bx: float
     """A fix at the nominal pose ``(x, y)``, heading cosine and sine ``cos_theta``, ``sin_theta``, hearing
     the beacon at ``(bx, by)``: the Jacobian of ``[slant, azimuth]`` into ``h`` (its position columns,
     and the azimuth's heading one: the slant does not depend on the heading), eq. 9's noise times
-    ``scale`` into ``r`` (``usbl_kernel.polar_noise``); returns the rows to fuse, 1 where the beacon is
+    ``scale`` into ``r`` (``usbl_kernel.polar_noise_cs``); returns the rows to fuse, 1 where the beacon is
     too steep for its azimuth: nearer in horizontal range than ``steep_below`` (``_steep_below``).
 
     The azimuth's cosine and sine come from the line of sight and the heading's by the angle
