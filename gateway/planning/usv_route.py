@@ -293,7 +293,8 @@ def _choose_order(base: list[int], shuffled: list[int], build: Callable[[list[in
         candidate: _Built | None = build(shuffled)
     except UsvRouteError:
         candidate = None  # the deadline order may not squeeze through the same place
-    if candidate is not None and _delay(candidate, deadlines) <= slack_s:
+    candidate_delay = math.inf if candidate is None else _delay(candidate, deadlines)
+    if candidate is not None and candidate_delay <= slack_s:
         return shuffled, candidate, None
     try:
         reference = build(base)
@@ -302,7 +303,7 @@ def _choose_order(base: list[int], shuffled: list[int], build: Callable[[list[in
             raise
         return shuffled, candidate, math.inf
     reference_delay = _delay(reference, deadlines)
-    if candidate is not None and _delay(candidate, deadlines) <= reference_delay + slack_s:
+    if candidate is not None and candidate_delay <= reference_delay + slack_s:
         return shuffled, candidate, reference_delay
     return base, reference, reference_delay
 
