@@ -92,24 +92,35 @@ def _bins(bxy: FloatArray, horizontal2: float) -> tuple[float, float, float, int
 @numba.njit(cache=True)
 def _nearest_heard(xy: FloatArray, bxy: FloatArray, dz2: float, reach2: float,
                    from_step: FloatArray) -> IntArray:  # pragma: no cover (compiled)
+    """The beacons of a pose's own bin and the eight around it are gathered once per bin the path
+    enters (it crosses a bin in hundreds of poses), not looked up again at every pose: the lookups
+    were most of the cost."""
     heard = np.full(xy.shape[0], -1, dtype=np.int64)
     horizontal2 = reach2 - dz2
     if bxy.shape[0] == 0 or horizontal2 < 0.0:
         return heard
     x0, y0, cell, nx, ny, order, begin = _bins(bxy, horizontal2)
+    near = np.empty(bxy.shape[0], dtype=np.int64)
+    n_near = 0
+    at_x = at_y = -(2**62)  # the bin whose neighbourhood ``near`` holds (none yet)
     for i in range(xy.shape[0]):
         cx = math.floor((xy[i, 0] - x0) / cell)
         cy = math.floor((xy[i, 1] - y0) / cell)
+        if cx != at_x or cy != at_y:
+            at_x, at_y, n_near = cx, cy, 0
+            for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+                for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                    c = gx * ny + gy
+                    for t in range(begin[c], begin[c + 1]):
+                        near[n_near] = order[t]
+                        n_near += 1
         best = np.inf
-        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
-            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
-                c = gx * ny + gy
-                for t in range(begin[c], begin[c + 1]):
-                    b = order[t]
-                    d2 = (xy[i, 0] - bxy[b, 0]) ** 2 + (xy[i, 1] - bxy[b, 1]) ** 2 + dz2
-                    # the nearest; of equally near ones the first (the beacons' own order)
-                    if d2 <= reach2 and i + 1 >= from_step[b] and (d2 < best or (d2 == best and b < heard[i])):
-                        best, heard[i] = d2, b
+        for t in range(n_near):
+            b = near[t]
+            d2 = (xy[i, 0] - bxy[b, 0]) ** 2 + (xy[i, 1] - bxy[b, 1]) ** 2 + dz2
+            # the nearest; of equally near ones the first (the beacons' own order)
+            if d2 <= reach2 and i + 1 >= from_step[b] and (d2 < best or (d2 == best and b < heard[i])):
+                best, heard[i] = d2, b
     return heard
 
 
@@ -212,10 +223,9 @@ class PassPredictor:
         """The covariances with the fixes heard from ``beacons`` (None: none); read-only arrays."""
         field = beacons if beacons is not None else _NO_BEACONS
         heard = heard_beacons(self.path, field)
-        poses = np.flatnonzero(heard >= 0)
-        # what the fixes depend on: the poses, the beacon each hears, where that beacon is
-        key = b"" if not poses.size else (
-            poses.tobytes() + heard[poses].tobytes() + np.ascontiguousarray(field.xy, dtype=np.float64).tobytes()
+        # what the fixes depend on: the beacon each pose hears (if any), where that beacon is
+        key = b"" if not np.any(heard >= 0) else (
+            heard.tobytes() + np.ascontiguousarray(field.xy, dtype=np.float64).tobytes()
             + np.float64(field.dz).tobytes())
         if key not in self._cache:
             if len(self._cache) >= self.CACHED:
@@ -244,11 +254,9 @@ class PassPredictor:
 def _heard_fixes(path: NominalPath, params: FilterParams, beacons: BeaconField, heard: IntArray) -> _Fixes:
     """Per pose with a fix (``heard``: ``heard_beacons``'): the beacon and eq. 9's inflation for
     the k-th fix of its pass."""
-    poses = np.flatnonzero(heard >= 0) + 1
-    which = heard[poses - 1]
-    count = _fix_of_pass(poses, which, len(beacons.xy), PASS_GAP_S / params.step_s)
-    return _Fixes(poses.astype(np.int64), which.astype(np.int64),
-                  np.asarray(models.pass_inflation(count, params.usbl.random_to_constant), dtype=np.float64))
+    poses, which, count = _fix_of_pass(heard, len(beacons.xy), PASS_GAP_S / params.step_s)
+    return _Fixes(poses, which, np.asarray(models.pass_inflation(count, params.usbl.random_to_constant),
+                                           dtype=np.float64))
 
 
 @numba.njit(cache=True, inline="always")
@@ -472,15 +480,26 @@ def _fuse(p: FloatArray, m: FloatArray, h: FloatArray, r: FloatArray, dim: int,
 
 
 @numba.njit(cache=True)
-def _fix_of_pass(poses: IntArray, which: IntArray, beacons: int, gap_steps: float) -> FloatArray:  # pragma: no cover
-    """The k of each fix, the k-th of its pass by its beacon: a pass restarts after ``gap_steps``
-    without that beacon."""
+def _fix_of_pass(heard: IntArray, beacons: int,
+                 gap_steps: float) -> tuple[IntArray, IntArray, FloatArray]:  # pragma: no cover (compiled)
+    """The fixes of ``heard`` (per pose 1..n, ``heard_beacons``'): their poses, beacons and the k of each,
+    the k-th of its pass by its beacon: a pass restarts after ``gap_steps`` without that beacon."""
     last = np.full(beacons, -(10**12), dtype=np.int64)
     count = np.zeros(beacons)
-    out = np.empty(poses.shape[0])
-    for i in range(poses.shape[0]):
-        b = which[i]
-        count[b] = 1.0 if poses[i] - last[b] > gap_steps else count[b] + 1.0
-        last[b] = poses[i]
-        out[i] = count[b]
-    return out
+    fixes = 0
+    for i in range(heard.shape[0]):
+        fixes += heard[i] >= 0
+    poses = np.empty(fixes, dtype=np.int64)
+    which = np.empty(fixes, dtype=np.int64)
+    out = np.empty(fixes)
+    f = 0
+    for i in range(heard.shape[0]):
+        b = heard[i]
+        if b < 0:
+            continue
+        pose = i + 1
+        count[b] = 1.0 if pose - last[b] > gap_steps else count[b] + 1.0
+        last[b] = pose
+        poses[f], which[f], out[f] = pose, b, count[b]
+        f += 1
+    return poses, which, out

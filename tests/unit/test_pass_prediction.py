@@ -58,12 +58,14 @@ def test_heard_beacons_by_hand_at_the_edge_of_range_and_from_the_drop() -> None:
 def test_heard_beacons_over_a_lawnmower_among_many_beacons_match_the_rule_by_hand() -> None:
     """The binned search against every beacon tried: sixty beacons over a 600 m box (bins of the
     40 m reach), two on the same spot (the first of them is heard), some dropped late, and a
-    path running beyond the beacons' box on every side."""
+    path running beyond the beacons' box on every side, then across the lanes and diagonally (a
+    pose's bin changes along either axis alone, or both)."""
     rng = np.random.default_rng(5)
     corners = [(-80.0, -80.0), (680.0, -80.0)]
     for k in range(1, 8):  # lanes 100 m apart, alternating, each past both sides of the box
         y = -80.0 + 100.0 * k
         corners += [(680.0, y), (-80.0, y)] if k % 2 else [(-80.0, y), (680.0, y)]
+    corners += [(300.0, 700.0), (300.0, -80.0), (680.0, 680.0)]
     path = sample_path(np.array(corners), 3.0, 1.0)
     xy = rng.uniform(0.0, 600.0, (60, 2))
     xy[17] = xy[4]
