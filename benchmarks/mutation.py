@@ -137,17 +137,17 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
        "angle floor's scale * floor^2 alone, which the range's variance holds too, plus eq. 9's relative "
        "errors; so max() takes r[0, 0] whatever the second term reads (prediction.fix_covariance's max, "
        "kept alike)" for column in (25, 28)},
-    ("gateway/nav/pass_prediction.py", 447, 55, "BinOp: * -> /"):
+    ("gateway/nav/pass_prediction.py", 455, 55, "BinOp: * -> /"):
         "_fuse's azimuth row times its heading term, which _fix_model always sets to -1: times -1 and "
         "over -1 are the same number to the bit",
-    ("gateway/nav/pass_prediction.py", 148, 18, "Constant: True -> False"):
+    ("gateway/nav/pass_prediction.py", 159, 18, "Constant: True -> False"):
         "_Fixes is private and never assigned to after construction (nor hashed: it holds arrays), "
         "so frozen=False changes nothing",
     ("gateway/nav/pass_prediction.py", 66, 11, "Constant: 1 -> 2"):
         "MAX_BINS doubled: beacons spread far apart with a short reach get narrower bins, never narrower than "
         "the reach, so every pose still finds every beacon in reach in its own or a neighbouring bin; it costs "
         "memory",
-    ("gateway/nav/pass_prediction.py", 136, 37, "Constant: 1 -> 2"):
+    ("gateway/nav/pass_prediction.py", 147, 37, "Constant: 1 -> 2"):
         "_first_in_reach looking two bins back across instead of one: a superset of the candidates, each "
         "still tested against the reach, so the same first pose per beacon; it costs time",
     ("gateway/nav/pass_prediction.py", 78, 13, "BinOp: / -> *"):
@@ -185,34 +185,30 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("protocols/mission.py", 432, 22, "Constant: 0 -> 1"):
         "MissionSender.__init__'s _count is never read before download() sets it to 0 again (and "
         "MISSION_COUNT to the vehicle's count): only the download handlers read it",
-    ("gateway/planning/lanes.py", 208, 63, "Constant: True -> False"):
-        "cells_at's zip(offsets, below, above, strict=True) made strict=False: below and above are the "
-        "offsets' gaps with a half spacing added at one end, so all three always have the same length "
-        "and strict never has anything to refuse",
-    ("gateway/planning/lanes.py", 146, 46, "Constant: 1.0 -> 2.0"):
-        "_line_pieces' strip box starting 2 m instead of 1 m before x_span[0], the rotated area's own min x: "
+    ("gateway/planning/lanes.py", 152, 37, "Constant: 1.0 -> 2.0"):
+        "_line_pieces' strip boxes starting 2 m instead of 1 m before x_span[0], the rotated area's own min x: "
         "the area has no point there either way, so area & box is the same set and every part the same",
-    ("gateway/planning/lanes.py", 130, 44, "Compare: > -> >="):
+    ("gateway/planning/lanes.py", 132, 44, "Compare: > -> >="):
         "_intervals letting a piece exactly min_length (1 m) long through: its only caller drops every "
         "interval not longer than 1 m the next line, and a straight piece along x is never shorter than "
         "its x extent (sqrt(dx^2 + dy^2) >= |dx| in floats too), so that piece is dropped there",
-    ("gateway/planning/lanes.py", 130, 11, "BoolOp: and -> or"):
+    ("gateway/planning/lanes.py", 132, 11, "BoolOp: and -> or"):
         "_intervals letting every LineString through whatever its length (a non-LineString part is a "
         "point, of length 0): its only caller drops every interval not longer than 1 m the next line, and "
         "a piece's x extent is never more than its length, so the pieces it adds are all dropped there",
-    ("gateway/planning/lanes.py", 214, 41, "Compare: == -> !="):
+    ("gateway/planning/lanes.py", 233, 41, "Compare: == -> !="):
         "cells_at's zigzag starting with the lane the other way round: the cell is then the original's "
         "'every lane reversed' variant, whose four Cell.variants are the original's four in another order, "
         "and order_cells tries them all; the swept water is the same. Only which of two equally short tours "
         "is met first can differ (and GEOS round-off: on 1 of 60 random areas unary_union of the flat "
         "buffers lost 17 % of the water for one orientation and not the other, a GEOS fault, not this code)",
     # Float ties and round-off thresholds: only an input built to hit them to the bit could tell.
-    ("gateway/planning/lanes.py", 283, 39, "Constant: 2 -> 3"):
+    ("gateway/planning/lanes.py", 302, 39, "Constant: 2 -> 3"):
         "equivalent in practice: key < best[:3] differs from key < best[:2] only when two candidate "
         "directions give the same lane count and the same total length to the last bit (the later one then "
         "wins); the directions are different rotations of the area, and the rule (fewest, then shortest) "
         "holds either way",
-    ("gateway/planning/lanes.py", 235, 61, "Constant: 1e-06 -> 2e-06"):
+    ("gateway/planning/lanes.py", 254, 61, "Constant: 1e-06 -> 2e-06"):
         "equivalent in practice: the bound drops repeated vertices (zero-length legs) of a contour chain; "
         "1 or 2 micrometres, both are far above coordinate round-off (1e-12 m) and far below anything a "
         "mission can hold (a waypoint's 1e-7 degree is a centimetre)",
@@ -241,10 +237,10 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/planning/sweep_order.py", 117, 11, "Compare: >= -> >"):
         "a block as long as the whole tour: every slot lies inside it or next to it, so every gain is "
         "-inf and no move is made, as when the loop stops before it",
-    ("gateway/planning/lanes.py", 308, 69, "Compare: > -> >="):
+    ("gateway/planning/lanes.py", 327, 69, "Compare: > -> >="):
         "a dark patch of exactly MIN_DARK_M2 (1 m2) to the last bit: areas of shapely differences are never "
         "that round, and the bound only drops rounding slivers",
-    ("gateway/planning/lanes.py", 235, 43, "Compare: > -> >="):
+    ("gateway/planning/lanes.py", 254, 43, "Compare: > -> >="):
         "a contour chain's leg exactly 1e-6 m long to the last bit: the bound drops repeated vertices "
         "(zero-length legs), and no real leg is within orders of magnitude of it",
     ("gateway/evaluation/coverage.py", 67, 14, "Constant: 40 -> 41"):

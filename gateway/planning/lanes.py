@@ -32,8 +32,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
+import shapely
 from shapely import affinity
-from shapely.geometry import LineString, MultiLineString, Polygon, box
+from shapely.geometry import LineString, MultiLineString, Polygon
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import linemerge, unary_union
 
@@ -133,29 +135,45 @@ def _intervals(geom: BaseGeometry, min_length: float = 1.0) -> list[Interval]:
     return sorted(out)
 
 
-def _line_pieces(area: BaseGeometry, blocked: BaseGeometry | None, y: float, below: float, above: float,
-                 x_span: Interval) -> list[Interval]:
-    """Pieces of the line at ``y`` that sweep the strip of the free area it serves.
+def _line_pieces(area: BaseGeometry, blocked: BaseGeometry | None, ys: npt.ArrayLike, below: npt.ArrayLike,
+                 above: npt.ArrayLike, x_span: Interval) -> list[list[Interval]]:
+    """Per line ``ys[k]`` (along x), the pieces that sweep the strip of the free area it serves
+    (``below[k]`` and ``above[k]`` either side of it).
 
-    Every connected part of the strip (the free area up to half way to the
+    Every connected part of a strip (the free area up to half way to the
     neighbouring lines) gets the line over its whole along-line extent, so
     slanted edges, tips and concave corners are swept too; the pieces stop
     at keep-outs and may run briefly outside the target, never into an
-    obstacle.
+    obstacle. The strips are cut from the area, and their parts' lines
+    tested against the keep-outs, in shapely's vectorised calls: a call per
+    line was most of the sweep's cost.
     """
-    strip = area.intersection(box(x_span[0] - 1.0, y - below, x_span[1] + 1.0, y + above))
-    out: list[Interval] = []
-    for part in getattr(strip, "geoms", [strip]):
-        if not isinstance(part, Polygon) or part.area <= 1.0:
-            continue
-        px0, _, px1, _ = part.bounds
-        line = LineString([(px0, y), (px1, y)])
-        if blocked is not None and blocked.intersects(line):
-            out.extend(_intervals(line.difference(blocked)))
+    ys = np.asarray(ys, dtype=np.float64)
+    strips = shapely.box(x_span[0] - 1.0, ys - np.asarray(below), x_span[1] + 1.0, ys + np.asarray(above))
+    parts, row = shapely.get_parts(shapely.intersection(area, strips), return_index=True)
+    solid = (shapely.get_type_id(parts) == shapely.GeometryType.POLYGON) & (shapely.area(parts) > 1.0)
+    parts, row = parts[solid], row[solid]
+    bounds = shapely.bounds(parts)
+    y = ys[row]
+    ends = np.stack([np.column_stack([bounds[:, 0], y]), np.column_stack([bounds[:, 2], y])], axis=1)
+    cut = np.zeros(len(parts), dtype=bool)
+    if blocked is not None and len(parts):
+        lines = shapely.linestrings(ends)
+        cut = shapely.intersects(blocked, lines)
+    out: list[list[Interval]] = [[] for _ in ys]
+    for k, r in enumerate(row.tolist()):
+        if cut[k]:
+            out[r].extend(_intervals(shapely.difference(lines[k], blocked)))
         else:
-            out.append((px0, px1))
-    merged: list[Interval] = []  # neighbouring parts may overlap along the line
-    for lo, hi in sorted(i for i in out if i[1] - i[0] > 1.0):
+            out[r].append((float(bounds[k, 0]), float(bounds[k, 2])))
+    return [_merged(pieces) for pieces in out]
+
+
+def _merged(pieces: list[Interval]) -> list[Interval]:
+    """``pieces`` longer than a metre, those that overlap along the line (neighbouring parts of a
+    strip may) joined, in order."""
+    merged: list[Interval] = []
+    for lo, hi in sorted(i for i in pieces if i[1] - i[0] > 1.0):
         if merged and lo <= merged[-1][1]:
             merged[-1] = (merged[-1][0], max(merged[-1][1], hi))
         else:
@@ -199,13 +217,14 @@ def cells_at(area: BaseGeometry, blocked: BaseGeometry | None, direction: float,
     deg = math.degrees(direction)
     rotated = affinity.rotate(area, -deg, origin=(0.0, 0.0))
     rot_blocked = None if blocked is None else affinity.rotate(blocked, -deg, origin=(0.0, 0.0))
+    if rot_blocked is not None:
+        shapely.prepare(rot_blocked)  # each line's piece is tested against it
     minx, _, maxx, _ = rotated.bounds
     offsets = np.asarray(lane_offsets(rotated, spacing))
     gaps = np.diff(offsets)
     below = np.concatenate([[0.5 * spacing], 0.5 * gaps])
     above = np.concatenate([0.5 * gaps, [0.5 * spacing]])
-    rows = [_line_pieces(rotated, rot_blocked, float(y), float(lo), float(hi), (minx, maxx))
-            for y, lo, hi in zip(offsets, below, above, strict=True)]
+    rows = _line_pieces(rotated, rot_blocked, offsets, below, above, (minx, maxx))
     cells = []
     for members in _decompose(rows):
         lanes = []

@@ -336,7 +336,7 @@ def test_a_line_through_overlapping_parts_of_its_strip_gets_one_piece_over_both(
     from gateway.planning.lanes import _line_pieces
 
     area = MultiPolygon([box(0.0, 0.0, 100.0, 10.0), box(50.0, 20.0, 150.0, 30.0)])
-    assert _line_pieces(area, None, 15.0, 15.0, 15.0, (0.0, 150.0)) == [(0.0, 150.0)]
+    assert _line_pieces(area, None, [15.0], [15.0], [15.0], (0.0, 150.0)) == [[(0.0, 150.0)]]
 
 
 def test_a_dark_patch_wider_than_a_swath_gets_as_many_patch_lanes_as_its_width_needs() -> None:
