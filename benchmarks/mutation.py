@@ -188,6 +188,9 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/planning/lanes.py", 152, 37, "Constant: 1.0 -> 2.0"):
         "_line_pieces' strip boxes starting 2 m instead of 1 m before x_span[0], the rotated area's own min x: "
         "the area has no point there either way, so area & box is the same set and every part the same",
+    ("gateway/planning/lanes.py", 152, 78, "Constant: 1.0 -> 2.0"):
+        "_line_pieces' strip boxes ending 2 m instead of 1 m past x_span[1], the rotated area's own max x: "
+        "the area has no point there either way, so area & box is the same set and every part the same",
     ("gateway/planning/lanes.py", 132, 44, "Compare: > -> >="):
         "_intervals letting a piece exactly min_length (1 m) long through: its only caller drops every "
         "interval not longer than 1 m the next line, and a straight piece along x is never shorter than "
@@ -196,19 +199,19 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "_intervals letting every LineString through whatever its length (a non-LineString part is a "
         "point, of length 0): its only caller drops every interval not longer than 1 m the next line, and "
         "a piece's x extent is never more than its length, so the pieces it adds are all dropped there",
-    ("gateway/planning/lanes.py", 233, 41, "Compare: == -> !="):
+    ("gateway/planning/lanes.py", 231, 41, "Compare: == -> !="):
         "cells_at's zigzag starting with the lane the other way round: the cell is then the original's "
         "'every lane reversed' variant, whose four Cell.variants are the original's four in another order, "
         "and order_cells tries them all; the swept water is the same. Only which of two equally short tours "
         "is met first can differ (and GEOS round-off: on 1 of 60 random areas unary_union of the flat "
         "buffers lost 17 % of the water for one orientation and not the other, a GEOS fault, not this code)",
     # Float ties and round-off thresholds: only an input built to hit them to the bit could tell.
-    ("gateway/planning/lanes.py", 302, 39, "Constant: 2 -> 3"):
+    ("gateway/planning/lanes.py", 300, 39, "Constant: 2 -> 3"):
         "equivalent in practice: key < best[:3] differs from key < best[:2] only when two candidate "
         "directions give the same lane count and the same total length to the last bit (the later one then "
         "wins); the directions are different rotations of the area, and the rule (fewest, then shortest) "
         "holds either way",
-    ("gateway/planning/lanes.py", 254, 61, "Constant: 1e-06 -> 2e-06"):
+    ("gateway/planning/lanes.py", 252, 61, "Constant: 1e-06 -> 2e-06"):
         "equivalent in practice: the bound drops repeated vertices (zero-length legs) of a contour chain; "
         "1 or 2 micrometres, both are far above coordinate round-off (1e-12 m) and far below anything a "
         "mission can hold (a waypoint's 1e-7 degree is a centimetre)",
@@ -237,10 +240,10 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
     ("gateway/planning/sweep_order.py", 117, 11, "Compare: >= -> >"):
         "a block as long as the whole tour: every slot lies inside it or next to it, so every gain is "
         "-inf and no move is made, as when the loop stops before it",
-    ("gateway/planning/lanes.py", 327, 69, "Compare: > -> >="):
+    ("gateway/planning/lanes.py", 325, 69, "Compare: > -> >="):
         "a dark patch of exactly MIN_DARK_M2 (1 m2) to the last bit: areas of shapely differences are never "
         "that round, and the bound only drops rounding slivers",
-    ("gateway/planning/lanes.py", 254, 43, "Compare: > -> >="):
+    ("gateway/planning/lanes.py", 252, 43, "Compare: > -> >="):
         "a contour chain's leg exactly 1e-6 m long to the last bit: the bound drops repeated vertices "
         "(zero-length legs), and no real leg is within orders of magnitude of it",
     ("gateway/evaluation/coverage.py", 67, 14, "Constant: 40 -> 41"):

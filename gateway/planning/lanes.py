@@ -156,10 +156,8 @@ def _line_pieces(area: BaseGeometry, blocked: BaseGeometry | None, ys: npt.Array
     bounds = shapely.bounds(parts)
     y = ys[row]
     ends = np.stack([np.column_stack([bounds[:, 0], y]), np.column_stack([bounds[:, 2], y])], axis=1)
-    cut = np.zeros(len(parts), dtype=bool)
-    if blocked is not None and len(parts):
-        lines = shapely.linestrings(ends)
-        cut = shapely.intersects(blocked, lines)
+    lines = shapely.linestrings(ends)
+    cut = np.zeros(len(parts), dtype=bool) if blocked is None else shapely.intersects(blocked, lines)
     out: list[list[Interval]] = [[] for _ in ys]
     for k, r in enumerate(row.tolist()):
         if cut[k]:

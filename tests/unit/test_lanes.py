@@ -331,12 +331,27 @@ def test_a_cell_is_a_value() -> None:
 
 
 def test_a_line_through_overlapping_parts_of_its_strip_gets_one_piece_over_both() -> None:
-    """Two parts of a strip whose extents along the line overlap (0-100 m and 50-150 m) are swept by one
-    piece from the first's start to the second's end, not one that starts where the first ends."""
+    """Two parts of a strip whose extents along the line overlap (0-100 m and 50-150 m), or meet end to
+    end (0-100 m and 100-150 m), are swept by one piece from the first's start to the second's end, not
+    one that starts where the first ends; each line of several gets its own strip's pieces."""
     from gateway.planning.lanes import _line_pieces
 
     area = MultiPolygon([box(0.0, 0.0, 100.0, 10.0), box(50.0, 20.0, 150.0, 30.0)])
     assert _line_pieces(area, None, [15.0], [15.0], [15.0], (0.0, 150.0)) == [[(0.0, 150.0)]]
+    meeting = MultiPolygon([box(0.0, 0.0, 100.0, 10.0), box(100.0, 20.0, 150.0, 30.0)])
+    assert _line_pieces(meeting, None, [15.0], [15.0], [15.0], (0.0, 150.0)) == [[(0.0, 150.0)]]
+    # three lines, 10 m apart, each serving 5 m either side: the middle one's strip holds neither box
+    assert _line_pieces(meeting, None, [5.0, 15.0, 25.0], [5.0] * 3, [5.0] * 3, (0.0, 150.0)) == [
+        [(0.0, 100.0)], [], [(100.0, 150.0)]]
+
+
+def test_pieces_of_consecutive_lines_that_only_meet_end_to_end_start_separate_cells() -> None:
+    """A cell's pieces overlap along the line: two that share only an end point do not (the AUV could
+    not turn from one to the other inside the free area)."""
+    from gateway.planning.lanes import _decompose
+
+    assert len(_decompose([[(0.0, 10.0)], [(10.0, 20.0)]])) == 2
+    assert len(_decompose([[(0.0, 10.0)], [(9.0, 20.0)]])) == 1
 
 
 def test_a_dark_patch_wider_than_a_swath_gets_as_many_patch_lanes_as_its_width_needs() -> None:
