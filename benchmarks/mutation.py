@@ -137,19 +137,42 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
        "angle floor's scale * floor^2 alone, which the range's variance holds too, plus eq. 9's relative "
        "errors; so max() takes r[0, 0] whatever the second term reads (prediction.fix_covariance's max, "
        "kept alike)" for column in (25, 28)},
-    ("gateway/nav/pass_prediction.py", 455, 55, "BinOp: * -> /"):
+    ("gateway/nav/pass_prediction.py", 468, 55, "BinOp: * -> /"):
         "_fuse's azimuth row times its heading term, which _fix_model always sets to -1: times -1 and "
         "over -1 are the same number to the bit",
-    ("gateway/nav/pass_prediction.py", 159, 18, "Constant: True -> False"):
+    ("gateway/nav/pass_prediction.py", 169, 18, "Constant: True -> False"):
         "_Fixes is private and never assigned to after construction (nor hashed: it holds arrays), "
         "so frozen=False changes nothing",
     ("gateway/nav/pass_prediction.py", 66, 11, "Constant: 1 -> 2"):
         "MAX_BINS doubled: beacons spread far apart with a short reach get narrower bins, never narrower than "
         "the reach, so every pose still finds every beacon in reach in its own or a neighbouring bin; it costs "
         "memory",
-    ("gateway/nav/pass_prediction.py", 147, 37, "Constant: 1 -> 2"):
-        "_first_in_reach looking two bins back across instead of one: a superset of the candidates, each "
-        "still tested against the reach, so the same first pose per beacon; it costs time",
+    ("gateway/nav/pass_prediction.py", 100, 29, "Constant: 1 -> 2"):
+        "_gather's neighbourhood two bins back along x instead of one: a superset of the candidates, each "
+        "still tested against the reach, so the same beacon heard and first pose reached; it costs time",
+    ("gateway/nav/pass_prediction.py", 100, 45, "Constant: 2 -> 3"):
+        "_gather's neighbourhood two bins on along x instead of one: a superset of the candidates (as above)",
+    ("gateway/nav/pass_prediction.py", 101, 33, "Constant: 1 -> 2"):
+        "_gather's neighbourhood two bins back along y instead of one: a superset of the candidates (as above)",
+    ("gateway/nav/pass_prediction.py", 101, 49, "Constant: 2 -> 3"):
+        "_gather's neighbourhood two bins on along y instead of one: a superset of the candidates (as above)",
+    ("gateway/nav/pass_prediction.py", 113, 18, "BinOp: - -> +"):
+        "_nearest_heard's horizontal reach squared as reach2 + dz2: bins wider than the reach (a superset of "
+        "the candidates), and no early return when the reach is below the depth, where no pose is within "
+        "reach2 of a beacon at dz2 below anyway: the same beacons heard; it costs time",
+    ("gateway/nav/pass_prediction.py", 118, 27, "Constant: 0 -> 1"):
+        "_nearest_heard's n_near, at_x and at_y starting at 1: the first pose (i == 0) gathers its "
+        "neighbourhood and sets all three before any is read",
+    ("gateway/nav/pass_prediction.py", 151, 27, "Constant: 0 -> 1"):
+        "_first_in_reach's n_near, at_x and at_y starting at 1: the first pose (i == 0) gathers its "
+        "neighbourhood and sets all three before any is read",
+    ("gateway/nav/pass_prediction.py", 130, 88, "Compare: < -> <="):
+        "_nearest_heard's tie rule b <= heard[i] for b < heard[i]: each candidate is a different beacon, "
+        "so b never equals the one already heard at the pose (and with none heard, best is inf and no d2 "
+        "ties it)",
+    ("gateway/nav/pass_prediction.py", 241, 15, "Compare: >= -> >"):
+        "PassPredictor's cache evicting at 17 sets instead of 16: one more set kept, the same covariances "
+        "returned for every set; it costs memory",
     ("gateway/nav/pass_prediction.py", 78, 13, "BinOp: / -> *"):
         "_bins' count along x as the span times the bin width for the span over it: more bins than "
         "beacons' rows (empty ones), each pose still checks its own and the neighbouring bins, so the same "

@@ -90,30 +90,38 @@ def _bins(bxy: FloatArray, horizontal2: float) -> tuple[float, float, float, int
 
 
 @numba.njit(cache=True)
+def _gather(cx: int, cy: int, nx: int, ny: int, order: IntArray, begin: IntArray,
+            near: IntArray) -> int:  # pragma: no cover (compiled)
+    """The beacons of bin ``(cx, cy)`` and the eight around it, clipped to the grid (``_bins``'), into
+    ``near``; returns how many. A path crosses a bin in hundreds of poses, so the kernels below gather
+    a pose's neighbourhood only when it enters another bin: looked up at every pose, it was most of
+    their cost."""
+    count = 0
+    for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+        for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+            c = gx * ny + gy
+            for t in range(begin[c], begin[c + 1]):
+                near[count] = order[t]
+                count += 1
+    return count
+
+
+@numba.njit(cache=True)
 def _nearest_heard(xy: FloatArray, bxy: FloatArray, dz2: float, reach2: float,
                    from_step: FloatArray) -> IntArray:  # pragma: no cover (compiled)
-    """The beacons of a pose's own bin and the eight around it are gathered once per bin the path
-    enters (it crosses a bin in hundreds of poses), not looked up again at every pose: the lookups
-    were most of the cost."""
     heard = np.full(xy.shape[0], -1, dtype=np.int64)
     horizontal2 = reach2 - dz2
     if bxy.shape[0] == 0 or horizontal2 < 0.0:
         return heard
     x0, y0, cell, nx, ny, order, begin = _bins(bxy, horizontal2)
     near = np.empty(bxy.shape[0], dtype=np.int64)
-    n_near = 0
-    at_x = at_y = -(2**62)  # the bin whose neighbourhood ``near`` holds (none yet)
+    n_near = at_x = at_y = 0
     for i in range(xy.shape[0]):
         cx = math.floor((xy[i, 0] - x0) / cell)
         cy = math.floor((xy[i, 1] - y0) / cell)
-        if cx != at_x or cy != at_y:
-            at_x, at_y, n_near = cx, cy, 0
-            for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
-                for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
-                    c = gx * ny + gy
-                    for t in range(begin[c], begin[c + 1]):
-                        near[n_near] = order[t]
-                        n_near += 1
+        if i == 0 or cx != at_x or cy != at_y:
+            at_x, at_y = cx, cy
+            n_near = _gather(cx, cy, nx, ny, order, begin, near)
         best = np.inf
         for t in range(n_near):
             b = near[t]
@@ -139,18 +147,20 @@ def _first_in_reach(xy: FloatArray, bxy: FloatArray, horizontal2: float) -> IntA
     if bxy.shape[0] == 0 or horizontal2 < 0.0:
         return first
     x0, y0, cell, nx, ny, order, begin = _bins(bxy, horizontal2)
+    near = np.empty(bxy.shape[0], dtype=np.int64)
+    n_near = at_x = at_y = 0
     left = bxy.shape[0]
     for i in range(xy.shape[0]):
         cx = math.floor((xy[i, 0] - x0) / cell)
         cy = math.floor((xy[i, 1] - y0) / cell)
-        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
-            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
-                c = gx * ny + gy
-                for t in range(begin[c], begin[c + 1]):
-                    b = order[t]
-                    if first[b] < 0 and (xy[i, 0] - bxy[b, 0]) ** 2 + (xy[i, 1] - bxy[b, 1]) ** 2 <= horizontal2:
-                        first[b] = i
-                        left -= 1
+        if i == 0 or cx != at_x or cy != at_y:
+            at_x, at_y = cx, cy
+            n_near = _gather(cx, cy, nx, ny, order, begin, near)
+        for t in range(n_near):
+            b = near[t]
+            if first[b] < 0 and (xy[i, 0] - bxy[b, 0]) ** 2 + (xy[i, 1] - bxy[b, 1]) ** 2 <= horizontal2:
+                first[b] = i
+                left -= 1
         if left <= 0:
             break
     return first
@@ -325,10 +335,13 @@ def _recursion(cos: FloatArray, sin: FloatArray, distance: FloatArray, noise: Fl
     size = 1
     while size < max(events, 1):
         size *= 2
-    tree = np.zeros((2 * size, _N, _N))
-    for node in range(2 * size):
+    # every event writes its leaf and every inner node is a product of its children, so only the
+    # leaves past the last event are set here (the identity: no dynamics)
+    tree = np.empty((2 * size, _N, _N))
+    for node in range(size + events, 2 * size):
         for i in range(_N):
-            tree[node, i, i] = 1.0
+            for j in range(_N):
+                tree[node, i, j] = 1.0 if i == j else 0.0
     early_p = np.zeros((pairs, _N, 2))
     p = p0.copy()
     m = np.eye(_N)
@@ -484,7 +497,7 @@ def _fix_of_pass(heard: IntArray, beacons: int,
                  gap_steps: float) -> tuple[IntArray, IntArray, FloatArray]:  # pragma: no cover (compiled)
     """The fixes of ``heard`` (per pose 1..n, ``heard_beacons``'): their poses, beacons and the k of each,
     the k-th of its pass by its beacon: a pass restarts after ``gap_steps`` without that beacon."""
-    last = np.full(beacons, -(10**12), dtype=np.int64)
+    last = np.zeros(beacons, dtype=np.int64)  # a beacon's count is 0 before its first fix: reset or not, it is 1
     count = np.zeros(beacons)
     fixes = 0
     for i in range(heard.shape[0]):

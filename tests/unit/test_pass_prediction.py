@@ -76,6 +76,45 @@ def test_heard_beacons_over_a_lawnmower_among_many_beacons_match_the_rule_by_han
     assert 17 not in heard and 4 in heard
 
 
+def test_the_binned_kernels_run_as_python_index_only_within_their_arrays(monkeypatch: pytest.MonkeyPatch) -> None:
+    """numba does not check indices: a neighbourhood written past the end of its scratch array would
+    overwrite whatever memory follows. Run as Python (numpy checks every index) over many beacons,
+    several to a neighbourhood, the binned kernels give what the compiled ones give."""
+    path = sample_path(np.array([(-80.0, -80.0), (680.0, -80.0), (680.0, 20.0), (-80.0, 20.0), (300.0, 700.0)]),
+                       3.0, 1.0)
+    xy = np.random.default_rng(7).uniform(0.0, 600.0, (200, 2))  # some eight to a bin and its neighbours
+    field = BeaconField(xy, DZ, np.zeros(200), D_MAX)
+    heard, first = heard_beacons(path, field), pass_prediction.first_in_reach(path, xy, DZ, D_MAX)
+    for name in ("_gather", "_nearest_heard", "_first_in_reach"):
+        monkeypatch.setattr(pass_prediction, name, getattr(pass_prediction, name).py_func)
+    assert np.array_equal(heard_beacons(path, field), heard)
+    assert np.array_equal(pass_prediction.first_in_reach(path, xy, DZ, D_MAX), first)
+    assert len(set(heard[heard >= 0].tolist())) > 10
+
+
+def test_a_beacon_exactly_at_the_slant_reach_below_a_pose_is_heard_there_alone() -> None:
+    """d_max equal to the depth below: the horizontal reach is zero, and only the pose straight above
+    the beacon (at x = 5 m) is within d_max of it; it is heard there, and first reached there."""
+    path = sample_path(np.array([(0.0, 0.0), (10.0, 0.0)]), 1.0, 1.0)  # pose k at x = k
+    xy = np.array([(5.0, 0.0)])
+    heard = heard_beacons(path, BeaconField(xy, DZ, np.zeros(1), DZ))
+    assert list(np.flatnonzero(heard >= 0) + 1) == [5] and heard[4] == 0
+    assert list(pass_prediction.first_in_reach(path, xy, DZ, DZ)) == [5]
+
+
+def test_a_pass_goes_on_across_a_silence_of_exactly_the_gap_and_restarts_after_a_longer_one() -> None:
+    """The filter's rule (``fusion``: a new pass when the silence exceeds PASS_GAP_S): with a gap of
+    60 poses, fixes at poses 1 and 61 are one pass (k = 1, 2); the next, 61 poses later, starts anew;
+    another beacon's fixes count on their own."""
+    heard = np.full(200, -1, dtype=np.int64)
+    heard[[0, 60, 121]] = 0
+    heard[[10, 11]] = 1
+    poses, which, count = pass_prediction._fix_of_pass(heard, 2, 60.0)
+    assert list(poses) == [1, 11, 12, 61, 122]
+    assert list(which) == [0, 1, 1, 0, 0]
+    assert list(count) == [1.0, 1.0, 2.0, 2.0, 1.0]
+
+
 def _numerical_h(s: np.ndarray, beacon: np.ndarray) -> np.ndarray:
     """d usbl_h / d state at ``s``, by central differences of the filter's own measurement model."""
     h = np.zeros((2, models.STATE_DIM))
@@ -301,6 +340,11 @@ def test_beacon_sets_heard_alike_share_one_computation_and_no_other_does() -> No
     # heard nowhere: the no-fix covariances
     never = BeaconField(field.xy, DZ, np.full(2, n + 1.0), D_MAX)
     assert predictor.covariances(never) is predictor.covariances()
+    # the first beacon alone heard (the other never on the seabed) is not the no-fix case, asked first
+    alone = PassPredictor(path, params, P0, [0, 170, 300, n], [(150, 190), (0, 300)])
+    first_only = alone.covariances(BeaconField(field.xy, DZ, np.array([0.0, n + 1.0]), D_MAX))
+    assert alone.covariances() is not first_only
+    assert alone.covariances().position[-1][0, 0] > first_only.position[-1][0, 0]
     # the planner's routed answer finds its unrouted trial kept: at most 1 + 8 + 6 trials before it
     from gateway.planning import planner
     assert 1 + planner.TARGET_TRIALS + planner.OTHER_DRAWS < PassPredictor.CACHED
