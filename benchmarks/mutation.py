@@ -170,6 +170,24 @@ EQUIVALENT: dict[tuple[str, int, int, str], str] = {
         "_nearest_heard's tie rule b <= heard[i] for b < heard[i]: each candidate is a different beacon, "
         "so b never equals the one already heard at the pose (and with none heard, best is inf and no d2 "
         "ties it)",
+    ("gateway/nav/pass_prediction.py", 335, 11, "Constant: 1 -> 2"):
+        "_recursion's product tree at least two leaves wide instead of one: a larger tree, its leaves past "
+        "the last event the identity, and a pair's product assembled from the same leaves in the same order",
+    ("gateway/nav/pass_prediction.py", 336, 10, "Compare: < -> <="):
+        "_recursion's product tree doubled once more when the events are a power of two: a larger tree "
+        "(as above)",
+    ("gateway/nav/pass_prediction.py", 336, 29, "Constant: 1 -> 2"):
+        "_recursion's product tree at least two leaves wide when there are fewer events (as above)",
+    ("gateway/nav/pass_prediction.py", 337, 16, "Constant: 2 -> 3"):
+        "_recursion's product tree a power of three leaves wide: the bottom-up range query over leaves "
+        "[size, size + events) is correct for any size (a node is its right child times its left, the "
+        "right-hand nodes of a range applied latest first), so the same products",
+    ("gateway/nav/pass_prediction.py", 340, 21, "Constant: 2 -> 3"):
+        "_recursion's product tree allocated half as large again: the nodes past 2 size are never "
+        "written or read",
+    ("gateway/nav/pass_prediction.py", 138, 110, "Constant: 1 -> 2"):
+        "first_in_reach's reshape(-2, 2) for reshape(-1, 2): numpy takes any negative size as the one "
+        "to infer, so the same (B, 2) array",
     ("gateway/nav/pass_prediction.py", 241, 15, "Compare: >= -> >"):
         "PassPredictor's cache evicting at 17 sets instead of 16: one more set kept, the same covariances "
         "returned for every set; it costs memory",

@@ -92,6 +92,17 @@ def test_the_binned_kernels_run_as_python_index_only_within_their_arrays(monkeyp
     assert len(set(heard[heard >= 0].tolist())) > 10
 
 
+def test_the_first_pose_in_the_beacon_grids_first_bin_gathers_its_neighbours() -> None:
+    """A beacon half a metre behind the path's start: the grid's origin is the beacon, so the first pose
+    looked at (pose 0 for the first reach, pose 1 for hearing) lies in bin (0, 0), where the kernels'
+    record of the bin last gathered starts; it gathers all the same, and hears the beacon."""
+    path = sample_path(np.array([(0.0, 0.0), (10.0, 0.0)]), 1.0, 1.0)  # pose k at x = k
+    xy = np.array([(-0.5, 0.0)])
+    heard = heard_beacons(path, BeaconField(xy, DZ, np.zeros(1), D_MAX))
+    assert np.all(heard == 0)  # every pose, from pose 1 on, is within the 40 m reach
+    assert list(pass_prediction.first_in_reach(path, xy, DZ, D_MAX)) == [0]
+
+
 def test_a_beacon_exactly_at_the_slant_reach_below_a_pose_is_heard_there_alone() -> None:
     """d_max equal to the depth below: the horizontal reach is zero, and only the pose straight above
     the beacon (at x = 5 m) is within d_max of it; it is heard there, and first reached there."""
