@@ -9,8 +9,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from shapely.geometry import Point
-from shapely.prepared import prep
+import shapely
 
 from gateway.nav.error_segments import StepModel
 from gateway.nav.pass_prediction import BeaconField, first_in_reach
@@ -277,14 +276,16 @@ def make_plan(scenario: Scenario, seed: int = 0, d_max: float | None = None,
         f"km of route, {len(path.u)} filter steps")
     dz = scenario.beacon_depth_m - scenario.auv_depth_m
     margin = scenario.obstacle_margin_m
-    keep_outs = {False: prep(keep_out(scenario.obstacles, margin)),
+    keep_outs = {False: keep_out(scenario.obstacles, margin),
                  # room for the USV to turn at the drop: a turning circle beyond the margin
-                 True: prep(keep_out(scenario.obstacles, margin + scenario.usv_turn_radius_m))
+                 True: keep_out(scenario.obstacles, margin + scenario.usv_turn_radius_m)
                  } if scenario.obstacles else None
+    if keep_outs is not None:
+        shapely.prepare(list(keep_outs.values()))
 
     def allowed_for(roomy: bool) -> Callable[[float, float], bool]:
         def allowed(x: float, y: float) -> bool:
-            return keep_outs is None or not keep_outs[roomy].contains(Point(x, y))
+            return keep_outs is None or not shapely.contains_xy(keep_outs[roomy], x, y)
         return allowed
 
     geometry = coverage_geometry(route, coverage.lanes, path, scenario.target, scenario.swath_each_side_m,
