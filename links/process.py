@@ -11,18 +11,24 @@ import argparse
 import asyncio
 import ctypes
 import json
+import logging
 import signal
+import sys
 import time
 from collections.abc import Awaitable, Callable
-from typing import Any
+from pathlib import Path
+from typing import Any, TypeVar
 
 from links.clock import ClockConfig
-from protocols.settings import flag_number
+from protocols.settings import SettingsError, flag_number
+
+ProcessBody = Callable[[asyncio.Event], Awaitable[dict[str, Any]]]
+ConfigT = TypeVar("ConfigT")
 
 MAX_SCALE = 1000.0  # mission seconds per wall second: beyond it a free-running simulator cannot keep up
 
 
-def run_until_signalled(body: Callable[[asyncio.Event], Awaitable[dict[str, Any]]]) -> int:
+def run_until_signalled(body: ProcessBody) -> int:
     async def runner() -> dict[str, Any]:
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
@@ -70,3 +76,23 @@ def clock_config(args: argparse.Namespace, name: str) -> ClockConfig:
     t0 = args.t0 if args.t0 is not None else time.time()
     lockstep = tuple(n for n in args.lockstep.split(",") if n)
     return ClockConfig(t0, args.scale, lockstep, name)
+
+
+def simulator_main(name: str, description: str | None, read: Callable[[Path], ConfigT],
+                   body: Callable[[ConfigT, ClockConfig], ProcessBody], argv: list[str] | None) -> int:
+    """A simulator process: ``--config FILE`` and the clock flags, then ``body`` until signalled. A bad
+    file or flag is one line on stderr and exit 2, before any socket is opened."""
+    parser = argparse.ArgumentParser(prog=name, description=description,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", type=Path, required=True)
+    add_clock_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format=f"%(asctime)s {name} %(levelname)s %(message)s")
+    try:
+        config = read(args.config)
+        clock = clock_config(args, name)
+    except (SettingsError, ValueError) as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 2
+    return run_until_signalled(body(config, clock))

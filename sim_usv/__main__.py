@@ -32,7 +32,6 @@ line naming the field.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import logging
 import math
@@ -43,7 +42,7 @@ from typing import Any
 
 from links.clock import Clock, ClockConfig, MissionClock, open_clock, ticks
 from links.mavlink_link import MavlinkLink, UdpUrl
-from links.process import add_clock_arguments, clock_config, ready_line, run_until_signalled
+from links.process import ready_line, simulator_main
 from links.security import read_signing_key
 from links.zenoh_port import ZenohConfig, ZenohPort
 from protocols import payloads
@@ -51,7 +50,7 @@ from protocols.acoustic import BeaconDeployed, BeaconTx, beacon_deployed_key, be
 from protocols.geodesy import LocalFrame
 from protocols.mavlink_codec import MavlinkCodec, MavlinkSigning, mavlink
 from protocols.mission import MissionItem
-from protocols.settings import Reader, SettingsError, read_toml
+from protocols.settings import Reader, read_toml
 from protocols.telemetry import Truth, truth_key
 from sim_vehicle.autopilot import MavlinkVehicle
 from sim_vehicle.dynamics import Body, line_of_sight_heading
@@ -179,20 +178,7 @@ class UsvSim:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="sim_usv", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", type=Path, required=True)
-    add_clock_arguments(parser)
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s sim_usv %(levelname)s %(message)s")
-    try:
-        config = UsvSimConfig.read(args.config)
-        clock = clock_config(args, "sim_usv")
-    except (SettingsError, ValueError) as exc:
-        print(f"sim_usv: {exc}", file=sys.stderr)
-        return 2
-    return run_until_signalled(UsvSim(config, clock).run)
+    return simulator_main("sim_usv", __doc__, UsvSimConfig.read, lambda config, clock: UsvSim(config, clock).run, argv)
 
 
 if __name__ == "__main__":

@@ -58,7 +58,6 @@ with one line naming the field.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
 import logging
@@ -75,7 +74,7 @@ import numpy as np
 from links.can_port import CanConfig, CanPort
 from links.clock import Clock, ClockConfig, MissionClock, open_clock
 from links.mavlink_link import MavlinkLink, UdpUrl
-from links.process import add_clock_arguments, clock_config, ready_line, run_until_signalled
+from links.process import ready_line, simulator_main
 from links.security import read_signing_key
 from links.zenoh_port import ZenohConfig, ZenohPort
 from protocols import can_frames, payloads
@@ -83,7 +82,7 @@ from protocols.acoustic import BEACON_TX_ALL, BeaconTx, usbl_ping_key
 from protocols.geodesy import LocalFrame
 from protocols.mavlink_codec import MavlinkCodec, MavlinkSigning, MavMessage, mavlink
 from protocols.sensor_grades import SENSOR_LIMITS, SensorGrades
-from protocols.settings import Limits, Reader, SettingsError, read_toml
+from protocols.settings import Limits, Reader, read_toml
 from protocols.telemetry import Truth, truth_key
 from sim_vehicle.a50_emulator import A50Emulator
 from sim_vehicle.autopilot import MavlinkVehicle
@@ -392,20 +391,8 @@ async def _no_device() -> AsyncIterator[None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="sim_vehicle", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", type=Path, required=True)
-    add_clock_arguments(parser)
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s sim_vehicle %(levelname)s %(message)s")
-    try:
-        config = AuvSimConfig.read(args.config)
-        clock = clock_config(args, "sim_vehicle")
-    except (SettingsError, ValueError) as exc:
-        print(f"sim_vehicle: {exc}", file=sys.stderr)
-        return 2
-    return run_until_signalled(AuvSim(config, clock).run)
+    return simulator_main("sim_vehicle", __doc__, AuvSimConfig.read,
+                          lambda config, clock: AuvSim(config, clock).run, argv)
 
 
 if __name__ == "__main__":
