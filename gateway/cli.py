@@ -291,9 +291,8 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     from drivers import dvl_a50, usbl_evologics
-    from gateway.evaluation.monte_carlo import MAX_RUNS
-    from gateway.planning.bounds import MAX_DECOYS
-    from gateway.planning.plan import SEED_MAX
+    from gateway.evaluation.bounds import MAX_RUNS
+    from gateway.planning.bounds import MAX_DECOYS, SEED_MAX
     from links.process import MAX_SCALE
 
     seed = flag_integer(0, SEED_MAX)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from gateway.evaluation import monte_carlo
+from gateway.evaluation.bounds import check_runs
 from gateway.evaluation.monte_carlo import METHODS, MonteCarloResult
 from gateway.evaluation.report import Evaluation
 from gateway.nav.models import FloatArray
@@ -86,9 +87,9 @@ def evaluate(target: str, runs: int, seed: int, d_max: Sequence[float] = D_MAX_M
              cell_m: float = 10.0, d_max_given_as: str = "d_max", curve_runs: int = 0) -> Evaluation:
     """The Monte Carlo of every method at every d_max; with ``curve_runs``, also the trade-off curves
     (``beacon_curves``: covered fraction and RMSE against the beacons, proposed and random)."""
-    monte_carlo.check_runs(runs)  # before the planning, not after it
+    check_runs(runs)  # before the planning, not after it
     if curve_runs:
-        monte_carlo.check_runs(curve_runs)
+        check_runs(curve_runs)
     name, plans, scenarios = _load(target, d_max, seed, d_max_given_as)
     rows: list[dict[str, Any]] = []
     maps: dict[tuple[str, float], FloatArray] = {}

@@ -90,6 +90,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gateway.evaluation import metrics
+from gateway.evaluation.bounds import MAX_RECORD_BYTES, POSE_RECORD_BYTES, check_runs
 from gateway.evaluation.coverage import BoolArray, CountArray, Grid, coverage_counts, target_grid
 from gateway.nav import models
 from gateway.nav.batched import BatchedNavFilter
@@ -110,11 +111,6 @@ Progress = Callable[[int, int], None]  # (steps done, most steps the mission can
 # Seed streams (beside StepSensors' own 0 and 1): independent of the method.
 _INITIAL, _USBL_CONSTANT, _USBL_RANDOM, _RANDOM_BEACONS = 10, 11, 12, 13
 _PROGRESS_EVERY = 256
-# Bounds of one Monte Carlo: every run's poses are held at once (truth and estimate, float32, and
-# the sonar flag: 25 bytes a pose), so the runs times the poses is what must fit in memory.
-MAX_RUNS = 10_000
-POSE_RECORD_BYTES = 25
-MAX_RECORD_BYTES = 4 * 2**30
 
 
 @dataclass(frozen=True)
@@ -301,11 +297,6 @@ class MonteCarloResult:
         keep = self.fixes.accepted if accepted_only else np.ones(len(self.fixes.run), dtype=bool)
         mask[self.fixes.run[keep], self.fixes.step[keep]] = True
         return mask
-
-
-def check_runs(runs: int) -> None:
-    if not 1 <= runs <= MAX_RUNS:
-        raise ValueError(f"runs is {runs}, must be in [1, {MAX_RUNS}]")
 
 
 def simulate(plan: Plan, method: str, runs: int, seed: int = 0, *, time_cap: float = 1.3,

@@ -29,8 +29,10 @@ calls it.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-from shapely.geometry import Polygon
+if TYPE_CHECKING:
+    from shapely.geometry import Polygon
 
 # Geometry: every polygon and point of a scenario lies within this distance of the
 # target's centroid (and, given in WGS84, of the scenario's origin: the local frame's reach).
@@ -44,6 +46,7 @@ MAX_CELLS = 200
 MAX_FILTER_STEPS = 2_000_000  # 23 days of mission at a 1 s filter step
 MAX_BEACONS = 200
 MAX_DECOYS = 100
+SEED_MAX = 2**63 - 1  # TOML's largest integer: the seed goes on to the simulators' files
 
 
 class PlanningError(ValueError):

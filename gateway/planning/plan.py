@@ -30,13 +30,12 @@ from shapely.geometry import LineString, Point, Polygon
 from gateway.nav.filter import FILTER_LIMITS, FilterParams
 from gateway.nav.models import horizontal_reach
 from gateway.planning import scenario as sc
-from gateway.planning.bounds import MAX_POLYGON_POINTS
+from gateway.planning.bounds import MAX_POLYGON_POINTS, SEED_MAX
 from gateway.planning.scenario_geojson import checked_polygon, far_problem
 from protocols.sensor_grades import SENSOR_LIMITS, SensorGrades
 from protocols.settings import Limits, Reader, SettingsError
 
 PLAN_SCHEMA = "auvgw.plan/1"
-SEED_MAX = 2**63 - 1  # TOML's largest integer: the seed goes on to the simulators' files
 WAYPOINT_KINDS = ("transit", "lane_start", "lane", "lane_end")
 PLACED_BY = ("range", "max_error", "coverage")
 

@@ -10,10 +10,19 @@ import sys
 HEAVY = ("filterpy", "scipy.stats", "networkx")
 
 
-def _loaded_after(code: str) -> list[str]:
-    out = subprocess.run([sys.executable, "-c", f"{code}\nimport sys\nprint(' '.join(m for m in {HEAVY!r} "
+def _loaded_after(code: str, names: tuple[str, ...] = HEAVY) -> list[str]:
+    out = subprocess.run([sys.executable, "-c", f"{code}\nimport sys\nprint(' '.join(m for m in {names!r} "
                           "if m in sys.modules))"], capture_output=True, text=True, check=True, timeout=120)
     return out.stdout.split()
+
+
+def test_the_parser_loads_no_numerical_library() -> None:
+    """Every ``auvgw`` process builds the parser, a device driver's on the vehicle's computer too: the
+    flags' bounds come from the bounds modules, not from the planner and the Monte Carlo engine (with
+    them a driver started in 1.4 s and 100 MB, without them in 0.7 s and 50 MB)."""
+    assert _loaded_after("import gateway.cli\ngateway.cli.build_parser()",
+                         ("numpy", "numba", "scipy", "shapely", "matplotlib", "gateway.planning.plan",
+                          "gateway.evaluation.monte_carlo")) == []
 
 
 def test_planning_from_the_command_line_loads_no_filter_library() -> None:

@@ -211,7 +211,7 @@ def test_the_batched_engine_equals_a_filterpy_loop_on_the_same_measurements() ->
 
 
 def test_importing_the_engine_does_not_load_numba() -> None:
-    """The command line's parser imports the engine (MAX_RUNS) in every process, the gateway's too: the
+    """A sweep's client reads its spec against the engine's METHODS without running a Monte Carlo: the
     engine and its filter import the kernels (numba, 0.4 s) only where they run them, not at the top."""
     for module in (mc, batched):
         tree = ast.parse(Path(module.__file__ or "").read_text())
